@@ -1,0 +1,74 @@
+"""uint8 RGB frames → the normalised float tensor MineCLIP was trained on.
+
+``x = u8 / 255; x = (x − mean[c]) / std[c]`` with MineCLIP's own statistics (not ImageNet's).
+Frames of another size are resized to 160×256 first, with bilinear interpolation and antialiasing
+(``torch.nn.functional.interpolate(..., antialias=True)``, on the 0–255 float values), because the
+ViT's position embedding only exists for the 10×16 grid. Rewards on resized frames are only as
+meaningful as the model's view of such frames: MineDojo renders 160×256 natively.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..errors import InvalidInputError
+
+MINECLIP_MEAN = (0.3331, 0.3245, 0.3051)
+MINECLIP_STD = (0.2439, 0.2493, 0.2873)
+
+
+def frames_to_tensor(frames: np.ndarray | torch.Tensor | list[np.ndarray]) -> torch.Tensor:
+    """Validate frames and return uint8 [N, H, W, 3] as a tensor (zero-copy for numpy input).
+
+    Accepts one frame [H, W, 3], a batch [N, H, W, 3], or a list of same-sized frames.
+    """
+    if isinstance(frames, list):
+        if not frames:
+            raise InvalidInputError("no frames given: the batch is empty")
+        shapes = {np.shape(f) for f in frames}
+        if len(shapes) > 1:
+            frames = [np.asarray(resize_uint8(np.asarray(f))) for f in frames]
+        frames = np.stack([np.asarray(f) for f in frames])
+    tensor = (
+        torch.from_numpy(np.ascontiguousarray(frames)) if isinstance(frames, np.ndarray) else frames
+    )
+    if tensor.dtype != torch.uint8:
+        raise InvalidInputError(f"frames must be uint8 RGB, got dtype {tensor.dtype}")
+    if tensor.ndim == 3:
+        tensor = tensor.unsqueeze(0)
+    if tensor.ndim != 4 or tensor.shape[-1] != 3:
+        raise InvalidInputError(
+            f"frames must be [N, H, W, 3] RGB (channels last), got shape {list(tensor.shape)}"
+        )
+    if tensor.shape[0] == 0:
+        raise InvalidInputError("no frames given: the batch is empty")
+    if tensor.shape[1] < 1 or tensor.shape[2] < 1:
+        raise InvalidInputError(f"frames have an empty side: shape {list(tensor.shape)}")
+    return tensor
+
+
+def resize_uint8(frame: np.ndarray, size: tuple[int, int] = (160, 256)) -> np.ndarray:
+    """Resize one uint8 [H, W, 3] frame to ``size`` (used to stack mixed-size lists)."""
+    if frame.ndim != 3 or frame.shape[-1] != 3 or frame.dtype != np.uint8:
+        raise InvalidInputError(
+            f"each frame must be uint8 [H, W, 3], got {frame.dtype} {list(frame.shape)}"
+        )
+    x = torch.from_numpy(np.ascontiguousarray(frame)).permute(2, 0, 1)[None].float()
+    x = F.interpolate(x, size=size, mode="bilinear", antialias=True, align_corners=False)
+    return x[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
+
+
+def preprocess(
+    frames_uint8: torch.Tensor,
+    size: tuple[int, int] = (160, 256),
+    device: torch.device | str = "cpu",
+) -> torch.Tensor:
+    """uint8 [N, H, W, 3] → float32 [N, 3, 160, 256], normalised with MineCLIP's mean/std."""
+    x = frames_uint8.to(device, non_blocking=True).permute(0, 3, 1, 2).float()  # [N, 3, H, W]
+    if tuple(x.shape[-2:]) != size:
+        x = F.interpolate(x, size=size, mode="bilinear", antialias=True, align_corners=False)
+    mean = torch.tensor(MINECLIP_MEAN, dtype=torch.float32, device=x.device).view(1, 3, 1, 1)
+    std = torch.tensor(MINECLIP_STD, dtype=torch.float32, device=x.device).view(1, 3, 1, 1)
+    return (x / 255.0 - mean) / std

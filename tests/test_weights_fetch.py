@@ -1,0 +1,279 @@
+"""fetch_weights against a real HTTP server on 127.0.0.1 (the machine has no internet).
+
+The server serves a random ~2.5 MB file with Range support and can be switched to misbehave in
+the ways real hosts do: ignore ranges, fail with 500, drop the connection mid-body, serve an
+HTML interstitial (Google Drive) or 404.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+
+import pytest
+
+from reward_service.errors import WeightsFetchError
+from reward_service.weights_fetch import (
+    OFFICIAL_ATTN_FILENAME,
+    default_weights_path,
+    fetch_weights,
+    file_md5,
+)
+
+
+@dataclass
+class FileServer:
+    """Switches and request log of the test server; flip switches before calling fetch."""
+
+    payload: bytes
+    url: str = ""
+    ignore_ranges: bool = False
+    fail_first: int = 0  # answer this many requests with 500
+    drop_once: bool = False  # send half the body of the next response, then close
+    html: bool = False
+    not_found: bool = False
+    requests: list[dict[str, str]] = field(default_factory=list)
+
+    @property
+    def md5(self) -> str:
+        return hashlib.md5(self.payload).hexdigest()
+
+
+def _handler(state: FileServer) -> type[BaseHTTPRequestHandler]:
+    class Handler(BaseHTTPRequestHandler):
+        protocol_version = "HTTP/1.1"
+
+        def log_message(self, format: str, *args: object) -> None:  # keep test output clean
+            pass
+
+        def _reply(self, status: int, body: bytes, headers: dict[str, str]) -> None:
+            self.send_response(status)
+            for key, value in {"Content-Length": str(len(body)), **headers}.items():
+                self.send_header(key, value)
+            self.end_headers()
+            self.wfile.write(body)
+
+        def do_GET(self) -> None:
+            state.requests.append(dict(self.headers.items()))
+            data, size = state.payload, len(state.payload)
+            if state.fail_first > 0:
+                state.fail_first -= 1
+                return self._reply(500, b"boom", {"Content-Type": "text/plain"})
+            if state.not_found:
+                return self._reply(404, b"not found", {"Content-Type": "text/plain"})
+            if state.html:
+                page = b"<html><body>Google Drive can't scan this file for viruses.</body></html>"
+                return self._reply(200, page, {"Content-Type": "text/html; charset=utf-8"})
+            status, start = 200, 0
+            headers = {"Content-Type": "application/octet-stream", "Accept-Ranges": "bytes"}
+            rng = self.headers.get("Range")
+            if rng and not state.ignore_ranges:
+                start = int(rng.removeprefix("bytes=").split("-")[0])
+                if start >= size:
+                    return self._reply(416, b"", {"Content-Range": f"bytes */{size}"})
+                status = 206
+                headers["Content-Range"] = f"bytes {start}-{size - 1}/{size}"
+            body = data[start:]
+            self.send_response(status)
+            for key, value in {"Content-Length": str(len(body)), **headers}.items():
+                self.send_header(key, value)
+            self.end_headers()
+            if state.drop_once:
+                state.drop_once = False
+                self.wfile.write(body[: len(body) // 2])
+                self.wfile.flush()
+                self.close_connection = True
+                return None
+            self.wfile.write(body)
+            return None
+
+    return Handler
+
+
+@pytest.fixture
+def server(tmp_path: Path) -> Iterator[FileServer]:
+    payload = os.urandom(2_500_000 + 12_345)  # odd size: catches off-by-one in range maths
+    served = tmp_path / "srv" / "attn.pth"
+    served.parent.mkdir()
+    served.write_bytes(payload)
+    state = FileServer(payload=served.read_bytes())
+    httpd = ThreadingHTTPServer(("127.0.0.1", 0), _handler(state))
+    httpd.daemon_threads = True
+    state.url = f"http://127.0.0.1:{httpd.server_address[1]}/attn.pth"
+    thread = threading.Thread(target=httpd.serve_forever, args=(0.05,), daemon=True)
+    thread.start()
+    try:
+        yield state
+    finally:
+        httpd.shutdown()
+        httpd.server_close()
+        thread.join(timeout=5)
+
+
+@pytest.fixture
+def dest_dir(tmp_path: Path) -> Path:
+    """Where the fetched file goes: apart from what the server serves, so leftovers are exact."""
+    path = tmp_path / "cache" / "weights"
+    path.mkdir(parents=True)
+    return path
+
+
+def _fetch(server: FileServer, dest_dir: Path, **kwargs: object) -> Path:
+    opts: dict[str, object] = {
+        "url": server.url,
+        "md5": server.md5,
+        "progress": False,
+        "timeout_s": 5.0,
+        "backoff_s": 0.01,
+    }
+    opts.update(kwargs)
+    return fetch_weights(dest_dir, **opts)  # type: ignore[arg-type]
+
+
+def _leftovers(dest_dir: Path) -> list[str]:
+    return sorted(p.name for p in dest_dir.iterdir()) if dest_dir.exists() else []
+
+
+def test_weights_fetch_fresh_download_verifies_md5(server: FileServer, dest_dir: Path) -> None:
+    dest_dir = dest_dir / "created" / "on" / "demand"
+    path = _fetch(server, dest_dir, progress=True)
+    assert path == dest_dir / OFFICIAL_ATTN_FILENAME
+    assert path.read_bytes() == server.payload
+    assert file_md5(path) == server.md5
+    assert _leftovers(dest_dir) == [OFFICIAL_ATTN_FILENAME]  # no .part left behind
+    assert len(server.requests) == 1
+    assert "Range" not in server.requests[0]
+
+
+def test_weights_fetch_present_file_is_not_downloaded_again(
+    server: FileServer, dest_dir: Path
+) -> None:
+    _fetch(server, dest_dir)
+    assert len(server.requests) == 1
+    path = _fetch(server, dest_dir)
+    assert len(server.requests) == 1
+    assert path.read_bytes() == server.payload
+
+
+def test_weights_fetch_present_file_with_wrong_md5_is_replaced(
+    server: FileServer, dest_dir: Path
+) -> None:
+    (dest_dir / OFFICIAL_ATTN_FILENAME).write_bytes(b"stale checkpoint")
+    path = _fetch(server, dest_dir)
+    assert len(server.requests) == 1
+    assert path.read_bytes() == server.payload
+
+
+def test_weights_fetch_resumes_after_dropped_connection(server: FileServer, dest_dir: Path) -> None:
+    server.drop_once = True
+    path = _fetch(server, dest_dir)
+    assert len(server.requests) == 2
+    rng = server.requests[1].get("Range", "")
+    assert rng.startswith("bytes=")
+    resumed_at = int(rng.removeprefix("bytes=").rstrip("-"))
+    assert 0 < resumed_at < len(server.payload)
+    assert path.read_bytes() == server.payload
+    assert _leftovers(dest_dir) == [OFFICIAL_ATTN_FILENAME]
+
+
+def test_weights_fetch_resumes_existing_part_file(server: FileServer, dest_dir: Path) -> None:
+    (dest_dir / "attn.pth.part").write_bytes(server.payload[:1_000_000])
+    path = _fetch(server, dest_dir)
+    assert server.requests[0]["Range"] == "bytes=1000000-"
+    assert path.read_bytes() == server.payload
+
+
+def test_weights_fetch_complete_part_file_answered_416(server: FileServer, dest_dir: Path) -> None:
+    (dest_dir / "attn.pth.part").write_bytes(server.payload)
+    path = _fetch(server, dest_dir)
+    assert len(server.requests) == 1
+    assert path.read_bytes() == server.payload
+
+
+def test_weights_fetch_server_ignoring_range_restarts_from_zero(
+    server: FileServer, dest_dir: Path
+) -> None:
+    server.ignore_ranges = True
+    (dest_dir / "attn.pth.part").write_bytes(b"x" * 700_000)  # garbage that must not survive
+    path = _fetch(server, dest_dir)
+    assert server.requests[0]["Range"] == "bytes=700000-"
+    assert path.read_bytes() == server.payload
+
+
+def test_weights_fetch_md5_mismatch_leaves_no_file(server: FileServer, dest_dir: Path) -> None:
+    with pytest.raises(WeightsFetchError) as info:
+        _fetch(server, dest_dir, md5="0" * 32)
+    assert "0" * 32 in info.value.message
+    assert server.md5 in info.value.message
+    assert _leftovers(dest_dir) == []
+
+
+def test_weights_fetch_md5_none_skips_verification(server: FileServer, dest_dir: Path) -> None:
+    path = _fetch(server, dest_dir, md5=None, filename="custom.pth")
+    assert path.name == "custom.pth"
+    assert path.read_bytes() == server.payload
+
+
+def test_weights_fetch_404_is_an_error_with_manual_hint(server: FileServer, dest_dir: Path) -> None:
+    server.not_found = True
+    with pytest.raises(WeightsFetchError) as info:
+        _fetch(server, dest_dir)
+    message = info.value.message
+    assert "404" in message
+    assert "MineCLIP" in message and "--checkpoint" in message
+    assert str(dest_dir / OFFICIAL_ATTN_FILENAME) in message
+    assert len(server.requests) == 1  # a 404 is not retried
+    assert _leftovers(dest_dir) == []
+
+
+def test_weights_fetch_html_page_is_an_error(server: FileServer, dest_dir: Path) -> None:
+    server.html = True
+    with pytest.raises(WeightsFetchError, match="HTML page"):
+        _fetch(server, dest_dir)
+    assert _leftovers(dest_dir) == []
+
+
+def test_weights_fetch_retries_500_then_succeeds(server: FileServer, dest_dir: Path) -> None:
+    server.fail_first = 2
+    path = _fetch(server, dest_dir, max_retries=3)
+    assert len(server.requests) == 3
+    assert path.read_bytes() == server.payload
+
+
+def test_weights_fetch_gives_up_after_max_retries(server: FileServer, dest_dir: Path) -> None:
+    server.fail_first = 10
+    with pytest.raises(WeightsFetchError, match="after 3 attempts"):
+        _fetch(server, dest_dir, max_retries=2)
+    assert len(server.requests) == 3
+    assert not (dest_dir / OFFICIAL_ATTN_FILENAME).exists()
+
+
+def test_weights_fetch_unreachable_and_bad_urls_are_errors(tmp_path: Path) -> None:
+    with pytest.raises(WeightsFetchError, match="failed after 2 attempts"):
+        fetch_weights(
+            tmp_path, url="http://127.0.0.1:9/attn.pth", progress=False, max_retries=1,
+            backoff_s=0.01, timeout_s=1.0,
+        )  # fmt: skip
+    with pytest.raises(WeightsFetchError, match="cannot download"):
+        fetch_weights(tmp_path, url="ftp://example.invalid/attn.pth", progress=False)
+
+
+def test_weights_fetch_disk_error_is_an_error(server: FileServer, dest_dir: Path) -> None:
+    blocker = dest_dir / "not_a_dir"
+    blocker.write_bytes(b"")  # a file where the cache directory should go
+    with pytest.raises(WeightsFetchError, match="disk error") as info:
+        _fetch(server, blocker / "weights")
+    assert "--checkpoint" in info.value.message
+    assert server.requests == []
+
+
+def test_weights_fetch_default_path_and_md5_helper(tmp_path: Path) -> None:
+    assert default_weights_path(tmp_path) == tmp_path / "weights" / "attn.pth"
+    blob = tmp_path / "blob"
+    blob.write_bytes(b"abc" * 1000)
+    assert file_md5(blob, chunk_bytes=7) == hashlib.md5(b"abc" * 1000).hexdigest()
