@@ -11,7 +11,6 @@ caller explicitly allows unknown weights, so nobody serves a wrong file believin
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import pickle
 from dataclasses import dataclass
@@ -21,14 +20,13 @@ from typing import Any, Literal
 import torch
 
 from ..errors import CheckpointError
+from ..weights_fetch import OFFICIAL_ATTN_MD5, file_md5
 from .config import MINECLIP_ATTN, MineCLIPConfig
 from .keys import CHECKPOINT_PREFIX, official_names
 from .mineclip import MineCLIP
 from .synthetic import parse_synthetic, synthetic_model
 
 log = logging.getLogger(__name__)
-
-OFFICIAL_ATTN_MD5 = "b5ece9198337cfd117a3bfbd921e56da"
 
 WeightsKind = Literal["official", "unverified", "synthetic"]
 
@@ -54,15 +52,6 @@ class LoadedModel:
     @property
     def synthetic(self) -> bool:
         return self.kind == "synthetic"
-
-
-def file_md5(path: Path, chunk_bytes: int = 1 << 20) -> str:
-    """Hex md5 of a file, read in chunks (a real checkpoint is 634 MB)."""
-    digest = hashlib.md5(usedforsecurity=False)
-    with path.open("rb") as handle:
-        while chunk := handle.read(chunk_bytes):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def official_state_dict(model: MineCLIP) -> dict[str, torch.Tensor]:

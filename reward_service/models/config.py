@@ -65,6 +65,11 @@ class MineCLIPConfig:
     text: TextConfig = field(default_factory=TextConfig)
     temporal: TemporalConfig = field(default_factory=TemporalConfig)
 
+    @property
+    def vision_size(self) -> tuple[int, int]:
+        """(height, width) of the frames the ViT takes: (160, 256)."""
+        return self.vision.image_height, self.vision.image_width
+
 
 MINECLIP_ATTN = MineCLIPConfig()
 

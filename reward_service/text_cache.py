@@ -1,0 +1,135 @@
+"""Text features of vocabulary words, computed once: in memory (bounded LRU) and on disk.
+
+A word's feature is COPL's prompt ensemble (85 template prompts through the text tower), which
+costs ~0.3–0.5 s on a CPU, and the default vocabulary is 66 words. The disk cache is keyed by the
+weights' fingerprint and the template set, so a restart with the same model reads ~66 small
+files instead of recomputing, and different weights never see each other's features. Concurrent
+requests for the same new word wait for one computation instead of each starting their own.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import re
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class CacheStats:
+    """Counters for metrics: where each requested word's feature came from."""
+
+    memory_hits: int = 0
+    disk_hits: int = 0
+    computed: int = 0
+
+
+class TextFeatureCache:
+    """word → float32 [E] feature, computing missing ones with ``encode_word``.
+
+    Args:
+        encode_word: computes one word's (normalised) feature, float32 [E].
+        namespace: identifies the weights and templates (part of the disk path).
+        cache_dir: directory for ``.npy`` files, or ``None`` for memory only.
+        max_entries: memory LRU bound (the disk cache is unbounded but tiny: 2 KB a word).
+    """
+
+    def __init__(
+        self,
+        encode_word: Callable[[str], np.ndarray],
+        namespace: str,
+        cache_dir: Path | None = None,
+        max_entries: int = 4096,
+    ) -> None:
+        if max_entries < 1:
+            raise ValueError("max_entries must be >= 1")
+        self._encode_word = encode_word
+        self._dir = Path(cache_dir) / namespace if cache_dir is not None else None
+        self._max_entries = max_entries
+        self._memory: OrderedDict[str, np.ndarray] = OrderedDict()
+        self._pending: dict[str, Future[np.ndarray]] = {}
+        self._lock = threading.Lock()
+        self.stats = CacheStats()
+
+    def __len__(self) -> int:
+        return len(self._memory)
+
+    def features(self, words: Sequence[str]) -> np.ndarray:
+        """Features of ``words`` in order: float32 [V, E]."""
+        return np.stack([self.feature(word) for word in words])
+
+    def feature(self, word: str) -> np.ndarray:
+        """One word's feature, from memory, disk, or computed (once, even under concurrency)."""
+        with self._lock:
+            cached = self._memory.get(word)
+            if cached is not None:
+                self._memory.move_to_end(word)
+                self.stats.memory_hits += 1
+                return cached
+            pending = self._pending.get(word)
+            owner = pending is None
+            if owner:
+                pending = self._pending[word] = Future()
+        assert pending is not None
+        if not owner:
+            return pending.result()
+        try:
+            value = self._load(word)
+            if value is None:
+                value = np.ascontiguousarray(self._encode_word(word), dtype=np.float32)
+                self.stats.computed += 1
+                self._store(word, value)
+            else:
+                self.stats.disk_hits += 1
+        except BaseException as exc:
+            with self._lock:
+                del self._pending[word]
+            pending.set_exception(exc)
+            raise
+        with self._lock:
+            self._memory[word] = value
+            while len(self._memory) > self._max_entries:
+                self._memory.popitem(last=False)
+            del self._pending[word]
+        pending.set_result(value)
+        return value
+
+    def _path(self, word: str) -> Path | None:
+        if self._dir is None:
+            return None
+        slug = re.sub(r"[^a-z0-9]+", "-", word.lower()).strip("-")[:40]
+        digest = hashlib.sha256(word.encode("utf-8")).hexdigest()[:16]
+        return self._dir / f"{slug}-{digest}.npy"
+
+    def _load(self, word: str) -> np.ndarray | None:
+        path = self._path(word)
+        if path is None or not path.is_file():
+            return None
+        try:
+            return np.load(path, allow_pickle=False).astype(np.float32, copy=False)
+        except (OSError, ValueError) as exc:  # corrupt file: recompute and overwrite it
+            log.warning("ignoring unreadable text-cache file %s: %s", path, exc)
+            return None
+
+    def _store(self, word: str, value: np.ndarray) -> None:
+        path = self._path(word)
+        if path is None:
+            return
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".{os.getpid()}.{threading.get_ident()}.tmp")
+            with tmp.open("wb") as handle:
+                np.save(handle, value, allow_pickle=False)
+            os.replace(tmp, path)  # atomic: readers never see a half-written file
+        except OSError as exc:  # a read-only cache must not break serving
+            log.warning("cannot write text-cache file %s: %s", path, exc)

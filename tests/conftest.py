@@ -1,0 +1,72 @@
+"""Shared fixtures: golden arrays, real frames, full-size and tiny models.
+
+Tests under ``tests/golden/`` are marked ``golden`` automatically (full-size model, minutes).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+DATA = Path(__file__).parent / "data"
+GOLDEN_DIR = DATA / "mineclip_reference"
+FRAMES_DIR = DATA / "frames"
+
+torch.set_num_threads(min(2, torch.get_num_threads()))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if "golden" in Path(str(item.fspath)).parts:
+            item.add_marker(pytest.mark.golden)
+
+
+@pytest.fixture(scope="session")
+def golden() -> dict[str, np.ndarray]:
+    with np.load(GOLDEN_DIR / "golden.npz") as archive:
+        return {name: archive[name] for name in archive.files}
+
+
+@pytest.fixture(scope="session")
+def golden_meta() -> dict:
+    return json.loads((GOLDEN_DIR / "golden.json").read_text())
+
+
+def read_frame(relative: str) -> np.ndarray:
+    """A test frame as uint8 [160, 256, 3] RGB."""
+    import cv2
+
+    bgr = cv2.imread(str(FRAMES_DIR / relative), cv2.IMREAD_COLOR)
+    assert bgr is not None, relative
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+@pytest.fixture(scope="session")
+def full_model():
+    from reward_service.models.config import MINECLIP_ATTN
+    from reward_service.models.synthetic import synthetic_model
+
+    return synthetic_model(MINECLIP_ATTN, seed=0)
+
+
+@pytest.fixture(scope="session")
+def full_engine(full_model, tmp_path_factory):
+    from reward_service.engine import RewardEngine
+    from reward_service.models.checkpoint import LoadedModel
+
+    loaded = LoadedModel(full_model, "synthetic", "synthetic:0", "synthetic:0")
+    return RewardEngine(loaded, cache_dir=tmp_path_factory.mktemp("text-cache"))
+
+
+@pytest.fixture(scope="session")
+def tiny_engine(tmp_path_factory):
+    from reward_service.engine import RewardEngine
+    from reward_service.models.config import TINY
+
+    return RewardEngine.from_checkpoint(
+        "synthetic:0", config=TINY, cache_dir=tmp_path_factory.mktemp("tiny-cache")
+    )
