@@ -1,0 +1,186 @@
+"""Frame decoding and response encoding for the two wire formats.
+
+* JSON (``application/json``): frames as base64 PNG/JPEG (decoded with OpenCV) or base64 raw
+  RGB bytes with an explicit shape; results as nested lists.
+* msgpack (``application/msgpack``), for trainers: frames as raw bytes — ideally one contiguous
+  block ``{"data": <N·H·W·3 bytes>, "shape": [N, H, W, 3]}`` that becomes an array without a copy —
+  and results as little-endian float32 byte blocks with their shapes. No base64, no per-pixel
+  Python work.
+
+Image headers are read *before* decoding, so a tiny PNG that claims 100 000×100 000 pixels (a
+decompression bomb) is refused without allocating anything.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import struct
+from typing import Any
+
+import cv2
+import msgpack
+import numpy as np
+
+from ..errors import InvalidInputError, PayloadTooLargeError
+
+MEDIA_JSON = "application/json"
+MEDIA_MSGPACK = "application/msgpack"
+MSGPACK_ALIASES = frozenset({MEDIA_MSGPACK, "application/x-msgpack", "application/vnd.msgpack"})
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+JPEG_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+
+
+def media_type(header: str | None) -> str:
+    """The bare media type of a Content-Type / Accept value, lowercased."""
+    return (header or "").split(";")[0].strip().lower()
+
+
+def wants_msgpack(accept: str | None) -> bool:
+    """True when the Accept header asks for msgpack (JSON otherwise)."""
+    return any(media_type(part) in MSGPACK_ALIASES for part in (accept or "").split(","))
+
+
+def b64decode(text: str, field: str) -> bytes:
+    try:
+        return base64.b64decode(text, validate=True)
+    except (binascii.Error, ValueError) as exc:
+        raise InvalidInputError(f"{field} is not valid base64", details={"field": field}) from exc
+
+
+def image_size(data: bytes, kind: str, field: str) -> tuple[int, int]:
+    """(height, width) from a PNG/JPEG header, without decoding the pixels."""
+    if kind == "png":
+        if len(data) < 24 or not data.startswith(PNG_SIGNATURE) or data[12:16] != b"IHDR":
+            raise InvalidInputError(f"{field} is not a PNG file", details={"field": field})
+        width, height = struct.unpack(">II", data[16:24])
+        return height, width
+    if not data.startswith(b"\xff\xd8"):
+        raise InvalidInputError(f"{field} is not a JPEG file", details={"field": field})
+    offset = 2
+    while offset + 9 <= len(data):
+        if data[offset] != 0xFF:
+            offset += 1
+            continue
+        marker = data[offset + 1]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7 or marker == 0xFF:
+            offset += 1 if marker == 0xFF else 2
+            continue
+        (length,) = struct.unpack(">H", data[offset + 2 : offset + 4])
+        if marker in JPEG_SOF_MARKERS:
+            height, width = struct.unpack(">HH", data[offset + 5 : offset + 9])
+            return height, width
+        offset += 2 + length
+    raise InvalidInputError(f"{field}: JPEG has no frame header", details={"field": field})
+
+
+def check_pixels(height: int, width: int, max_pixels: int, field: str) -> None:
+    if height < 1 or width < 1:
+        raise InvalidInputError(f"{field} has an empty side ({height}×{width})")
+    if height * width > max_pixels:
+        raise PayloadTooLargeError(
+            f"{field} is {height}×{width} pixels; at most {max_pixels} are allowed",
+            details={"field": field, "height": height, "width": width, "max": max_pixels},
+        )
+
+
+def decode_image(data: bytes, kind: str, max_pixels: int, field: str) -> np.ndarray:
+    """PNG/JPEG bytes → uint8 RGB [H, W, 3] (gray and alpha images are converted)."""
+    height, width = image_size(data, kind, field)
+    check_pixels(height, width, max_pixels, field)
+    bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise InvalidInputError(f"{field}: cannot decode the {kind.upper()} image")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def decode_raw(data: bytes, shape: Any, max_pixels: int, field: str) -> np.ndarray:
+    """Raw RGB bytes + [H, W, 3] (or [N, H, W, 3]) → a uint8 array viewing the bytes."""
+    if (
+        not isinstance(shape, list | tuple)
+        or len(shape) not in (3, 4)
+        or not all(isinstance(s, int) and not isinstance(s, bool) for s in shape)
+    ):
+        raise InvalidInputError(f"{field}: shape must be [H, W, 3] or [N, H, W, 3] integers")
+    if shape[-1] != 3:
+        raise InvalidInputError(f"{field}: frames must have 3 channels (RGB), got shape {shape}")
+    if any(s < 1 for s in shape):
+        raise InvalidInputError(f"{field}: shape {shape} has an empty dimension")
+    check_pixels(shape[-3], shape[-2], max_pixels, field)
+    expected = int(np.prod(shape))
+    if len(data) != expected:
+        raise InvalidInputError(
+            f"{field}: {len(data)} bytes do not match shape {list(shape)} ({expected} bytes)",
+            details={"field": field, "bytes": len(data), "expected": expected},
+        )
+    return np.frombuffer(data, dtype=np.uint8).reshape(shape)
+
+
+def decode_frame(frame: dict[str, Any], max_pixels: int, field: str) -> np.ndarray:
+    """One frame dict with bytes (msgpack) or base64 text (JSON) values → uint8 [H, W, 3]."""
+    kinds = [kind for kind in ("png", "jpeg", "raw") if frame.get(kind) is not None]
+    if len(kinds) != 1:
+        raise InvalidInputError(f"{field} needs exactly one of png, jpeg or raw")
+    kind = kinds[0]
+    value = frame[kind]
+    data = b64decode(value, f"{field}.{kind}") if isinstance(value, str) else value
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise InvalidInputError(f"{field}.{kind} must be bytes or base64 text")
+    if kind == "raw":
+        array = decode_raw(bytes(data), frame.get("shape"), max_pixels, field)
+        if array.ndim != 3:
+            raise InvalidInputError(f"{field}: a single raw frame needs shape [H, W, 3]")
+        return array
+    return decode_image(bytes(data), kind, max_pixels, field)
+
+
+def decode_frames(frames: Any, max_pixels: int, max_frames: int) -> np.ndarray | list[np.ndarray]:
+    """A msgpack ``frames`` value (block or list) or JSON frame dicts → uint8 frames."""
+    if isinstance(frames, dict):
+        data = frames.get("data")
+        if not isinstance(data, bytes):
+            raise InvalidInputError("frames.data must be raw bytes")
+        shape = frames.get("shape")
+        if not isinstance(shape, list) or len(shape) != 4:
+            raise InvalidInputError("frames.shape must be [N, H, W, 3]")
+        check_frame_count(shape[0] if isinstance(shape[0], int) else 0, max_frames)
+        return decode_raw(data, shape, max_pixels, "frames")
+    if not isinstance(frames, list) or not frames:
+        raise InvalidInputError("frames must be a non-empty list (or a raw block in msgpack)")
+    check_frame_count(len(frames), max_frames)
+    decoded = []
+    for index, frame in enumerate(frames):
+        if not isinstance(frame, dict):
+            raise InvalidInputError(f"frames[{index}] must be an object")
+        decoded.append(decode_frame(frame, max_pixels, f"frames[{index}]"))
+    return decoded
+
+
+def check_frame_count(count: int, max_frames: int) -> None:
+    if count < 1:
+        raise InvalidInputError("no frames given: the batch is empty")
+    if count > max_frames:
+        raise PayloadTooLargeError(
+            f"{count} frames in one request; at most {max_frames} are allowed",
+            details={"frames": count, "max": max_frames},
+        )
+
+
+def unpack_msgpack(body: bytes) -> dict[str, Any]:
+    """Parse a msgpack body into a dict (raw bytes stay bytes, strings become str)."""
+    try:
+        value = msgpack.unpackb(body, raw=False, strict_map_key=True)
+    except (msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, ValueError) as exc:
+        raise InvalidInputError(f"body is not valid msgpack: {exc}") from exc
+    if not isinstance(value, dict):
+        raise InvalidInputError("msgpack body must be a map")
+    return value
+
+
+def float32_block(array: np.ndarray) -> bytes:
+    """Little-endian float32 bytes of an array (the msgpack result encoding)."""
+    return np.ascontiguousarray(array, dtype="<f4").tobytes()
+
+
+def pack_msgpack(payload: dict[str, Any]) -> bytes:
+    return msgpack.packb(payload, use_bin_type=True)

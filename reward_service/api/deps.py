@@ -1,0 +1,68 @@
+"""FastAPI dependencies (``Annotated`` aliases) and request-body helpers shared by the routes."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, TypeVar
+
+from fastapi import Depends, Request
+from pydantic import BaseModel, ValidationError
+
+from ..config import Settings
+from ..errors import InvalidInputError, NotReadyError, PayloadTooLargeError
+from ..service import RewardService
+
+ModelT = TypeVar("ModelT", bound=BaseModel)
+
+
+def get_service(request: Request) -> RewardService:
+    service = getattr(request.app.state, "service", None)
+    if service is None:
+        raise NotReadyError("the model is still loading")
+    return service
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+ServiceDep = Annotated[RewardService, Depends(get_service)]
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+
+async def read_body(request: Request, max_bytes: int) -> bytes:
+    """The request body, refusing (413) anything over ``max_bytes`` without reading it all."""
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > max_bytes:
+        raise PayloadTooLargeError(
+            f"body is {declared} bytes; at most {max_bytes} are allowed",
+            details={"bytes": int(declared), "max": max_bytes},
+        )
+    chunks: list[bytes] = []
+    size = 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > max_bytes:
+            raise PayloadTooLargeError(
+                f"body exceeds {max_bytes} bytes", details={"max": max_bytes}
+            )
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+def validation_message(exc: ValidationError) -> tuple[str, list[dict[str, Any]]]:
+    errors = [
+        {"loc": [str(p) for p in err["loc"]], "msg": err["msg"], "type": err["type"]}
+        for err in exc.errors(include_url=False, include_input=False)
+    ]
+    first = errors[0]
+    where = ".".join(first["loc"])
+    return (f"invalid request: {where}: {first['msg']}" if where else first["msg"]), errors
+
+
+def validate(model: type[ModelT], data: Any, *, json: bool = False) -> ModelT:
+    """Pydantic validation whose failure is an ``InvalidInputError`` naming the field."""
+    try:
+        return model.model_validate_json(data) if json else model.model_validate(data)
+    except ValidationError as exc:
+        message, errors = validation_message(exc)
+        raise InvalidInputError(message, details={"errors": errors}) from exc

@@ -1,0 +1,145 @@
+"""The one table from domain error code to HTTP status, and the handlers that render the envelope.
+
+Every non-2xx response is ``{"error": {"code", "message", "details", "request_id"}}``: domain
+errors, FastAPI's own validation errors, unknown routes, and bugs (500, which says only "internal
+error" and the request id — the traceback goes to the log).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from ..errors import (
+    CheckpointError,
+    InferenceError,
+    InvalidInputError,
+    NotObjectCentricError,
+    NotReadyError,
+    OverloadedError,
+    PayloadTooLargeError,
+    RewardServiceError,
+    UnknownOptionError,
+    WeightsFetchError,
+)
+
+log = logging.getLogger(__name__)
+
+STATUS_BY_CODE: dict[str, int] = {
+    InvalidInputError.code: 422,
+    NotObjectCentricError.code: 422,
+    UnknownOptionError.code: 422,
+    PayloadTooLargeError.code: 413,
+    "unsupported_media_type": 415,
+    "not_acceptable": 406,
+    "unauthorized": 401,
+    "not_found": 404,
+    "method_not_allowed": 405,
+    "bad_request": 400,
+    OverloadedError.code: 503,
+    NotReadyError.code: 503,
+    InferenceError.code: 500,
+    CheckpointError.code: 500,
+    WeightsFetchError.code: 500,
+    "internal_error": 500,
+}
+
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    status: {"model": "ErrorResponse", "description": description}
+    for status, description in (
+        (413, "payload too large (frames, pixels or bytes over a limit)"),
+        (415, "unsupported Content-Type"),
+        (422, "invalid input; the message names the problem"),
+        (503, "overloaded (Retry-After set) or not ready"),
+    )
+}
+
+
+class ApiError(RewardServiceError):
+    """An HTTP-only failure (media type, route) that still uses the envelope."""
+
+    def __init__(self, code: str, message: str, **kwargs: Any) -> None:
+        super().__init__(message, **kwargs)
+        self.code = code
+
+
+def request_id(request: Request) -> str | None:
+    return getattr(request.state, "request_id", None)
+
+
+def envelope(
+    request: Request, status: int, code: str, message: str, details: dict[str, Any] | None = None
+) -> JSONResponse:
+    headers = {}
+    rid = request_id(request)
+    if rid:
+        headers["X-Request-ID"] = rid
+    body = {
+        "error": {"code": code, "message": message, "details": details or {}, "request_id": rid}
+    }
+    return JSONResponse(body, status_code=status, headers=headers)
+
+
+def _json_safe(value: Any) -> Any:
+    """Validation details may hold bytes, NaN or exceptions; make them JSON."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, str | int | float | bool) or value is None:
+        return value
+    return repr(value)[:200]
+
+
+def render_domain_error(request: Request, exc: RewardServiceError) -> JSONResponse:
+    status = STATUS_BY_CODE.get(exc.code, 500)
+    if status >= 500 and exc.code != OverloadedError.code and exc.code != NotReadyError.code:
+        log.error("request %s failed: %s: %s", request_id(request), exc.code, exc.message)
+    response = envelope(request, status, exc.code, exc.message, _json_safe(exc.details))
+    if isinstance(exc, OverloadedError):
+        response.headers["Retry-After"] = str(max(1, math.ceil(exc.retry_after_s)))
+    elif isinstance(exc, NotReadyError):
+        response.headers["Retry-After"] = "1"
+    return response
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    """Route every failure through the envelope."""
+
+    @app.exception_handler(RewardServiceError)
+    async def _domain(request: Request, exc: RewardServiceError) -> JSONResponse:
+        return render_domain_error(request, exc)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = [
+            {"loc": list(err.get("loc", ())), "msg": err.get("msg", ""), "type": err.get("type")}
+            for err in exc.errors()
+        ]
+        first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
+        where = ".".join(str(part) for part in first["loc"])
+        message = f"invalid request: {where}: {first['msg']}" if where else first["msg"]
+        return envelope(request, 422, "invalid_input", message, {"errors": _json_safe(errors)})
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        code = {404: "not_found", 405: "method_not_allowed", 401: "unauthorized"}.get(
+            exc.status_code, "bad_request"
+        )
+        response = envelope(request, exc.status_code, code, str(exc.detail))
+        for name, value in (exc.headers or {}).items():
+            response.headers[name] = value
+        return response
+
+    @app.exception_handler(Exception)
+    async def _bug(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error in request %s", request_id(request))
+        return envelope(request, 500, "internal_error", "internal error")

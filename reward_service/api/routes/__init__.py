@@ -1,0 +1,12 @@
+"""One router per resource; ``ROUTERS`` is what the app includes."""
+
+from . import health, mineclip, model, rewards, targets, visualize
+
+ROUTERS = (
+    rewards.router,
+    targets.router,
+    mineclip.router,
+    model.router,
+    visualize.router,
+    health.router,
+)

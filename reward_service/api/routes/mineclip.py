@@ -1,0 +1,87 @@
+"""POST /v1/mineclip-rewards: the MineCLIP video reward baseline from windows of CLS embeddings."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from fastapi import APIRouter, Request, Response
+from fastapi.responses import JSONResponse
+
+from ...errors import InvalidInputError
+from ..codecs import (
+    MEDIA_MSGPACK,
+    float32_block,
+    pack_msgpack,
+    unpack_msgpack,
+    wants_msgpack,
+)
+from ..deps import ServiceDep, SettingsDep, read_body, validate
+from ..errors import ERROR_RESPONSES
+from ..schemas import MineclipRewardsRequest, MineclipRewardsResponse
+from .common import body_format, json_request_body, model_headers, model_summary, synthetic_warning
+
+router = APIRouter(tags=["rewards"])
+
+MSGPACK_NOTE = (
+    'msgpack map: {"embeddings": {"data": <B*T*E little-endian float32 bytes>, '
+    '"shape": [B, T, E]}, "prompt": str, "negative_prompts": [str] | null}'
+)
+
+
+def _embeddings_block(value: Any) -> np.ndarray:
+    if not isinstance(value, dict) or not isinstance(value.get("data"), bytes):
+        raise InvalidInputError('embeddings must be {"data": <float32 bytes>, "shape": [B, T, E]}')
+    shape = value.get("shape")
+    if not isinstance(shape, list) or len(shape) != 3 or not all(isinstance(s, int) for s in shape):
+        raise InvalidInputError("embeddings.shape must be [B, T, E]")
+    if any(s < 1 for s in shape):
+        raise InvalidInputError(f"embeddings.shape {shape} has an empty dimension")
+    data = value["data"]
+    expected = int(np.prod(shape)) * 4
+    if len(data) != expected:
+        raise InvalidInputError(f"embeddings: {len(data)} bytes for shape {shape} ({expected})")
+    return np.frombuffer(data, dtype="<f4").reshape(shape)
+
+
+@router.post(
+    "/v1/mineclip-rewards",
+    operation_id="mineclip_rewards",
+    summary="MineCLIP video reward (COPL's baseline) from windows of frame embeddings",
+    response_model=MineclipRewardsResponse,
+    responses=ERROR_RESPONSES,
+    openapi_extra=json_request_body("MineclipRewardsRequest", MSGPACK_NOTE),
+)
+async def mineclip_rewards(
+    request: Request, service: ServiceDep, settings: SettingsDep
+) -> Response:
+    fmt = body_format(request)
+    body = await read_body(request, settings.limits.max_body_bytes)
+    if fmt == "msgpack":
+        payload = unpack_msgpack(body)
+        embeddings = _embeddings_block(payload.pop("embeddings", None))
+        payload["embeddings"] = [[[0.0]]]  # validated separately above
+        parsed = validate(MineclipRewardsRequest, payload)
+    else:
+        parsed = validate(MineclipRewardsRequest, body, json=True)
+        lengths = {len(window) for window in parsed.embeddings}
+        widths = {len(row) for window in parsed.embeddings for row in window}
+        if len(lengths) != 1 or len(widths) != 1:
+            raise InvalidInputError("every window must have the same T and every row the same E")
+        embeddings = np.asarray(parsed.embeddings, dtype=np.float32)
+    rewards = await service.mineclip_rewards(embeddings, parsed.prompt, parsed.negative_prompts)
+    engine = service.engine
+    headers = model_headers(engine)
+    if wants_msgpack(request.headers.get("accept")):
+        payload_out = {
+            "rewards": {"data": float32_block(rewards), "shape": [len(rewards)], "dtype": "<f4"},
+            "model": model_summary(engine),
+            "warning": synthetic_warning(engine),
+        }
+        return Response(pack_msgpack(payload_out), media_type=MEDIA_MSGPACK, headers=headers)
+    content = {
+        "rewards": [float(r) for r in rewards],
+        "model": model_summary(engine),
+        "warning": synthetic_warning(engine),
+    }
+    return JSONResponse(content, headers=headers)

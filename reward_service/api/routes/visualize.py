@@ -1,0 +1,52 @@
+"""POST /v1/visualize: one frame + target → PNG with the confidence map and reward drawn on it."""
+
+from __future__ import annotations
+
+import asyncio
+
+from fastapi import APIRouter, Response
+
+from ...overlay import encode_png, render_overlay
+from ..codecs import decode_frames
+from ..deps import ServiceDep, SettingsDep
+from ..errors import ERROR_RESPONSES
+from ..schemas import VisualizeRequest
+from .common import model_headers
+from .rewards import engine_options
+
+router = APIRouter(tags=["rewards"])
+
+
+@router.post(
+    "/v1/visualize",
+    operation_id="visualize",
+    summary="The frame with its confidence map overlaid and the reward written on it (PNG)",
+    response_class=Response,
+    responses={
+        200: {"content": {"image/png": {}}, "description": "overlay image, 2x the frame size"},
+        **ERROR_RESPONSES,
+    },
+)
+async def visualize(body: VisualizeRequest, service: ServiceDep, settings: SettingsDep) -> Response:
+    limits = settings.limits
+    frames = await asyncio.to_thread(
+        decode_frames, [body.frame.model_dump()], limits.max_image_pixels, 1
+    )
+    outcome = await service.rewards(
+        frames,
+        targets=body.target,
+        instructions=body.instruction,
+        options=engine_options(body.options),
+    )
+    result = outcome.result
+    image = await asyncio.to_thread(
+        render_overlay,
+        frames[0],
+        result.maps[0],
+        target=result.targets[0],
+        reward=float(result.rewards[0]),
+        synthetic=result.synthetic,
+    )
+    return Response(
+        encode_png(image), media_type="image/png", headers=model_headers(service.engine)
+    )

@@ -1,0 +1,212 @@
+"""Wire schemas of the v1 contract (JSON; the msgpack form carries the same fields).
+
+Names follow ``<Operation>Request`` / ``<Operation>Response``. Fields are only ever added, never
+renamed: clients in other languages rely on them.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+SYNTHETIC_WARNING = (
+    "SYNTHETIC WEIGHTS: this model is untrained; its maps and rewards are meaningless noise"
+)
+
+
+class FrameModel(BaseModel):
+    """One frame: exactly one of ``png``, ``jpeg`` (base64 files) or ``raw`` (base64 RGB bytes)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    png: str | None = Field(None, description="base64 PNG file (RGB or gray)")
+    jpeg: str | None = Field(None, description="base64 JPEG file")
+    raw: str | None = Field(None, description="base64 of H×W×3 uint8 RGB bytes, row-major")
+    shape: list[int] | None = Field(
+        None, description="[H, W, 3] for raw frames", examples=[[160, 256, 3]]
+    )
+
+    @model_validator(mode="after")
+    def _one_encoding(self) -> FrameModel:
+        given = [name for name in ("png", "jpeg", "raw") if getattr(self, name) is not None]
+        if len(given) != 1:
+            raise ValueError("each frame needs exactly one of png, jpeg or raw")
+        if (self.raw is not None) != (self.shape is not None):
+            raise ValueError("shape is required with raw frames and only allowed with them")
+        return self
+
+
+class RewardOptionsModel(BaseModel):
+    """How confidence maps become rewards (COPL's ``--ir_*`` flags) and what to return."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    kernel: Literal["gaussian", "gaussian_thin", "linear", "none"] = Field(
+        "gaussian", description="focal kernel; gaussian σ=(W/3,H/3) is COPL's default"
+    )
+    argmax_mask: bool = Field(False, description="count only patches where the target wins")
+    binarize: Annotated[float, Field(ge=0.0, lt=1.0)] | None = Field(
+        None, description="threshold: above → 1, below → 0 (COPL hunt: 0.2 with argmax_mask)"
+    )
+    denoise: Annotated[float, Field(ge=0.0, le=1.0)] | None = Field(
+        None, description="prompt-denoising threshold (COPL default 0.5); null = off"
+    )
+    vocabulary: list[str] | None = Field(
+        None, description="replaces the 66 default words the target competes with", max_length=512
+    )
+    extra_words: list[str] = Field(default_factory=list, max_length=64)
+    return_maps: bool = Field(True, description="include the 10×16 confidence maps")
+    return_embeddings: bool = Field(False, description="include 512-d CLS image embeddings")
+
+
+class RewardsTask(BaseModel):
+    """What to look for (exactly one of instruction(s) / target(s)) and how to score it.
+
+    The msgpack form validates this part with the same model; its frames travel as raw bytes.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    instruction: str | None = Field(None, max_length=1000, examples=["hunt a cow"])
+    instructions: list[Annotated[str, Field(max_length=1000)]] | None = None
+    target: str | None = Field(None, max_length=64, examples=["cow"])
+    targets: list[Annotated[str, Field(max_length=64)]] | None = None
+    options: RewardOptionsModel = Field(default_factory=RewardOptionsModel)
+
+    @model_validator(mode="after")
+    def _one_task(self) -> RewardsTask:
+        given = [
+            name
+            for name in ("instruction", "instructions", "target", "targets")
+            if getattr(self, name) is not None
+        ]
+        if len(given) != 1:
+            raise ValueError(
+                "give exactly one of instruction, instructions, target, targets "
+                f"(got {', '.join(given) or 'none'})"
+            )
+        return self
+
+
+class RewardsRequest(RewardsTask):
+    """Frames and what to look for (JSON form)."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "frames": [{"raw": "<base64 of 160*256*3 bytes>", "shape": [160, 256, 3]}],
+                    "instruction": "hunt a cow",
+                    "options": {"kernel": "gaussian", "return_maps": True},
+                }
+            ]
+        },
+    )
+
+    frames: list[FrameModel] = Field(..., min_length=1, description="frames, in order")
+
+
+class ModelSummary(BaseModel):
+    """Which weights produced a response; ``synthetic`` true = untrained, not a real reward."""
+
+    name: str
+    fingerprint: str
+    weights: Literal["official", "unverified", "synthetic"]
+    synthetic: bool
+
+
+class RewardResultModel(BaseModel):
+    reward: float = Field(..., description="focal reward of the frame")
+    target: str = Field(..., description="the object the map is about")
+    map: list[list[float]] | None = Field(None, description="10×16 target probabilities")
+    embedding: list[float] | None = Field(None, description="512-d CLS image embedding")
+
+
+class RewardsResponse(BaseModel):
+    results: list[RewardResultModel]
+    model: ModelSummary
+    warning: str | None = Field(None, description="set when the weights are synthetic")
+    timings_ms: dict[str, float]
+
+
+class TargetsRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    instruction: str = Field(..., min_length=1, max_length=1000, examples=["obtain wool"])
+
+
+class TargetsResponse(BaseModel):
+    target: str | None
+    object_centric: bool
+    source: Literal["explicit", "rules", "llm"]
+
+
+class MineclipRewardsRequest(BaseModel):
+    """Windows of CLS embeddings (from ``return_embeddings``), oldest first."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    embeddings: list[list[list[float]]] = Field(
+        ..., min_length=1, max_length=256, description="[B][T ≤ 32][512]"
+    )
+    prompt: str = Field(..., min_length=1, max_length=1000, examples=["hunt a cow"])
+    negative_prompts: list[Annotated[str, Field(min_length=1, max_length=1000)]] | None = Field(
+        None, min_length=1, max_length=255, description="default: COPL's 31 negatives"
+    )
+
+
+class MineclipRewardsResponse(BaseModel):
+    rewards: list[float]
+    model: ModelSummary
+    warning: str | None = None
+
+
+class ModelInfoResponse(BaseModel):
+    name: str
+    fingerprint: str
+    weights: Literal["official", "unverified", "synthetic"]
+    synthetic: bool
+    warning: str | None
+    source: str
+    grid: list[int] = Field(..., examples=[[10, 16]])
+    embed_dim: int
+    vocabulary_size: int
+    templates: int
+    device: str
+    dtype: str
+    ready: bool
+    pad_embedding: list[float] | None = Field(
+        None, description="CLS of an all-black frame (COPL pads short video windows with it)"
+    )
+
+
+class VisualizeRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    frame: FrameModel
+    instruction: str | None = Field(None, max_length=1000)
+    target: str | None = Field(None, max_length=64)
+    options: RewardOptionsModel = Field(default_factory=RewardOptionsModel)
+
+    @model_validator(mode="after")
+    def _one_task(self) -> VisualizeRequest:
+        if (self.instruction is None) == (self.target is None):
+            raise ValueError("give exactly one of instruction or target")
+        return self
+
+
+class HealthResponse(BaseModel):
+    status: str
+
+
+class ErrorBody(BaseModel):
+    code: str
+    message: str
+    details: dict = Field(default_factory=dict)
+    request_id: str | None = None
+
+
+class ErrorResponse(BaseModel):
+    error: ErrorBody

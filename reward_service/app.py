@@ -1,0 +1,182 @@
+"""Composition root: builds the engine from Settings and wires the FastAPI app around it.
+
+``create_app(settings, engine=...)`` lets tests inject a tiny engine; ``serve`` passes none and the
+lifespan loads the configured weights (in a thread), starts the batcher and warms the default
+vocabulary in the background (``/readyz`` turns 200 when that is done).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+import uuid
+from collections.abc import AsyncIterator, Awaitable, Callable
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, Request, Response
+from fastapi.openapi.utils import get_openapi
+
+from . import __version__
+from .api import schemas
+from .api.errors import install_error_handlers
+from .api.metrics import Metrics
+from .api.routes import ROUTERS
+from .config import Settings
+from .engine import RewardEngine
+from .errors import CheckpointError
+from .service import RewardService
+from .targets import LLMResolver, TargetResolver
+
+log = logging.getLogger("reward_service")
+
+EXTRA_SCHEMAS = (schemas.RewardsRequest, schemas.MineclipRewardsRequest, schemas.ErrorResponse)
+
+
+def resolve_checkpoint(settings: Settings) -> str:
+    """The checkpoint to load: the configured one, or the official file in the cache.
+
+    Raises:
+        CheckpointError: nothing configured and no official weights fetched — never a silent
+            fallback to untrained weights.
+    """
+    if settings.checkpoint:
+        return settings.checkpoint
+    path = settings.weights_path()
+    if path.is_file():
+        return str(path)
+    raise CheckpointError(
+        f"no checkpoint configured and the official MineCLIP weights are not in {path}. "
+        "Fetch them with `reward-service weights fetch` (or put attn.pth there), or pass "
+        "--checkpoint /path/to/attn.pth; to try the API without real weights use "
+        "--checkpoint synthetic:0 (untrained: rewards are meaningless)."
+    )
+
+
+def build_engine(settings: Settings) -> RewardEngine:
+    """Load the configured weights into a RewardEngine (slow: run it off the event loop)."""
+    llm = None
+    if settings.llm.base_url:
+        key = settings.llm.api_key.get_secret_value() if settings.llm.api_key else None
+        llm = LLMResolver(settings.llm.base_url, settings.llm.model, key, settings.llm.timeout_s)
+    return RewardEngine.from_checkpoint(
+        resolve_checkpoint(settings),
+        allow_unknown_weights=settings.allow_unknown_weights,
+        device=settings.device,
+        dtype=settings.dtype,
+        cache_dir=Path(settings.cache_dir) / "text",
+        resolver=TargetResolver(llm=llm),
+    )
+
+
+def _log_loaded(engine: RewardEngine, seconds: float) -> None:
+    info = engine.info
+    log.info(
+        "model %s loaded from %s in %.1f s: weights=%s fingerprint=%s device=%s dtype=%s",
+        info.name,
+        info.source,
+        seconds,
+        info.weights,
+        info.fingerprint,
+        info.device,
+        info.dtype,
+    )
+    if info.synthetic:
+        log.warning("=" * 72)
+        log.warning("SYNTHETIC WEIGHTS (%s): the model is UNTRAINED.", info.source)
+        log.warning("Maps and rewards are noise; every response says synthetic=true.")
+        log.warning("=" * 72)
+    elif info.weights == "unverified":
+        log.warning("weights of unknown md5 (%s): not the official MineCLIP file", info.fingerprint)
+
+
+def _custom_openapi(app: FastAPI) -> Callable[[], dict[str, Any]]:
+    """The generated schema plus the request models of routes that parse bodies themselves."""
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema:
+            return app.openapi_schema
+        spec = get_openapi(
+            title=app.title, version=app.version, description=app.description, routes=app.routes
+        )
+        components = spec.setdefault("components", {}).setdefault("schemas", {})
+        for model in EXTRA_SCHEMAS:
+            schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+            for name, definition in schema.pop("$defs", {}).items():
+                components.setdefault(name, definition)
+            components[model.__name__] = schema
+        app.openapi_schema = spec
+        return spec
+
+    return openapi
+
+
+def create_app(
+    settings: Settings | None = None, *, engine: RewardEngine | None = None, warm_up: bool = True
+) -> FastAPI:
+    """Build the ASGI app.
+
+    Args:
+        settings: configuration; default from the environment.
+        engine: an already-built engine (tests use a tiny one); default: load from settings.
+        warm_up: compute the default vocabulary in the background after start-up.
+    """
+    settings = settings or Settings()
+    metrics = Metrics()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        started = time.perf_counter()
+        loaded = engine or await asyncio.to_thread(build_engine, settings)
+        _log_loaded(loaded, time.perf_counter() - started)
+        service = RewardService(loaded, settings)
+        metrics.attach(service)
+        await service.start(warm_up=warm_up and not loaded.ready)
+        app.state.service = service
+        try:
+            yield
+        finally:
+            log.info("shutting down: draining in-flight requests")
+            await service.stop(drain_timeout_s=settings.shutdown_grace_s)
+            app.state.service = None
+
+    app = FastAPI(
+        title="reward-service",
+        version=__version__,
+        description=(
+            "COPL focal rewards from MineCLIP: per-frame 10×16 confidence maps of a target object "
+            "and a Gaussian-centred reward, plus the MineCLIP video reward baseline. Responses "
+            "say whether the weights are official, unverified or synthetic (untrained)."
+        ),
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.metrics = metrics
+    app.state.service = None
+    install_error_handlers(app)
+
+    @app.middleware("http")
+    async def observe(
+        request: Request, call_next: Callable[[Request], Awaitable[Response]]
+    ) -> Response:
+        rid = request.headers.get("x-request-id") or uuid.uuid4().hex
+        request.state.request_id = rid[:64]
+        started = time.perf_counter()
+        metrics.in_flight.inc()
+        try:
+            response = await call_next(request)
+        finally:
+            metrics.in_flight.dec()
+        route = request.scope.get("route")
+        path = getattr(route, "path", "unmatched")
+        metrics.requests.labels(path, request.method, str(response.status_code)).inc()
+        metrics.latency.labels(path).observe(time.perf_counter() - started)
+        response.headers["X-Request-ID"] = request.state.request_id
+        return response
+
+    for router in ROUTERS:
+        app.include_router(router)
+    app.openapi = _custom_openapi(app)  # type: ignore[method-assign]
+    return app

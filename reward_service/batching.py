@@ -1,0 +1,295 @@
+"""A generic cross-request micro-batcher: bounded queue, max batch size, max wait, one worker.
+
+Concurrent requests are merged so the model sees one call of up to ``max_batch_size`` units (frames)
+instead of many small ones. The model function runs in a dedicated worker thread, so the event
+loop keeps serving health checks and decoding while it computes. Everything is bounded:
+
+* the queue holds at most ``max_queue_size`` units; beyond that :meth:`MicroBatcher.submit` fails at
+  once with :class:`~reward_service.errors.OverloadedError` (HTTP 503 + Retry-After) instead of
+  queueing without limit;
+* each item has a deadline; an item still queued past it is answered with ``OverloadedError`` and
+  never computed, and an item whose caller went away (cancelled future) is skipped.
+
+It knows nothing of models: it batches any ``process(items) -> results`` callable, so it is tested
+with plain lambdas.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Generic, TypeVar
+
+from .errors import InferenceError, NotReadyError, OverloadedError, RewardServiceError
+
+log = logging.getLogger(__name__)
+
+ItemT = TypeVar("ItemT")
+ResultT = TypeVar("ResultT")
+
+
+@dataclass
+class BatcherStats:
+    """Counters the metrics endpoint reads."""
+
+    batches: int = 0
+    items: int = 0
+    units: int = 0
+    rejected: int = 0
+    expired: int = 0
+    failed_batches: int = 0
+    last_batch_units: int = 0
+    busy_seconds: float = 0.0
+
+
+@dataclass
+class _Pending(Generic[ItemT, ResultT]):
+    item: ItemT
+    size: int
+    future: asyncio.Future[ResultT]
+    enqueued: float
+    deadline: float
+    started: float = field(default=0.0)
+    finished: float = field(default=0.0)
+    batch_units: int = field(default=0)
+
+
+@dataclass(frozen=True)
+class BatchTiming:
+    """How long an item waited in the queue and how long its batch took (seconds)."""
+
+    queue_s: float
+    model_s: float
+    batch_units: int
+
+
+class MicroBatcher(Generic[ItemT, ResultT]):
+    """Merge concurrent ``submit`` calls into batched ``process`` calls.
+
+    Args:
+        process: called in the worker thread with a list of items; returns one result per item,
+            in order. An exception fails every item of that batch (and only those).
+        max_batch_size: units per call (a single item larger than this runs alone).
+        max_wait_ms: how long the first item of a batch waits for others to join.
+        max_queue_size: units allowed to wait; more → ``OverloadedError``.
+        size_of: units of an item (frames of a request); default 1.
+        on_batch: optional callback ``(units, seconds)`` after each batch, for metrics.
+
+    Example:
+        >>> async def demo():
+        ...     batcher = MicroBatcher(lambda xs: [x * 2 for x in xs], max_batch_size=8)
+        ...     await batcher.start()
+        ...     results = await asyncio.gather(*(batcher.submit(i) for i in range(3)))
+        ...     await batcher.stop()
+        ...     return [r for r, _ in results]
+        >>> asyncio.run(demo())
+        [0, 2, 4]
+    """
+
+    def __init__(
+        self,
+        process: Callable[[list[ItemT]], Sequence[ResultT]],
+        *,
+        max_batch_size: int = 32,
+        max_wait_ms: float = 5.0,
+        max_queue_size: int = 512,
+        size_of: Callable[[ItemT], int] = lambda _item: 1,
+        on_batch: Callable[[int, float], None] | None = None,
+        retry_after_s: float = 1.0,
+    ) -> None:
+        if max_batch_size < 1:
+            raise ValueError("max_batch_size must be >= 1")
+        if max_wait_ms < 0:
+            raise ValueError("max_wait_ms must be >= 0")
+        if max_queue_size < max_batch_size:
+            raise ValueError("max_queue_size must be >= max_batch_size")
+        self._process = process
+        self.max_batch_size = max_batch_size
+        self.max_wait_s = max_wait_ms / 1000.0
+        self.max_queue_size = max_queue_size
+        self._size_of = size_of
+        self._on_batch = on_batch
+        self._retry_after_s = retry_after_s
+        self._queue: deque[_Pending[ItemT, ResultT]] = deque()
+        self._queued_units = 0
+        self._wakeup: asyncio.Event | None = None
+        self._worker: asyncio.Task[None] | None = None
+        self._executor: ThreadPoolExecutor | None = None
+        self._accepting = False
+        self._in_flight = 0
+        self.stats = BatcherStats()
+
+    @property
+    def queued_units(self) -> int:
+        """Units waiting (not yet handed to the model)."""
+        return self._queued_units
+
+    @property
+    def in_flight(self) -> int:
+        """Items submitted and not yet answered (queued or computing)."""
+        return self._in_flight
+
+    async def start(self) -> None:
+        """Start the worker; call from the event loop that will submit."""
+        if self._worker is not None:
+            return
+        self._wakeup = asyncio.Event()
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="model")
+        self._accepting = True
+        self._worker = asyncio.create_task(self._run(), name="micro-batcher")
+
+    async def stop(self, *, drain_timeout_s: float = 30.0) -> None:
+        """Stop accepting, finish what is queued (up to the timeout), then stop the worker."""
+        self._accepting = False
+        deadline = time.monotonic() + drain_timeout_s
+        while self._in_flight and time.monotonic() < deadline:
+            await asyncio.sleep(0.01)
+        if self._worker is not None:
+            self._worker.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._worker
+            self._worker = None
+        for pending in self._queue:
+            if not pending.future.done():
+                pending.future.set_exception(NotReadyError("the service is shutting down"))
+        self._queue.clear()
+        self._queued_units = 0
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None
+
+    async def submit(
+        self, item: ItemT, *, timeout_s: float | None = None
+    ) -> tuple[ResultT, BatchTiming]:
+        """Queue ``item`` and wait for its result (and how long it waited and ran).
+
+        Raises:
+            OverloadedError: the queue is full, or the deadline passed while queued.
+            NotReadyError: the batcher is stopped or stopping.
+        """
+        if not self._accepting or self._wakeup is None:
+            raise NotReadyError("the service is not accepting work (starting or shutting down)")
+        size = max(1, int(self._size_of(item)))
+        if self._queued_units and self._queued_units + size > self.max_queue_size:
+            self.stats.rejected += 1
+            raise OverloadedError(
+                f"queue full ({self._queued_units} frames waiting, limit {self.max_queue_size})",
+                retry_after_s=self._retry_after_s,
+            )
+        loop = asyncio.get_running_loop()
+        now = time.monotonic()
+        deadline = now + timeout_s if timeout_s is not None else float("inf")
+        pending: _Pending[ItemT, ResultT] = _Pending(
+            item, size, loop.create_future(), now, deadline
+        )
+        self._queue.append(pending)
+        self._queued_units += size
+        self._in_flight += 1
+        self._wakeup.set()
+        try:
+            result = await pending.future
+        finally:
+            self._in_flight -= 1
+        return result, BatchTiming(
+            queue_s=pending.started - pending.enqueued,
+            model_s=pending.finished - pending.started,
+            batch_units=pending.batch_units,
+        )
+
+    def _take_batch(self) -> list[_Pending[ItemT, ResultT]]:
+        """Pop the next batch: oldest first, up to max_batch_size units (at least one item)."""
+        batch: list[_Pending[ItemT, ResultT]] = []
+        units = 0
+        now = time.monotonic()
+        while self._queue:
+            pending = self._queue[0]
+            if pending.future.done():  # caller gone (cancelled): drop silently
+                self._queue.popleft()
+                self._queued_units -= pending.size
+                continue
+            if now > pending.deadline:
+                self._queue.popleft()
+                self._queued_units -= pending.size
+                self.stats.expired += 1
+                pending.future.set_exception(
+                    OverloadedError(
+                        "request deadline passed while waiting in the queue",
+                        retry_after_s=self._retry_after_s,
+                    )
+                )
+                continue
+            if batch and units + pending.size > self.max_batch_size:
+                break
+            self._queue.popleft()
+            self._queued_units -= pending.size
+            pending.started = now
+            batch.append(pending)
+            units += pending.size
+        return batch
+
+    async def _run(self) -> None:
+        assert self._wakeup is not None
+        loop = asyncio.get_running_loop()
+        while True:
+            if not self._queue:
+                self._wakeup.clear()
+                await self._wakeup.wait()
+                continue
+            first = self._queue[0]
+            wait = first.enqueued + self.max_wait_s - time.monotonic()
+            if wait > 0 and self._queued_units < self.max_batch_size:
+                self._wakeup.clear()
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._wakeup.wait(), timeout=wait)
+                if self._queued_units < self.max_batch_size and (
+                    first.enqueued + self.max_wait_s > time.monotonic()
+                ):
+                    continue
+            batch = self._take_batch()
+            if batch:
+                await self._run_batch(loop, batch)
+
+    async def _run_batch(
+        self, loop: asyncio.AbstractEventLoop, batch: list[_Pending[ItemT, ResultT]]
+    ) -> None:
+        units = sum(p.size for p in batch)
+        started = time.monotonic()
+        try:
+            results = await loop.run_in_executor(
+                self._executor, self._process, [p.item for p in batch]
+            )
+            if len(results) != len(batch):
+                raise InferenceError(f"model returned {len(results)} results for {len(batch)}")
+        except Exception as exc:
+            self.stats.failed_batches += 1
+            log.exception("model batch of %d items failed", len(batch))
+            error = (
+                exc
+                if isinstance(exc, RewardServiceError)
+                else InferenceError("the model failed on this batch; the request can be retried")
+            )
+            for pending in batch:
+                if not pending.future.done():
+                    pending.future.set_exception(error)
+            return
+        finally:
+            finished = time.monotonic()
+            elapsed = finished - started
+            self.stats.busy_seconds += elapsed
+            self.stats.last_batch_units = units
+            for pending in batch:
+                pending.finished, pending.batch_units = finished, units
+        self.stats.batches += 1
+        self.stats.items += len(batch)
+        self.stats.units += units
+        if self._on_batch is not None:
+            self._on_batch(units, elapsed)
+        for pending, result in zip(batch, results, strict=True):
+            if not pending.future.done():
+                pending.future.set_result(result)

@@ -1,0 +1,106 @@
+"""Settings: every knob of the service, from ``REWARD_SERVICE_*`` environment variables or flags.
+
+One :class:`Settings` object is built in the composition root (``app.py`` / ``cli.py``) and passed
+down; nothing else reads the environment. Nested sections use ``__`` in variable names
+(``REWARD_SERVICE_BATCHING__MAX_WAIT_MS=5``) and ``-`` in flags (``--batching-max-wait-ms 5``).
+Validators refuse contradictions at start-up instead of failing on the first request.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import torch
+from pydantic import BaseModel, Field, SecretStr, field_validator, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from .weights_fetch import default_weights_path
+
+DEFAULT_CACHE_DIR = Path("~/.cache/reward-service")
+
+
+class BatchingSettings(BaseModel):
+    """Cross-request micro-batching: how many frames one model call takes and how long to wait."""
+
+    max_batch_frames: int = Field(32, ge=1, le=1024, description="frames per model call")
+    max_wait_ms: float = Field(
+        5.0, ge=0.0, le=1000.0, description="how long a batch waits for more requests to join"
+    )
+    max_queue_frames: int = Field(
+        512, ge=1, description="frames waiting for the model before new requests get 503"
+    )
+    request_timeout_s: float = Field(
+        60.0, gt=0.0, description="deadline of a request in the queue; past it the answer is 503"
+    )
+
+
+class LimitSettings(BaseModel):
+    """Per-request bounds, so no request can exhaust memory or time."""
+
+    max_body_bytes: int = Field(64 * 1024 * 1024, ge=1024, description="largest request body")
+    max_frames_per_request: int = Field(256, ge=1, description="frames in one request")
+    max_image_pixels: int = Field(
+        4096 * 4096, ge=1, description="largest decoded frame (H×W), checked before decoding"
+    )
+
+
+class LLMSettings(BaseModel):
+    """Optional OpenAI-compatible endpoint for target resolution (rules are the fallback)."""
+
+    base_url: str | None = Field(None, description="e.g. http://127.0.0.1:8001/v1; unset = off")
+    model: str = Field("gpt-4o-mini", description="chat model name")
+    api_key: SecretStr | None = Field(None, description="sent as a bearer token, never logged")
+    timeout_s: float = Field(10.0, gt=0.0, description="per-call timeout")
+
+
+class Settings(BaseSettings):
+    """The whole service configuration (``reward-service serve --help`` lists the flags)."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="REWARD_SERVICE_", env_nested_delimiter="__", extra="forbid"
+    )
+
+    checkpoint: str | None = Field(
+        None,
+        description="path to attn.pth or synthetic:<seed>; unset = the official weights in the "
+        "cache (reward-service weights fetch)",
+    )
+    allow_unknown_weights: bool = Field(False, description="load a checkpoint of unknown md5")
+    device: Literal["cpu", "cuda"] = Field("cpu", description="where the model runs")
+    dtype: Literal["float32", "bfloat16", "float16"] = Field(
+        "float32", description="compute precision (bfloat16 is ~3x faster on AMX CPUs)"
+    )
+    cache_dir: Path = Field(DEFAULT_CACHE_DIR, description="weights and text-feature cache")
+    host: str = Field("127.0.0.1", description="address to listen on")
+    port: int = Field(8000, ge=0, le=65535, description="TCP port")
+    uds: Path | None = Field(None, description="listen on this Unix socket instead of TCP")
+    log_level: Literal["debug", "info", "warning", "error"] = Field("info")
+    shutdown_grace_s: float = Field(
+        30.0, ge=0.0, description="on SIGTERM, how long in-flight requests may take to finish"
+    )
+    torch_threads: int | None = Field(None, ge=1, description="intra-op threads; unset = torch")
+    batching: BatchingSettings = Field(default_factory=BatchingSettings)
+    limits: LimitSettings = Field(default_factory=LimitSettings)
+    llm: LLMSettings = Field(default_factory=LLMSettings)
+
+    @field_validator("cache_dir")
+    @classmethod
+    def _expand_cache_dir(cls, value: Path) -> Path:
+        return value.expanduser()
+
+    @model_validator(mode="after")
+    def _check_consistency(self) -> Settings:
+        if self.device == "cuda" and not torch.cuda.is_available():
+            raise ValueError("device=cuda but CUDA is not available on this machine")
+        if self.dtype == "float16" and self.device != "cuda":
+            raise ValueError("dtype=float16 needs device=cuda; use bfloat16 on CPU")
+        if self.batching.max_queue_frames < self.batching.max_batch_frames:
+            raise ValueError("batching.max_queue_frames must be >= batching.max_batch_frames")
+        if self.limits.max_frames_per_request > self.batching.max_queue_frames:
+            raise ValueError("limits.max_frames_per_request must be <= batching.max_queue_frames")
+        return self
+
+    def weights_path(self) -> Path:
+        """Where ``weights fetch`` puts the official checkpoint and ``serve`` looks for it."""
+        return default_weights_path(self.cache_dir)
