@@ -28,6 +28,7 @@ from ..errors import (
     UnknownOptionError,
     WeightsFetchError,
 )
+from .schemas import ErrorResponse
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +52,7 @@ STATUS_BY_CODE: dict[str, int] = {
 }
 
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
-    status: {"model": "ErrorResponse", "description": description}
+    status: {"model": ErrorResponse, "description": description}
     for status, description in (
         (413, "payload too large (frames, pixels or bytes over a limit)"),
         (415, "unsupported Content-Type"),

@@ -70,6 +70,9 @@ def save_official_checkpoint(model: MineCLIP, path: Path) -> None:
 
 def _strip_prefix(state: dict[str, Any]) -> dict[str, Any]:
     """Accept keys with or without the ``model.`` prefix (not a mix)."""
+    bad = next((key for key in state if not isinstance(key, str)), None)
+    if bad is not None:
+        raise CheckpointError(f"checkpoint key {bad!r} is not a string", details={"key": repr(bad)})
     prefixed = [key.startswith(CHECKPOINT_PREFIX) for key in state]
     if all(prefixed):
         return {key[len(CHECKPOINT_PREFIX) :]: value for key, value in state.items()}
@@ -128,8 +131,11 @@ def _read_checkpoint(path: Path, trusted: bool) -> dict[str, Any]:
                 "checkpoint; refusing to unpickle it",
                 details={"path": str(path)},
             ) from exc
+    except Exception as exc:  # corrupt files raise anything: UnicodeDecodeError, struct.error...
+        raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from exc
+    try:
         return torch.load(path, map_location="cpu", weights_only=False)
-    except (OSError, RuntimeError, EOFError) as exc:
+    except Exception as exc:
         raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from exc
 
 

@@ -9,6 +9,8 @@ meaningful as the model's view of such frames: MineDojo renders 160×256 nativel
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -31,9 +33,7 @@ def frames_to_tensor(frames: np.ndarray | torch.Tensor | list[np.ndarray]) -> to
         if len(shapes) > 1:
             frames = [np.asarray(resize_uint8(np.asarray(f))) for f in frames]
         frames = np.stack([np.asarray(f) for f in frames])
-    tensor = (
-        torch.from_numpy(np.ascontiguousarray(frames)) if isinstance(frames, np.ndarray) else frames
-    )
+    tensor = _as_tensor(frames) if isinstance(frames, np.ndarray) else frames
     if tensor.dtype != torch.uint8:
         raise InvalidInputError(f"frames must be uint8 RGB, got dtype {tensor.dtype}")
     if tensor.ndim == 3:
@@ -47,6 +47,13 @@ def frames_to_tensor(frames: np.ndarray | torch.Tensor | list[np.ndarray]) -> to
     if tensor.shape[1] < 1 or tensor.shape[2] < 1:
         raise InvalidInputError(f"frames have an empty side: shape {list(tensor.shape)}")
     return tensor
+
+
+def _as_tensor(frames: np.ndarray) -> torch.Tensor:
+    """Zero-copy view of an array; read-only buffers (request bytes) are fine: nothing writes."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+        return torch.from_numpy(np.ascontiguousarray(frames))
 
 
 def resize_uint8(frame: np.ndarray, size: tuple[int, int] = (160, 256)) -> np.ndarray:

@@ -32,7 +32,7 @@ def parse_synthetic(spec: str) -> int | None:
     if not spec.startswith(SYNTHETIC_PREFIX):
         return None
     value = spec[len(SYNTHETIC_PREFIX) :]
-    if not value.isdigit():
+    if not (value.isascii() and value.isdigit()):
         raise ValueError(f"synthetic weights need a non-negative integer seed, got {spec!r}")
     return int(value)
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Request, Response
 
 from ...errors import NotReadyError
-from ..schemas import HealthResponse
+from ..schemas import ErrorResponse, HealthResponse
 
 router = APIRouter(tags=["health"])
 
@@ -20,7 +20,7 @@ async def health() -> HealthResponse:
     "/readyz",
     operation_id="ready",
     response_model=HealthResponse,
-    responses={503: {"model": "ErrorResponse", "description": "loading, warming up or draining"}},
+    responses={503: {"model": ErrorResponse, "description": "loading, warming up or draining"}},
 )
 async def ready(request: Request) -> HealthResponse:
     service = getattr(request.app.state, "service", None)

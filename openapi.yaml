@@ -1,0 +1,733 @@
+openapi: 3.1.0
+info:
+  title: reward-service
+  description: 'COPL focal rewards from MineCLIP: per-frame 10×16 confidence maps of a target object and
+    a Gaussian-centred reward, plus the MineCLIP video reward baseline. Responses say whether the weights
+    are official, unverified or synthetic (untrained).'
+  version: 0.1.0
+paths:
+  /v1/rewards:
+    post:
+      tags:
+      - rewards
+      summary: Focal rewards and confidence maps for a batch of frames
+      operationId: rewards
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/RewardsRequest'
+          application/msgpack:
+            schema:
+              type: string
+              format: binary
+              description: 'msgpack map with the same fields as the JSON form; frames as {"data": <N*H*W*3
+                raw RGB bytes>, "shape": [N, H, W, 3]} or a list of {"raw": <bytes>, "shape": [H, W, 3]}
+                / {"png": <bytes>} / {"jpeg": <bytes>}. With Accept: application/msgpack the response
+                carries rewards/maps/embeddings as little-endian float32 byte blocks with their shapes.'
+        required: true
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/RewardsResponse'
+        '413':
+          description: payload too large (frames, pixels or bytes over a limit)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '415':
+          description: unsupported Content-Type
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '422':
+          description: invalid input; the message names the problem
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '503':
+          description: overloaded (Retry-After set) or not ready
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+  /v1/targets:
+    post:
+      tags:
+      - targets
+      summary: Resolve an instruction to the object a focal reward should centre
+      operationId: targets
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/TargetsRequest'
+        required: true
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/TargetsResponse'
+        '413':
+          description: payload too large (frames, pixels or bytes over a limit)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '415':
+          description: unsupported Content-Type
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '422':
+          description: invalid input; the message names the problem
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '503':
+          description: overloaded (Retry-After set) or not ready
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+  /v1/mineclip-rewards:
+    post:
+      tags:
+      - rewards
+      summary: MineCLIP video reward (COPL's baseline) from windows of frame embeddings
+      operationId: mineclip_rewards
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/MineclipRewardsRequest'
+          application/msgpack:
+            schema:
+              type: string
+              format: binary
+              description: 'msgpack map: {"embeddings": {"data": <B*T*E little-endian float32 bytes>,
+                "shape": [B, T, E]}, "prompt": str, "negative_prompts": [str] | null}'
+        required: true
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MineclipRewardsResponse'
+        '413':
+          description: payload too large (frames, pixels or bytes over a limit)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '415':
+          description: unsupported Content-Type
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '422':
+          description: invalid input; the message names the problem
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '503':
+          description: overloaded (Retry-After set) or not ready
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+  /v1/model:
+    get:
+      tags:
+      - model
+      summary: The loaded model, its weights (official, unverified or synthetic) and settings
+      operationId: model
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ModelInfoResponse'
+  /v1/visualize:
+    post:
+      tags:
+      - rewards
+      summary: The frame with its confidence map overlaid and the reward written on it (PNG)
+      operationId: visualize
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/VisualizeRequest'
+        required: true
+      responses:
+        '200':
+          description: overlay image, 2x the frame size
+          content:
+            image/png: {}
+        '413':
+          description: payload too large (frames, pixels or bytes over a limit)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '415':
+          description: unsupported Content-Type
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '422':
+          description: invalid input; the message names the problem
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '503':
+          description: overloaded (Retry-After set) or not ready
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+  /healthz:
+    get:
+      tags:
+      - health
+      summary: Health
+      operationId: health
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HealthResponse'
+  /readyz:
+    get:
+      tags:
+      - health
+      summary: Ready
+      operationId: ready
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HealthResponse'
+        '503':
+          description: loading, warming up or draining
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+  /metrics:
+    get:
+      tags:
+      - health
+      summary: Metrics
+      operationId: metrics
+      responses:
+        '200':
+          description: Prometheus text format
+          content:
+            text/plain: {}
+components:
+  schemas:
+    ErrorBody:
+      properties:
+        code:
+          type: string
+          title: Code
+        message:
+          type: string
+          title: Message
+        details:
+          additionalProperties: true
+          type: object
+          title: Details
+        request_id:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Request Id
+      type: object
+      required:
+      - code
+      - message
+      title: ErrorBody
+    ErrorResponse:
+      properties:
+        error:
+          $ref: '#/components/schemas/ErrorBody'
+      required:
+      - error
+      title: ErrorResponse
+      type: object
+    FrameModel:
+      properties:
+        png:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Png
+          description: base64 PNG file (RGB or gray)
+        jpeg:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Jpeg
+          description: base64 JPEG file
+        raw:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Raw
+          description: base64 of H×W×3 uint8 RGB bytes, row-major
+        shape:
+          anyOf:
+          - items:
+              type: integer
+            type: array
+          - type: 'null'
+          title: Shape
+          description: '[H, W, 3] for raw frames'
+          examples:
+          - - 160
+            - 256
+            - 3
+      additionalProperties: false
+      type: object
+      title: FrameModel
+      description: 'One frame: exactly one of ``png``, ``jpeg`` (base64 files) or ``raw`` (base64 RGB
+        bytes).'
+    HealthResponse:
+      properties:
+        status:
+          type: string
+          title: Status
+      type: object
+      required:
+      - status
+      title: HealthResponse
+    MineclipRewardsResponse:
+      properties:
+        rewards:
+          items:
+            type: number
+          type: array
+          title: Rewards
+        model:
+          $ref: '#/components/schemas/ModelSummary'
+        warning:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Warning
+      type: object
+      required:
+      - rewards
+      - model
+      title: MineclipRewardsResponse
+    ModelInfoResponse:
+      properties:
+        name:
+          type: string
+          title: Name
+        fingerprint:
+          type: string
+          title: Fingerprint
+        weights:
+          type: string
+          enum:
+          - official
+          - unverified
+          - synthetic
+          title: Weights
+        synthetic:
+          type: boolean
+          title: Synthetic
+        warning:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Warning
+        source:
+          type: string
+          title: Source
+        grid:
+          items:
+            type: integer
+          type: array
+          title: Grid
+          examples:
+          - - 10
+            - 16
+        embed_dim:
+          type: integer
+          title: Embed Dim
+        vocabulary_size:
+          type: integer
+          title: Vocabulary Size
+        templates:
+          type: integer
+          title: Templates
+        device:
+          type: string
+          title: Device
+        dtype:
+          type: string
+          title: Dtype
+        ready:
+          type: boolean
+          title: Ready
+        pad_embedding:
+          anyOf:
+          - items:
+              type: number
+            type: array
+          - type: 'null'
+          title: Pad Embedding
+          description: CLS of an all-black frame (COPL pads short video windows with it)
+      type: object
+      required:
+      - name
+      - fingerprint
+      - weights
+      - synthetic
+      - warning
+      - source
+      - grid
+      - embed_dim
+      - vocabulary_size
+      - templates
+      - device
+      - dtype
+      - ready
+      title: ModelInfoResponse
+    ModelSummary:
+      properties:
+        name:
+          type: string
+          title: Name
+        fingerprint:
+          type: string
+          title: Fingerprint
+        weights:
+          type: string
+          enum:
+          - official
+          - unverified
+          - synthetic
+          title: Weights
+        synthetic:
+          type: boolean
+          title: Synthetic
+      type: object
+      required:
+      - name
+      - fingerprint
+      - weights
+      - synthetic
+      title: ModelSummary
+      description: Which weights produced a response; ``synthetic`` true = untrained, not a real reward.
+    RewardOptionsModel:
+      properties:
+        kernel:
+          type: string
+          enum:
+          - gaussian
+          - gaussian_thin
+          - linear
+          - none
+          title: Kernel
+          description: focal kernel; gaussian σ=(W/3,H/3) is COPL's default
+          default: gaussian
+        argmax_mask:
+          type: boolean
+          title: Argmax Mask
+          description: count only patches where the target wins
+          default: false
+        binarize:
+          anyOf:
+          - type: number
+            exclusiveMaximum: 1.0
+            minimum: 0.0
+          - type: 'null'
+          title: Binarize
+          description: 'threshold: above → 1, below → 0 (COPL hunt: 0.2 with argmax_mask)'
+        denoise:
+          anyOf:
+          - type: number
+            maximum: 1.0
+            minimum: 0.0
+          - type: 'null'
+          title: Denoise
+          description: prompt-denoising threshold (COPL default 0.5); null = off
+        vocabulary:
+          anyOf:
+          - items:
+              type: string
+            type: array
+            maxItems: 512
+          - type: 'null'
+          title: Vocabulary
+          description: replaces the 66 default words the target competes with
+        extra_words:
+          items:
+            type: string
+          type: array
+          maxItems: 64
+          title: Extra Words
+        return_maps:
+          type: boolean
+          title: Return Maps
+          description: include the 10×16 confidence maps
+          default: true
+        return_embeddings:
+          type: boolean
+          title: Return Embeddings
+          description: include 512-d CLS image embeddings
+          default: false
+      additionalProperties: false
+      type: object
+      title: RewardOptionsModel
+      description: How confidence maps become rewards (COPL's ``--ir_*`` flags) and what to return.
+    RewardResultModel:
+      properties:
+        reward:
+          type: number
+          title: Reward
+          description: focal reward of the frame
+        target:
+          type: string
+          title: Target
+          description: the object the map is about
+        map:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          title: Map
+          description: 10×16 target probabilities
+        embedding:
+          anyOf:
+          - items:
+              type: number
+            type: array
+          - type: 'null'
+          title: Embedding
+          description: 512-d CLS image embedding
+      type: object
+      required:
+      - reward
+      - target
+      title: RewardResultModel
+    RewardsResponse:
+      properties:
+        results:
+          items:
+            $ref: '#/components/schemas/RewardResultModel'
+          type: array
+          title: Results
+        model:
+          $ref: '#/components/schemas/ModelSummary'
+        warning:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Warning
+          description: set when the weights are synthetic
+        timings_ms:
+          additionalProperties:
+            type: number
+          type: object
+          title: Timings Ms
+      type: object
+      required:
+      - results
+      - model
+      - timings_ms
+      title: RewardsResponse
+    TargetsRequest:
+      properties:
+        instruction:
+          type: string
+          maxLength: 1000
+          minLength: 1
+          title: Instruction
+          examples:
+          - obtain wool
+      additionalProperties: false
+      type: object
+      required:
+      - instruction
+      title: TargetsRequest
+    TargetsResponse:
+      properties:
+        target:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Target
+        object_centric:
+          type: boolean
+          title: Object Centric
+        source:
+          type: string
+          enum:
+          - explicit
+          - rules
+          - llm
+          title: Source
+      type: object
+      required:
+      - target
+      - object_centric
+      - source
+      title: TargetsResponse
+    VisualizeRequest:
+      properties:
+        frame:
+          $ref: '#/components/schemas/FrameModel'
+        instruction:
+          anyOf:
+          - type: string
+            maxLength: 1000
+          - type: 'null'
+          title: Instruction
+        target:
+          anyOf:
+          - type: string
+            maxLength: 64
+          - type: 'null'
+          title: Target
+        options:
+          $ref: '#/components/schemas/RewardOptionsModel'
+      additionalProperties: false
+      type: object
+      required:
+      - frame
+      title: VisualizeRequest
+    RewardsRequest:
+      additionalProperties: false
+      description: Frames and what to look for (JSON form).
+      examples:
+      - frames:
+        - raw: <base64 of 160*256*3 bytes>
+          shape:
+          - 160
+          - 256
+          - 3
+        instruction: hunt a cow
+        options:
+          kernel: gaussian
+          return_maps: true
+      properties:
+        instruction:
+          anyOf:
+          - maxLength: 1000
+            type: string
+          - type: 'null'
+          default: null
+          examples:
+          - hunt a cow
+          title: Instruction
+        instructions:
+          anyOf:
+          - items:
+              maxLength: 1000
+              type: string
+            type: array
+          - type: 'null'
+          default: null
+          title: Instructions
+        target:
+          anyOf:
+          - maxLength: 64
+            type: string
+          - type: 'null'
+          default: null
+          examples:
+          - cow
+          title: Target
+        targets:
+          anyOf:
+          - items:
+              maxLength: 64
+              type: string
+            type: array
+          - type: 'null'
+          default: null
+          title: Targets
+        options:
+          $ref: '#/components/schemas/RewardOptionsModel'
+        frames:
+          description: frames, in order
+          items:
+            $ref: '#/components/schemas/FrameModel'
+          minItems: 1
+          title: Frames
+          type: array
+      required:
+      - frames
+      title: RewardsRequest
+      type: object
+    MineclipRewardsRequest:
+      additionalProperties: false
+      description: Windows of CLS embeddings (from ``return_embeddings``), oldest first.
+      properties:
+        embeddings:
+          description: '[B][T ≤ 32][512]'
+          items:
+            items:
+              items:
+                type: number
+              type: array
+            type: array
+          maxItems: 256
+          minItems: 1
+          title: Embeddings
+          type: array
+        prompt:
+          examples:
+          - hunt a cow
+          maxLength: 1000
+          minLength: 1
+          title: Prompt
+          type: string
+        negative_prompts:
+          anyOf:
+          - items:
+              maxLength: 1000
+              minLength: 1
+              type: string
+            maxItems: 255
+            minItems: 1
+            type: array
+          - type: 'null'
+          default: null
+          description: 'default: COPL''s 31 negatives'
+          title: Negative Prompts
+      required:
+      - embeddings
+      - prompt
+      title: MineclipRewardsRequest
+      type: object

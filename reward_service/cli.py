@@ -1,0 +1,257 @@
+"""``reward-service``: serve, score frames, fetch weights, write the OpenAPI contract.
+
+Every :class:`~reward_service.config.Settings` field is a flag (``--batching-max-wait-ms``) and an
+environment variable (``REWARD_SERVICE_BATCHING__MAX_WAIT_MS``); flags win. ``--help`` on each
+command is the documentation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import types
+import typing
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ValidationError
+from pydantic.fields import FieldInfo
+
+from .config import Settings
+from .errors import RewardServiceError
+
+log = logging.getLogger("reward_service")
+
+
+def _flag_type(field: FieldInfo) -> tuple[dict[str, Any], str]:
+    """argparse kwargs for a settings field, and a metavar-ish type name for help."""
+    annotation = field.annotation
+    args = [a for a in typing.get_args(annotation) if a is not type(None)]
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType) and len(args) == 1:
+        annotation = args[0]
+    if annotation is bool:
+        return {"action": argparse.BooleanOptionalAction}, "bool"
+    if typing.get_origin(annotation) is typing.Literal:
+        return {"choices": [str(c) for c in typing.get_args(annotation)]}, "choice"
+    return {"metavar": getattr(annotation, "__name__", "VALUE").upper()}, "value"
+
+
+def settings_flags() -> list[tuple[str, tuple[str, ...], FieldInfo]]:
+    """(flag, path in Settings, field) for every leaf setting."""
+    flags = []
+    for name, field in Settings.model_fields.items():
+        annotation = field.annotation
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+            for sub, subfield in annotation.model_fields.items():
+                flags.append((f"--{name}-{sub}".replace("_", "-"), (name, sub), subfield))
+        else:
+            flags.append((f"--{name}".replace("_", "-"), (name,), field))
+    return flags
+
+
+def env_name(path: tuple[str, ...]) -> str:
+    return "REWARD_SERVICE_" + "__".join(path).upper()
+
+
+def add_settings_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("settings (flag > environment variable > default)")
+    for flag, path, field in settings_flags():
+        kwargs, _ = _flag_type(field)
+        default = field.get_default(call_default_factory=True)
+        shown = "(secret)" if "key" in path[-1] else default
+        description = field.description or ""
+        help_text = f"{description} [env {env_name(path)}; default {shown}]"
+        group.add_argument(flag, dest="__".join(path), default=None, help=help_text, **kwargs)
+
+
+def settings_from_args(args: argparse.Namespace) -> Settings:
+    overrides: dict[str, Any] = {}
+    for _, path, _ in settings_flags():
+        value = getattr(args, "__".join(path), None)
+        if value is None:
+            continue
+        target = overrides
+        for part in path[:-1]:
+            target = target.setdefault(part, {})
+        target[path[-1]] = value
+    return Settings(**overrides)
+
+
+def configure_logging(level: str) -> None:
+    logging.basicConfig(
+        level=level.upper(),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="reward-service",
+        description="COPL focal-reward service on MineCLIP (confidence maps + focal rewards).",
+    )
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    serve = commands.add_parser("serve", help="run the HTTP service")
+    add_settings_arguments(serve)
+
+    score = commands.add_parser("score", help="score frame images and write overlay PNGs")
+    score.add_argument("frames", nargs="+", type=Path, help="PNG/JPEG frames")
+    task = score.add_mutually_exclusive_group(required=True)
+    task.add_argument("--instruction", help='e.g. "hunt a cow"')
+    task.add_argument("--target", help='e.g. "cow"')
+    score.add_argument("--kernel", default="gaussian")
+    score.add_argument("--argmax-mask", action="store_true")
+    score.add_argument("--binarize", type=float, default=None)
+    score.add_argument("--denoise", type=float, default=None)
+    score.add_argument("--out", type=Path, default=None, help="directory for overlay PNGs")
+    add_settings_arguments(score)
+
+    openapi = commands.add_parser("openapi", help="write or check openapi.yaml")
+    openapi.add_argument("--output", type=Path, default=Path("openapi.yaml"))
+    openapi.add_argument(
+        "--check", action="store_true", help="exit 1 if the file differs from the app's schema"
+    )
+
+    weights = commands.add_parser("weights", help="manage the official MineCLIP checkpoint")
+    weights_commands = weights.add_subparsers(dest="weights_command", required=True)
+    fetch = weights_commands.add_parser("fetch", help="download attn.pth into the cache")
+    fetch.add_argument("--cache-dir", type=Path, default=None, help="default: settings cache_dir")
+    fetch.add_argument("--url", default=None, help="download URL (a mirror); default: official")
+    fetch.add_argument("--md5", default=None, help="expected md5; default: the official one")
+    fetch.add_argument("--no-progress", action="store_true")
+    return parser
+
+
+def cmd_serve(settings: Settings) -> int:
+    import torch
+    import uvicorn
+
+    from .app import create_app, resolve_checkpoint
+
+    resolve_checkpoint(settings)  # fail now, with instructions, rather than inside uvicorn
+    if settings.torch_threads:
+        torch.set_num_threads(settings.torch_threads)
+    app = create_app(settings)
+    bind: dict[str, Any] = (
+        {"uds": str(settings.uds)}
+        if settings.uds
+        else {"host": settings.host, "port": settings.port}
+    )
+    uvicorn.run(
+        app,
+        **bind,
+        log_level=settings.log_level,
+        timeout_graceful_shutdown=int(settings.shutdown_grace_s),
+        access_log=settings.log_level == "debug",
+    )
+    return 0
+
+
+def cmd_score(args: argparse.Namespace, settings: Settings) -> int:
+    import cv2
+
+    from .app import build_engine
+    from .overlay import encode_png, render_overlay
+
+    engine = build_engine(settings)
+    frames = []
+    for path in args.frames:
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise RewardServiceError(f"cannot read image {path}")
+        frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+    result = engine.rewards(
+        frames,
+        instructions=args.instruction,
+        targets=args.target,
+        kernel=args.kernel,
+        argmax_mask=args.argmax_mask,
+        binarize=args.binarize,
+        denoise=args.denoise,
+    )
+    if result.synthetic:
+        print(
+            "WARNING: synthetic (untrained) weights: these rewards are meaningless", file=sys.stderr
+        )
+    print("frame\ttarget\treward\tmax_prob")
+    for index, path in enumerate(args.frames):
+        reward, target = float(result.rewards[index]), result.targets[index]
+        print(f"{path}\t{target}\t{reward:.6f}\t{float(result.maps[index].max()):.4f}")
+        if args.out is not None:
+            args.out.mkdir(parents=True, exist_ok=True)
+            image = render_overlay(
+                frames[index],
+                result.maps[index],
+                target=target,
+                reward=reward,
+                synthetic=result.synthetic,
+            )
+            (args.out / f"{path.stem}_overlay.png").write_bytes(encode_png(image))
+    return 0
+
+
+def openapi_yaml() -> str:
+    import yaml
+
+    from .app import create_app
+
+    spec = create_app(Settings(checkpoint="synthetic:0")).openapi()
+    return yaml.safe_dump(spec, sort_keys=False, allow_unicode=True, width=100)
+
+
+def cmd_openapi(args: argparse.Namespace) -> int:
+    text = openapi_yaml()
+    if args.check:
+        current = args.output.read_text("utf-8") if args.output.is_file() else ""
+        if current != text:
+            print(f"{args.output} is out of date: run `reward-service openapi`", file=sys.stderr)
+            return 1
+        print(f"{args.output} is up to date")
+        return 0
+    args.output.write_text(text, "utf-8")
+    print(f"wrote {args.output}")
+    return 0
+
+
+def cmd_weights_fetch(args: argparse.Namespace) -> int:
+    from .weights_fetch import OFFICIAL_ATTN_MD5, OFFICIAL_ATTN_URL, fetch_weights
+
+    cache_dir = args.cache_dir or Settings().cache_dir
+    path = fetch_weights(
+        Path(cache_dir).expanduser() / "weights",
+        url=args.url or OFFICIAL_ATTN_URL,
+        md5=args.md5 or OFFICIAL_ATTN_MD5,
+        progress=not args.no_progress,
+    )
+    print(path)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        settings = settings_from_args(args) if args.command in ("serve", "score") else None
+    except ValidationError as exc:
+        print(f"invalid settings:\n{exc}", file=sys.stderr)
+        return 2
+    configure_logging(settings.log_level if settings else "info")
+    try:
+        if args.command == "serve":
+            assert settings is not None
+            return cmd_serve(settings)
+        if args.command == "score":
+            assert settings is not None
+            return cmd_score(args, settings)
+        if args.command == "openapi":
+            return cmd_openapi(args)
+        return cmd_weights_fetch(args)
+    except RewardServiceError as exc:
+        print(f"error: {exc.message}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

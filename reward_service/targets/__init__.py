@@ -1,0 +1,153 @@
+"""Target resolution: instruction text → the one visible object the focal reward centres.
+
+COPL's focal reward needs a single object word ("cow", "tree", "iron ore"); MineDojo gives
+instructions ("obtain 8 log in jungle", "find material and craft to obtain wool"). This package
+bridges the two:
+
+* :mod:`.rules`: deterministic resolution from Minecraft knowledge (:mod:`.knowledge`); always
+  available and the fallback for everything else.
+* :mod:`.llm`: an optional OpenAI-compatible model for free-form text; any failure falls back
+  to the rules, so the service never depends on it.
+* :class:`TargetResolver`: the entry point, with explicit-target override, input validation
+  and a bounded LRU cache (an environment resolves the same few prompts over and over).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Literal
+
+from reward_service.errors import InvalidInputError
+from reward_service.targets.llm import LLMAnswer, LLMResolver
+from reward_service.targets.rules import resolve_rules
+
+__all__ = ["MAX_INSTRUCTION_CHARS", "LLMAnswer", "LLMResolver", "Resolution", "TargetResolver"]
+
+MAX_INSTRUCTION_CHARS = 1000
+"""Longer text is refused: prompts are one sentence, and a bound keeps rules and LLM cheap."""
+
+Source = Literal["explicit", "rules", "llm"]
+
+
+@dataclass(frozen=True)
+class Resolution:
+    """The outcome of resolving one instruction.
+
+    Attributes:
+        target: canonical object name (lowercase, singular, spaced), ``None`` when the
+            instruction is not object-centric.
+        object_centric: whether a focal reward makes sense for this instruction at all.
+        source: who decided: the caller (``"explicit"``), the rules or the LLM. Kept so logs
+            and metrics can tell a model's guess from a deterministic answer.
+    """
+
+    target: str | None
+    object_centric: bool
+    source: Source
+
+
+class TargetResolver:
+    """Resolve instructions to focal-reward targets, LLM first (if any), rules otherwise.
+
+    Args:
+        llm: optional :class:`LLMResolver`; when it fails for an instruction the rules answer
+            (``source="rules"``) and that answer is *not* cached, so the LLM is retried later.
+        cache_size: maximum cached instructions (LRU); ``0`` disables caching.
+
+    Example:
+        >>> resolver = TargetResolver()
+        >>> resolver.resolve("obtain milk from a cow with an empty bucket")
+        Resolution(target='cow', object_centric=True, source='rules')
+        >>> resolver.resolve("find material and craft to obtain wool")
+        Resolution(target=None, object_centric=False, source='rules')
+        >>> resolver.resolve("hunt a pig", target="Zombie_Pigman")
+        Resolution(target='zombie pigman', object_centric=True, source='explicit')
+    """
+
+    def __init__(self, llm: LLMResolver | None = None, cache_size: int = 4096) -> None:
+        if cache_size < 0:
+            raise InvalidInputError(f"cache_size must be >= 0, got {cache_size}")
+        self.llm = llm
+        self.cache_size = cache_size
+        self._cache: OrderedDict[str, Resolution] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def resolve(self, instruction: str | None = None, *, target: str | None = None) -> Resolution:
+        """Resolve an instruction, or accept the caller's explicit target.
+
+        Args:
+            instruction: the task text; required unless ``target`` is given.
+            target: an explicit object name; wins over everything (the caller knows best),
+                and the instruction is then not even inspected.
+
+        Returns:
+            A :class:`Resolution`.
+
+        Raises:
+            InvalidInputError: empty/blank explicit target, or a missing, non-string, blank or
+                overlong (> ``MAX_INSTRUCTION_CHARS``) instruction.
+        """
+        if target is not None:
+            return Resolution(_explicit(target), True, "explicit")
+        text = _validated(instruction)
+        key = " ".join(text.lower().split())
+        with self._lock:
+            hit = self._cache.get(key)
+            if hit is not None:
+                self._cache.move_to_end(key)
+                return hit
+        result, cacheable = self._compute(text)
+        if cacheable and self.cache_size:
+            with self._lock:
+                self._cache[key] = result
+                self._cache.move_to_end(key)
+                while len(self._cache) > self.cache_size:
+                    self._cache.popitem(last=False)
+        return result
+
+    def cache_info(self) -> dict[str, int]:
+        """Current and maximum cache size (for metrics and tests)."""
+        with self._lock:
+            return {"size": len(self._cache), "max_size": self.cache_size}
+
+    def cache_clear(self) -> None:
+        """Forget every cached resolution (e.g. after swapping the LLM)."""
+        with self._lock:
+            self._cache.clear()
+
+    def _compute(self, text: str) -> tuple[Resolution, bool]:
+        if self.llm is not None:
+            answer = self.llm.resolve(text)
+            if answer is not None:
+                return Resolution(answer.target, answer.object_centric, "llm"), True
+        found, object_centric = resolve_rules(text)
+        return Resolution(found, object_centric, "rules"), self.llm is None
+
+
+def _explicit(target: object) -> str:
+    if not isinstance(target, str):
+        raise InvalidInputError(f"target must be a string, got {type(target).__name__}")
+    if len(target) > MAX_INSTRUCTION_CHARS:
+        raise InvalidInputError(f"target is longer than {MAX_INSTRUCTION_CHARS} characters")
+    name = " ".join(target.replace("_", " ").lower().split())
+    if not name:
+        raise InvalidInputError("target is empty: give an object name such as 'cow'")
+    return name
+
+
+def _validated(instruction: object) -> str:
+    if instruction is None:
+        raise InvalidInputError("give an instruction or an explicit target")
+    if not isinstance(instruction, str):
+        raise InvalidInputError(f"instruction must be a string, got {type(instruction).__name__}")
+    text = instruction.strip()
+    if not text:
+        raise InvalidInputError("instruction is empty or blank")
+    if len(text) > MAX_INSTRUCTION_CHARS:
+        raise InvalidInputError(
+            f"instruction is {len(text)} characters, more than {MAX_INSTRUCTION_CHARS}",
+            details={"length": len(text), "max_length": MAX_INSTRUCTION_CHARS},
+        )
+    return text
