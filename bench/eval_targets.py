@@ -83,7 +83,10 @@ def format_table(report: dict) -> str:
         rows.append((key, str(r["passed"]), str(r["total"]), f"{100 * r['rate']:.1f}%"))
     widths = [max(len(row[i]) for row in rows) for i in range(4)]
     lines = [
-        "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(row, widths)))
+        "  ".join(
+            [row[0].ljust(widths[0])]
+            + [c.rjust(w) for c, w in zip(row[1:], widths[1:], strict=True)]
+        )
         for row in rows
     ]
     lines.insert(1, "  ".join("-" * w for w in widths))

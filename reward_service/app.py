@@ -27,6 +27,7 @@ from .api.routes import ROUTERS
 from .config import Settings
 from .engine import RewardEngine
 from .errors import CheckpointError
+from .models.config import PRESETS
 from .service import RewardService
 from .targets import LLMResolver, TargetResolver
 
@@ -63,6 +64,7 @@ def build_engine(settings: Settings) -> RewardEngine:
         llm = LLMResolver(settings.llm.base_url, settings.llm.model, key, settings.llm.timeout_s)
     return RewardEngine.from_checkpoint(
         resolve_checkpoint(settings),
+        config=PRESETS[settings.model_preset],
         allow_unknown_weights=settings.allow_unknown_weights,
         device=settings.device,
         dtype=settings.dtype,

@@ -66,6 +66,11 @@ class Settings(BaseSettings):
         description="path to attn.pth or synthetic:<seed>; unset = the official weights in the "
         "cache (reward-service weights fetch)",
     )
+    model_preset: Literal["attn", "tiny"] = Field(
+        "attn",
+        description="architecture: attn = MineCLIP (the real one); tiny = a small test twin "
+        "(synthetic weights only)",
+    )
     allow_unknown_weights: bool = Field(False, description="load a checkpoint of unknown md5")
     device: Literal["cpu", "cuda"] = Field("cpu", description="where the model runs")
     dtype: Literal["float32", "bfloat16", "float16"] = Field(
@@ -95,6 +100,8 @@ class Settings(BaseSettings):
             raise ValueError("device=cuda but CUDA is not available on this machine")
         if self.dtype == "float16" and self.device != "cuda":
             raise ValueError("dtype=float16 needs device=cuda; use bfloat16 on CPU")
+        if self.model_preset == "tiny" and not (self.checkpoint or "").startswith("synthetic:"):
+            raise ValueError("model_preset=tiny only works with checkpoint=synthetic:<seed>")
         if self.batching.max_queue_frames < self.batching.max_batch_frames:
             raise ValueError("batching.max_queue_frames must be >= batching.max_batch_frames")
         if self.limits.max_frames_per_request > self.batching.max_queue_frames:

@@ -63,7 +63,7 @@ class LLMAnswer:
 
 
 def normalise_target(text: str) -> str:
-    """Lowercase, ``_``/``-`` → space, collapse whitespace, drop leading articles and punctuation."""
+    """Lowercase, ``_``/``-`` → space, drop punctuation and leading articles, collapse spaces."""
     words = re.sub(r"[^a-z0-9 ]+", " ", re.sub(r"[_\-]+", " ", text.lower())).split()
     while words and words[0] in ("a", "an", "the"):
         words.pop(0)
