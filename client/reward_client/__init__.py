@@ -1,8 +1,40 @@
 """reward_client: talk to a reward-service from any RL loop (httpx + numpy, no torch).
 
-The client and the Gymnasium wrappers land with the client issue; this package exists so the
-distribution layout (server and client installable separately) is fixed from the start.
+Example:
+    >>> from reward_client import RewardClient
+    >>> client = RewardClient("http://127.0.0.1:8000")            # doctest: +SKIP
+    >>> result = client.rewards(frames, instruction="hunt a cow") # doctest: +SKIP
+
+Gymnasium wrappers live in :mod:`reward_client.gym` (extra ``gym``), the Stable-Baselines3
+wrapper in :mod:`reward_client.sb3` (extra ``sb3``).
 """
 
+from ._base import RetryPolicy
+from ._client import AsyncRewardClient, RewardClient
+from ._errors import (
+    BadRequestError,
+    NotObjectCentricError,
+    PayloadTooLargeError,
+    RewardClientError,
+    ServerError,
+    UnauthorizedError,
+    UnavailableError,
+)
+from ._wire import ModelSummary, RewardResult
+
 __version__ = "0.1.0"
-__all__ = ["__version__"]
+__all__ = [
+    "AsyncRewardClient",
+    "BadRequestError",
+    "ModelSummary",
+    "NotObjectCentricError",
+    "PayloadTooLargeError",
+    "RetryPolicy",
+    "RewardClient",
+    "RewardClientError",
+    "RewardResult",
+    "ServerError",
+    "UnauthorizedError",
+    "UnavailableError",
+    "__version__",
+]

@@ -1,0 +1,169 @@
+"""Request and response encoding (msgpack by default, JSON on request); shared by both clients."""
+
+from __future__ import annotations
+
+import base64
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+import numpy as np
+
+MSGPACK = "application/msgpack"
+JSON = "application/json"
+
+
+@dataclass(frozen=True)
+class ModelSummary:
+    """Which weights answered; ``synthetic`` = untrained, the rewards are meaningless."""
+
+    name: str
+    fingerprint: str
+    weights: str
+    synthetic: bool
+
+
+@dataclass(frozen=True)
+class RewardResult:
+    """Per-frame results, in frame order.
+
+    Attributes:
+        rewards: float32 [N] focal rewards.
+        maps: float32 [N, 10, 16] target probabilities, or ``None`` if not requested.
+        targets: the resolved target of each frame.
+        embeddings: float32 [N, 512] CLS embeddings when ``return_embeddings=True``.
+        model: the weights that produced them.
+        timings_ms: server-side timings.
+    """
+
+    rewards: np.ndarray
+    maps: np.ndarray | None
+    targets: list[str]
+    embeddings: np.ndarray | None
+    model: ModelSummary
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def synthetic(self) -> bool:
+        return self.model.synthetic
+
+
+def as_frames(frames: Any) -> np.ndarray:
+    """uint8 RGB frames as one contiguous [N, H, W, 3] array (a single frame is [1, H, W, 3])."""
+    if isinstance(frames, list | tuple):
+        frames = np.stack([np.asarray(f) for f in frames]) if frames else np.zeros((0, 0, 0, 3))
+    array = np.asarray(frames)
+    if array.ndim == 3:
+        array = array[None]
+    if array.dtype != np.uint8:
+        raise TypeError(f"frames must be uint8 RGB, got {array.dtype}")
+    if array.ndim != 4 or array.shape[-1] != 3:
+        raise ValueError(f"frames must be [N, H, W, 3] RGB, got shape {list(array.shape)}")
+    return np.ascontiguousarray(array)
+
+
+def task_fields(
+    instruction: str | None,
+    instructions: list[str] | None,
+    target: str | None,
+    targets: list[str] | None,
+) -> dict[str, Any]:
+    given = {
+        "instruction": instruction,
+        "instructions": instructions,
+        "target": target,
+        "targets": targets,
+    }
+    chosen = {k: v for k, v in given.items() if v is not None}
+    if len(chosen) != 1:
+        raise ValueError("give exactly one of instruction, instructions, target, targets")
+    return {k: list(v) if isinstance(v, list | tuple) else v for k, v in chosen.items()}
+
+
+def encode_rewards_request(
+    frames: np.ndarray, task: dict[str, Any], options: dict[str, Any], fmt: str
+) -> tuple[bytes, dict[str, str]]:
+    """Body and headers of a /v1/rewards request."""
+    if fmt == "msgpack":
+        payload = {
+            "frames": {"data": frames.tobytes(), "shape": list(frames.shape)},
+            **task,
+            "options": options,
+        }
+        body = msgpack.packb(payload, use_bin_type=True)
+        return body, {"Content-Type": MSGPACK, "Accept": MSGPACK}
+    shape = list(frames.shape[1:])
+    payload = {
+        "frames": [{"raw": base64.b64encode(f.tobytes()).decode(), "shape": shape} for f in frames],
+        **task,
+        "options": options,
+    }
+    return json.dumps(payload).encode(), {"Content-Type": JSON, "Accept": JSON}
+
+
+def _block(value: Any) -> np.ndarray | None:
+    if value is None:
+        return None
+    return np.frombuffer(value["data"], dtype="<f4").reshape(value["shape"]).astype(np.float32)
+
+
+def _summary(value: dict[str, Any]) -> ModelSummary:
+    return ModelSummary(
+        name=value["name"],
+        fingerprint=value["fingerprint"],
+        weights=value.get("weights", "synthetic" if value.get("synthetic") else "official"),
+        synthetic=bool(value["synthetic"]),
+    )
+
+
+def decode_rewards_response(content: bytes, content_type: str) -> RewardResult:
+    if content_type.startswith(MSGPACK):
+        data = msgpack.unpackb(content, raw=False)
+        return RewardResult(
+            rewards=_block(data["rewards"]),  # type: ignore[arg-type]
+            maps=_block(data.get("maps")),
+            targets=list(data["targets"]),
+            embeddings=_block(data.get("embeddings")),
+            model=_summary(data["model"]),
+            timings_ms=data.get("timings_ms", {}),
+        )
+    data = json.loads(content)
+    results = data["results"]
+    maps = [r["map"] for r in results]
+    embeddings = [r.get("embedding") for r in results]
+    return RewardResult(
+        rewards=np.asarray([r["reward"] for r in results], dtype=np.float32),
+        maps=np.asarray(maps, dtype=np.float32) if all(m is not None for m in maps) else None,
+        targets=[r["target"] for r in results],
+        embeddings=(
+            np.asarray(embeddings, dtype=np.float32)
+            if results and all(e is not None for e in embeddings)
+            else None
+        ),
+        model=_summary(data["model"]),
+        timings_ms=data.get("timings_ms", {}),
+    )
+
+
+def encode_mineclip_request(
+    embeddings: np.ndarray, prompt: str, negative_prompts: list[str] | None
+) -> tuple[bytes, dict[str, str]]:
+    window = np.ascontiguousarray(embeddings, dtype="<f4")
+    if window.ndim != 3:
+        raise ValueError(f"embeddings must be [B, T, E], got shape {list(window.shape)}")
+    payload = {
+        "embeddings": {"data": window.tobytes(), "shape": list(window.shape)},
+        "prompt": prompt,
+        "negative_prompts": negative_prompts,
+    }
+    return msgpack.packb(payload, use_bin_type=True), {"Content-Type": MSGPACK, "Accept": MSGPACK}
+
+
+def decode_mineclip_response(content: bytes, content_type: str) -> np.ndarray:
+    if content_type.startswith(MSGPACK):
+        data = msgpack.unpackb(content, raw=False)
+        block = _block(data["rewards"])
+        assert block is not None
+        return block
+    return np.asarray(json.loads(content)["rewards"], dtype=np.float32)
