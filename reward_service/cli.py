@@ -21,6 +21,7 @@ from pydantic.fields import FieldInfo
 
 from .config import Settings
 from .errors import RewardServiceError
+from .weights_fetch import default_weights_path
 
 log = logging.getLogger("reward_service")
 
@@ -118,7 +119,16 @@ def build_parser() -> argparse.ArgumentParser:
     weights = commands.add_parser("weights", help="manage the official MineCLIP checkpoint")
     weights_commands = weights.add_subparsers(dest="weights_command", required=True)
     fetch = weights_commands.add_parser("fetch", help="download attn.pth into the cache")
-    fetch.add_argument("--cache-dir", type=Path, default=None, help="default: settings cache_dir")
+    fetch.add_argument(
+        "--dest",
+        type=Path,
+        default=None,
+        help="file to write (default: REWARD_SERVICE_CHECKPOINT "
+        "if it is a path, else <cache_dir>/weights/attn.pth)",
+    )
+    fetch.add_argument(
+        "--cache-dir", type=Path, default=None, help="write <cache-dir>/weights/attn.pth"
+    )
     fetch.add_argument("--url", default=None, help="download URL (a mirror); default: official")
     fetch.add_argument("--md5", default=None, help="expected md5; default: the official one")
     fetch.add_argument("--no-progress", action="store_true")
@@ -216,14 +226,32 @@ def cmd_openapi(args: argparse.Namespace) -> int:
     return 0
 
 
+def weights_destination(args: argparse.Namespace, settings: Settings) -> Path | None:
+    """Where ``weights fetch`` writes: --dest, else the configured checkpoint path, else the
+    cache; ``None`` when the configuration uses synthetic weights (nothing to fetch)."""
+    if args.dest is not None:
+        return Path(args.dest).expanduser()
+    if args.cache_dir is not None:
+        return default_weights_path(Path(args.cache_dir).expanduser())
+    if settings.checkpoint and settings.checkpoint.startswith("synthetic:"):
+        return None
+    if settings.checkpoint:
+        return Path(settings.checkpoint).expanduser()
+    return settings.weights_path()
+
+
 def cmd_weights_fetch(args: argparse.Namespace) -> int:
     from .weights_fetch import OFFICIAL_ATTN_MD5, OFFICIAL_ATTN_URL, fetch_weights
 
-    cache_dir = args.cache_dir or Settings().cache_dir
+    destination = weights_destination(args, Settings())
+    if destination is None:
+        print("checkpoint is synthetic:<seed>: no weights to fetch")
+        return 0
     path = fetch_weights(
-        Path(cache_dir).expanduser() / "weights",
+        destination.parent,
         url=args.url or OFFICIAL_ATTN_URL,
         md5=args.md5 or OFFICIAL_ATTN_MD5,
+        filename=destination.name,
         progress=not args.no_progress,
     )
     print(path)

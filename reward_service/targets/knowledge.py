@@ -81,6 +81,13 @@ stronghold; end city; end ship; mineshaft: abandoned mineshaft, mine shaft
 dungeon: monster room; igloo; nether portal: portal; end portal: end portal frame
 monster spawner: spawner, mob spawner, zombie spawner, skeleton spawner, spider spawner
 swamp hut: =witch hut, =witch house
+# after 1.11: not in MineDojo's world, but instructions name them and CLIP knows them
+turtle; dolphin; drowned; phantom; fox; panda; bee; pillager; ravager; piglin; hoglin; strider
+axolotl; goat; frog; glow squid; allay; warden; camel; sniffer; armadillo; =wandering trader
+=cod; =salmon; =pufferfish; =tropical fish; bamboo; kelp; seagrass: sea grass; coral
+sweet berry bush: sweet berries, berry bush; bee nest: beehive; =amethyst; copper ore
+=ancient debris; pillager outpost: outpost; ruined portal; shipwreck; ocean ruins; igloo
+bastion remnant: bastion; ancient city; buried treasure; desert well; trail ruins
 """
 
 _ITEMS = """
@@ -168,7 +175,7 @@ glass bottle, glass pane, flower pot, sea lantern, end crystal, end rod, end bri
 red nether brick, netherbrick, ender chest, ender eye, eye of ender, fire charge, slime block,
 bone meal, bone block, fermented spider eye, carved pumpkin, jack o lantern, water bucket,
 lava bucket, bucket of water, bucket of lava, spawn egg, monster egg, grass path, tripwire hook,
-trapped chest, hay bale farm, cactus green, snow golem head, creeper head, zombie head,
+trapped chest, cactus green, snow golem head, creeper head, zombie head,
 skeleton skull, skull, dragon head, wood tool, wood tools
 """
 

@@ -19,8 +19,8 @@ def _words(text: str) -> frozenset[str]:
 OC_VERBS = _words(
     "hunt kill slay attack fight combat shoot hit punch strike defeat murder battle chase catch "
     "tame milk shear hook pet lure capture obtain get collect gather harvest acquire grab pick "
-    "fetch loot mine chop cut break quarry find locate search seek look spot discover explore "
-    "visit approach reach enter face watch observe stare track centre center focus"
+    "bring fetch loot mine chop cut break quarry find locate search seek look spot discover "
+    "explore visit approach reach enter face watch observe stare track centre center focus"
 )
 # "neutral": object-centric only when their object is a known thing ("dig up coal" vs "dig a hole").
 NEUTRAL_VERBS = _words("dig breed feed destroy interact smash")
@@ -28,7 +28,7 @@ NEUTRAL_VERBS = _words("dig breed feed destroy interact smash")
 NON_OC_VERBS = _words(
     "build construct make create craft smelt cook bake brew roast fry grill place put set plant "
     "sow grow survive travel fill launch light decorate design draw paint write sculpt carve "
-    "enchant repair trade ride sail race fly swim jump climb sleep clog bring lead open close "
+    "enchant repair trade ride sail race fly swim jump climb sleep clog lead open close "
     "hide turn furnish equip wear eat drink throw drop store sort organize organise play spawn "
     "summon teleport install wire power activate convert transform dye colour color flood drain "
     "clear flatten terraform renovate upgrade expand defend protect guard escape wait stay "
@@ -38,34 +38,25 @@ NON_OC_VERBS = _words(
 )
 # Verbs of motion become "approach" when followed by to/towards/into ("travel to the village").
 MOTION_VERBS = _words("go walk run head move travel swim fly sail ride navigate")
+# Acquisition verbs: after "craft ... to" they still mean crafting; before a bed, crafting it.
+ACQUIRE_VERBS = _words("obtain get collect gather harvest acquire grab fetch loot")
 # Verbs that may stand before an unknown noun and still name a target ("hunt a turtle").
-_ACQUIRE = "obtain get collect gather harvest acquire grab fetch loot"
-# Acquisition verbs: after "craft ... to", they still mean crafting; before a chest, crafting it.
-ACQUIRE_VERBS = _words(_ACQUIRE)
 FALLBACK_VERBS = _words(
     "hunt kill slay attack fight combat shoot tame shear hook find locate search seek spot "
     "discover approach visit mine chop harvest break punch"
 )
 IRREGULAR_VERBS = {
-    **dict.fromkeys(_words("found"), "find"),
-    **dict.fromkeys(_words("got gotten"), "get"),
-    **dict.fromkeys(_words("slew slain"), "slay"),
-    **dict.fromkeys(_words("grew grown"), "grow"),
-    **dict.fromkeys(_words("rode ridden"), "ride"),
-    **dict.fromkeys(_words("flew flown"), "fly"),
-    **dict.fromkeys(_words("ate eaten"), "eat"),
-    **dict.fromkeys(_words("threw thrown"), "throw"),
-    **dict.fromkeys(_words("drew drawn"), "draw"),
-    **dict.fromkeys(_words("wrote written"), "write"),
-    **dict.fromkeys(_words("broke broken"), "break"),
-    **dict.fromkeys(_words("went gone goes"), "go"),
-    **dict.fromkeys(_words("hid hidden"), "hide"),
-    **dict.fromkeys(_words("wore worn"), "wear"),
-    "dug": "dig", "shot": "shoot", "fought": "fight", "caught": "catch", "sought": "seek",
-    "built": "build", "made": "make", "swam": "swim", "drank": "drink", "brought": "bring",
-    "led": "lead", "slept": "sleep", "struck": "strike", "lit": "light", "fed": "feed",
-    "bred": "breed", "ran": "run", "sat": "sit",
+    "found": "find", "got": "get", "gotten": "get", "dug": "dig", "shot": "shoot",
+    "fought": "fight", "slew": "slay", "slain": "slay", "caught": "catch", "sought": "seek",
+    "built": "build", "made": "make", "grew": "grow", "grown": "grow", "rode": "ride",
+    "ridden": "ride", "swam": "swim", "flew": "fly", "flown": "fly", "ate": "eat", "eaten": "eat",
+    "drank": "drink", "threw": "throw", "thrown": "throw", "brought": "bring", "led": "lead",
+    "slept": "sleep", "drew": "draw", "drawn": "draw", "wrote": "write", "written": "write",
+    "broke": "break", "broken": "break", "struck": "strike", "went": "go", "gone": "go",
+    "goes": "go", "hid": "hide", "hidden": "hide", "lit": "light", "fed": "feed", "bred": "breed",
+    "ran": "run", "wore": "wear", "worn": "wear", "sat": "sit",
 }  # fmt: skip
+PAST_FORMS = frozenset(IRREGULAR_VERBS) - {"goes"}
 # Words that are both a verb and a thing ("milk the cow" / "obtain milk"): a verb only when they
 # open a clause (after "go", "to", "and", "please"...).
 AMBIGUOUS_VERBS = _words(
@@ -78,7 +69,10 @@ IRREGULAR_NOUNS = {
     "calves": "calf", "children": "child", "fungi": "fungus", "oxen": "ox",
 }  # fmt: skip
 # --- function words ----------------------------------------------------------------------------
-NEGATIONS = _words("dont not never no nor neither ignore ignoring avoid avoiding skip spare")
+NEGATIONS = _words(
+    "dont doesnt didnt shouldnt wont cant cannot mustnt not never no nor neither ignore ignoring "
+    "avoid avoiding skip spare"
+)
 NEGATION_PHRASES = (
     ("instead", "of"), ("rather", "than"), ("other", "than"), ("except",), ("away", "from"),
     ("besides",), ("without",), ("but", "not"),
@@ -92,7 +86,8 @@ DETERMINERS = _words(
 )
 VERB_OPENERS = _words(
     "to go and then or but so please lets let us you we i can could should must will would try "
-    "trying keep now first also just quickly dont not never do next finally instead carefully"
+    "trying keep now first also just quickly dont not never do next finally instead carefully "
+    "doesnt shouldnt wont cant cannot mustnt"
 )
 FALLBACK_SKIP = DETERMINERS | _words(
     "nearest closest nearby near wild big small little baby giant huge tiny hidden secret rare "

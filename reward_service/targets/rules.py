@@ -31,6 +31,7 @@ _TEMPLATES_NOT_OC = (
 )
 _BOUNDARY = frozenset(",;.!?:()")
 _TOWARDS = frozenset(("to", "towards", "toward", "into", "inside"))
+_LOCATIVES = frozenset(("in", "at", "near", "by", "around", "across", "through", "on", "inside"))
 _DEFERRING_MOTION = frozenset(("go", "walk", "run", "head", "move"))  # "go hunt a cow"
 _VOCAB = frozenset(w for phrase, _, _ in kb.PHRASES for w in phrase.split())
 _KNOWN_VERBS = lx.OC_VERBS | lx.NEUTRAL_VERBS | lx.NON_OC_VERBS | lx.MOTION_VERBS
@@ -55,8 +56,8 @@ def lemma(word: str) -> str:
         candidates += [word[:-3] + "y", word[:-1]]
     if word.endswith("ves"):
         candidates += [word[:-3] + "f", word[:-3] + "fe"]
-    if word.endswith("es"):
-        candidates.append(word[:-2])
+    if word.endswith(("ses", "xes", "zes", "ches", "shes", "oes")):
+        candidates.append(word[:-2])  # boxes, bushes (but "ores" is not "or")
     candidates.append(word[:-1])
     for cand in candidates:
         if cand in _VOCAB:
@@ -144,6 +145,11 @@ def _names_thing(lemmas: list[str], j: int) -> bool:
 def _verb_class(tokens: list[str], lemmas: list[str], i: int, base: str, cl: _Clause) -> str | None:
     """The class a verb gives its clause, or ``None`` to leave the current one in force."""
     nxt = tokens[i + 1] if i + 1 < len(tokens) else ""
+    past = tokens[i] in lx.PAST_FORMS or (tokens[i].endswith("ed") and tokens[i] != base)
+    if cl.verb is not None and past:
+        return None  # "cook the beef you got from a cow": a past form only modifies a noun
+    if base == "make" and "way" in tokens[i + 1 : i + 3]:
+        return "oc"  # "make your way to the village"
     if base in lx.MOTION_VERBS:
         if nxt in _TOWARDS:
             return "oc"  # "travel to the village" is approaching it
@@ -203,14 +209,16 @@ def _scan(tokens: list[str]) -> tuple[list[_Mention], list[tuple[int, str, _Clau
 
 
 def _link_sources(tokens: list[str], mentions: list[_Mention]) -> None:
-    """An item named with its source takes that source ("leather from a horse" → horse)."""
+    """An item named with its source takes that source: "leather from a horse", "milk by
+    milking the mooshroom", "string from cobwebs" (the explicit source beats the usual one)."""
     for a, b in itertools.pairwise(mentions):
         between = tokens[a.end : b.start]
         if (
             a.kind == "item"
             and b.kind == "entity"
-            and between[:1] == ["from"]
-            and all(t in lx.DETERMINERS for t in between[1:])
+            and between[:1] in (["from"], ["by"], ["off"])
+            and len(between) <= 4
+            and all(t in lx.DETERMINERS or _verb_base(t) for t in between[1:])
         ):
             a.canonical = b.canonical
 
@@ -224,6 +232,13 @@ def _acquiring(tokens: list[str], m: _Mention) -> bool:
     return False
 
 
+def _after_locative(tokens: list[str], start: int) -> bool:
+    j = start - 1
+    while j >= 0 and tokens[j] in lx.DETERMINERS:
+        j -= 1
+    return j >= 0 and tokens[j] in _LOCATIVES
+
+
 def _candidates(tokens: list[str], mentions: list[_Mention]) -> list[tuple[float, int, str]]:
     """(priority, -position, target) for every mention that may be the target."""
     out: list[tuple[float, int, str]] = []
@@ -235,6 +250,8 @@ def _candidates(tokens: list[str], mentions: list[_Mention]) -> list[tuple[float
             continue  # "cow farm", "creeper statue"
         if k + 1 < len(mentions) and mentions[k + 1].start == m.end:
             continue  # noun-noun compound: the head is the later noun ("water sheep")
+        if m.kind == "scenery" and _after_locative(tokens, m.start):
+            continue  # "hunt in the forest": a place to act in, not a thing to look at
         if m.kind == "artifact" and ctx.verb == "oc" and _acquiring(tokens, m):
             continue  # "obtain a bed" means crafting one
         prio = {"oc": 3.0, "neutral": 2.0, None: 1.0}[ctx.verb]
@@ -290,7 +307,9 @@ def resolve_rules(instruction: str) -> tuple[str | None, bool]:
     mentions, verbs = _scan(tokens)
     _link_sources(tokens, mentions)
     candidates = _candidates(tokens, mentions)
-    if candidates:
-        return max(candidates)[2], True
-    noun = _fallback_noun(tokens, verbs)
+    best = max(candidates, default=None)
+    non_oc_verb = any(ctx.verb == "non" for _, _, ctx in verbs)
+    if best is not None and (best[0] > 1.0 or not non_oc_verb):
+        return best[2], True  # a verb-less mention never outweighs "build", "craft" ...
+    noun = None if non_oc_verb and best is not None else _fallback_noun(tokens, verbs)
     return (noun, True) if noun else (None, False)
