@@ -22,6 +22,7 @@ from fastapi.openapi.utils import get_openapi
 from . import __version__
 from .api import schemas
 from .api.errors import install_error_handlers
+from .api.guard import RequestGuard
 from .api.metrics import Metrics
 from .api.routes import ROUTERS
 from .config import Settings
@@ -158,6 +159,7 @@ def create_app(
     app.state.metrics = metrics
     app.state.service = None
     install_error_handlers(app)
+    app.add_middleware(RequestGuard, max_body_bytes=settings.limits.max_body_bytes)
 
     @app.middleware("http")
     async def observe(

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Literal
 
 import torch
-from pydantic import BaseModel, Field, SecretStr, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from .weights_fetch import default_weights_path
@@ -22,6 +22,8 @@ DEFAULT_CACHE_DIR = Path("~/.cache/reward-service")
 
 class BatchingSettings(BaseModel):
     """Cross-request micro-batching: how many frames one model call takes and how long to wait."""
+
+    model_config = ConfigDict(extra="forbid")
 
     max_batch_frames: int = Field(32, ge=1, le=1024, description="frames per model call")
     max_wait_ms: float = Field(
@@ -38,6 +40,8 @@ class BatchingSettings(BaseModel):
 class LimitSettings(BaseModel):
     """Per-request bounds, so no request can exhaust memory or time."""
 
+    model_config = ConfigDict(extra="forbid")
+
     max_body_bytes: int = Field(64 * 1024 * 1024, ge=1024, description="largest request body")
     max_frames_per_request: int = Field(256, ge=1, description="frames in one request")
     max_image_pixels: int = Field(
@@ -47,6 +51,8 @@ class LimitSettings(BaseModel):
 
 class LLMSettings(BaseModel):
     """Optional OpenAI-compatible endpoint for target resolution (rules are the fallback)."""
+
+    model_config = ConfigDict(extra="forbid")
 
     base_url: str | None = Field(None, description="e.g. http://127.0.0.1:8001/v1; unset = off")
     model: str = Field("gpt-4o-mini", description="chat model name")
@@ -73,8 +79,10 @@ class Settings(BaseSettings):
     )
     allow_unknown_weights: bool = Field(False, description="load a checkpoint of unknown md5")
     device: Literal["cpu", "cuda"] = Field("cpu", description="where the model runs")
-    dtype: Literal["float32", "bfloat16", "float16"] = Field(
-        "float32", description="compute precision (bfloat16 is ~3x faster on AMX CPUs)"
+    dtype: Literal["auto", "float32", "bfloat16", "float16"] = Field(
+        "auto",
+        description="image-encoder precision: auto = bfloat16 where the hardware is fast at it "
+        "(AMX/AVX512-BF16 CPUs, CUDA), else float32; float32 reproduces the reference exactly",
     )
     cache_dir: Path = Field(DEFAULT_CACHE_DIR, description="weights and text-feature cache")
     host: str = Field("127.0.0.1", description="address to listen on")

@@ -30,6 +30,7 @@ import torch
 import torch.nn.functional as F
 
 from .errors import InvalidInputError, NotObjectCentricError, UnknownOptionError
+from .hardware import auto_dtype
 from .models.checkpoint import LoadedModel, WeightsKind, load_model
 from .models.config import MINECLIP_ATTN, MineCLIPConfig
 from .models.preprocess import frames_to_tensor, preprocess
@@ -179,9 +180,13 @@ class RewardEngine:
         text_cache_size: int = 4096,
         max_frames_per_forward: int = 32,
     ) -> None:
-        if dtype not in DTYPES:
-            raise UnknownOptionError(f"unknown dtype {dtype!r}; expected one of {list(DTYPES)}")
         self.device = torch.device(device)
+        if dtype == "auto":
+            dtype = auto_dtype(self.device)
+        if dtype not in DTYPES:
+            raise UnknownOptionError(
+                f"unknown dtype {dtype!r}; expected auto or one of {list(DTYPES)}"
+            )
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise InvalidInputError("device 'cuda' requested but CUDA is not available")
         if dtype == "float16" and self.device.type != "cuda":
@@ -459,7 +464,9 @@ class RewardEngine:
         Returns:
             float32 [B]: ``max(p_prompt − 1/P, 0)``.
         """
-        window = torch.as_tensor(np.asarray(embeddings, dtype=np.float32))
+        window = torch.tensor(
+            np.asarray(embeddings, dtype=np.float32)
+        )  # a copy: input may be read-only
         embed_dim = self.model.config.embed_dim
         max_frames = self.model.config.temporal.max_frames
         if window.ndim != 3 or window.shape[-1] != embed_dim or window.shape[0] == 0:

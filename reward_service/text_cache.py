@@ -117,7 +117,7 @@ class TextFeatureCache:
             return None
         try:
             return np.load(path, allow_pickle=False).astype(np.float32, copy=False)
-        except (OSError, ValueError) as exc:  # corrupt file: recompute and overwrite it
+        except (OSError, ValueError, EOFError) as exc:  # corrupt/empty file: recompute it
             log.warning("ignoring unreadable text-cache file %s: %s", path, exc)
             return None
 

@@ -91,10 +91,21 @@ def test_frames_to_tensor_non_contiguous_view_keeps_values() -> None:
     assert np.array_equal(tensor.numpy(), rgb_view)
 
 
-def test_frames_to_tensor_other_sizes_pass_through() -> None:
-    """Sizes are not validated here: preprocess resizes any H×W."""
-    assert frames_to_tensor(random_frames(2, 320, 512, 3)).shape == (2, 320, 512, 3)
-    assert frames_to_tensor(random_frames(1, 1, 3)).shape == (1, 1, 1, 3)
+def test_frames_to_tensor_resizes_other_sizes_to_the_model_input() -> None:
+    """Every input form is resized here, so a frame gets the same map alone or in a list."""
+    big = random_frames(2, 320, 512, 3)
+    assert frames_to_tensor(big).shape == (2, 160, 256, 3)
+    assert frames_to_tensor(random_frames(1, 1, 3)).shape == (1, 160, 256, 3)
+    alone = frames_to_tensor(big[0])
+    mixed = frames_to_tensor([big[0], random_frames(160, 256, 3)])
+    assert torch.equal(alone[0], mixed[0])
+
+
+def test_frames_to_tensor_read_only_input_is_accepted_without_warnings() -> None:
+    frames = random_frames(2, H, W, 3)
+    view = np.frombuffer(frames.tobytes(), dtype=np.uint8).reshape(frames.shape)
+    assert not view.flags.writeable
+    assert np.array_equal(frames_to_tensor(view).numpy(), frames)
 
 
 # --- frames_to_tensor: refusals -------------------------------------------------------------
@@ -201,7 +212,7 @@ def test_preprocess_does_not_modify_input() -> None:
 
 def test_preprocess_resizes_320x512_bilinear_antialias() -> None:
     frames = random_frames(2, 320, 512, 3, seed=2)
-    x = preprocess(frames_to_tensor(frames))
+    x = preprocess(torch.from_numpy(frames))  # preprocess's own resize (float, not rounded)
     assert x.shape == (2, 3, H, W)
     expected = (reference_resize(frames) / 255.0 - MEAN.view(1, 3, 1, 1)) / STD.view(1, 3, 1, 1)
     torch.testing.assert_close(x, expected, atol=1e-5, rtol=0)

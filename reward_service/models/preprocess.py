@@ -2,14 +2,14 @@
 
 ``x = u8 / 255; x = (x − mean[c]) / std[c]`` with MineCLIP's own statistics (not ImageNet's).
 Frames of another size are resized to 160×256 first, with bilinear interpolation and antialiasing
-(``torch.nn.functional.interpolate(..., antialias=True)``, on the 0–255 float values), because the
-ViT's position embedding only exists for the 10×16 grid. Rewards on resized frames are only as
+(``torch.nn.functional.interpolate(..., antialias=True)`` on the 0–255 values, rounded back to
+uint8), because the ViT's position embedding only exists for the 10×16 grid. Resizing happens in
+:func:`frames_to_tensor` for every input form, so a frame gets the same map alone, in a batch or
+in a mixed-size list. Rewards on resized frames are only as
 meaningful as the model's view of such frames: MineDojo renders 160×256 natively.
 """
 
 from __future__ import annotations
-
-import warnings
 
 import numpy as np
 import torch
@@ -19,19 +19,21 @@ from ..errors import InvalidInputError
 
 MINECLIP_MEAN = (0.3331, 0.3245, 0.3051)
 MINECLIP_STD = (0.2439, 0.2493, 0.2873)
+MINECLIP_SIZE = (160, 256)
 
 
 def frames_to_tensor(frames: np.ndarray | torch.Tensor | list[np.ndarray]) -> torch.Tensor:
-    """Validate frames and return uint8 [N, H, W, 3] as a tensor (zero-copy for numpy input).
+    """Validate frames and return uint8 [N, 160, 256, 3] as a tensor.
 
-    Accepts one frame [H, W, 3], a batch [N, H, W, 3], or a list of same-sized frames.
+    Accepts one frame [H, W, 3], a batch [N, H, W, 3], or a list of frames (any sizes). Writable
+    160×256 numpy input is used without a copy.
     """
     if isinstance(frames, list):
         if not frames:
             raise InvalidInputError("no frames given: the batch is empty")
         shapes = {np.shape(f) for f in frames}
         if len(shapes) > 1:
-            frames = [np.asarray(resize_uint8(np.asarray(f))) for f in frames]
+            frames = [resize_uint8(np.asarray(f)) for f in frames]
         frames = np.stack([np.asarray(f) for f in frames])
     tensor = _as_tensor(frames) if isinstance(frames, np.ndarray) else frames
     if tensor.dtype != torch.uint8:
@@ -46,25 +48,34 @@ def frames_to_tensor(frames: np.ndarray | torch.Tensor | list[np.ndarray]) -> to
         raise InvalidInputError("no frames given: the batch is empty")
     if tensor.shape[1] < 1 or tensor.shape[2] < 1:
         raise InvalidInputError(f"frames have an empty side: shape {list(tensor.shape)}")
+    if tuple(tensor.shape[1:3]) != MINECLIP_SIZE:
+        tensor = _resize_batch(tensor, MINECLIP_SIZE)
     return tensor
 
 
+def _resize_batch(frames_uint8: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """uint8 [N, H, W, 3] → uint8 [N, *size, 3] (bilinear + antialias, rounded)."""
+    x = frames_uint8.permute(0, 3, 1, 2).float()
+    x = F.interpolate(x, size=size, mode="bilinear", antialias=True, align_corners=False)
+    return x.permute(0, 2, 3, 1).round().clamp(0, 255).to(torch.uint8).contiguous()
+
+
 def _as_tensor(frames: np.ndarray) -> torch.Tensor:
-    """Zero-copy view of an array; read-only buffers (request bytes) are fine: nothing writes."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
-        return torch.from_numpy(np.ascontiguousarray(frames))
+    """A tensor sharing the array's memory; read-only arrays (views of request bytes) are copied
+    once, because torch tensors must be writable (one memcpy: ~1 ms per 64 frames)."""
+    frames = np.ascontiguousarray(frames)
+    if not frames.flags.writeable:
+        frames = frames.copy()
+    return torch.from_numpy(frames)
 
 
-def resize_uint8(frame: np.ndarray, size: tuple[int, int] = (160, 256)) -> np.ndarray:
+def resize_uint8(frame: np.ndarray, size: tuple[int, int] = MINECLIP_SIZE) -> np.ndarray:
     """Resize one uint8 [H, W, 3] frame to ``size`` (used to stack mixed-size lists)."""
     if frame.ndim != 3 or frame.shape[-1] != 3 or frame.dtype != np.uint8:
         raise InvalidInputError(
             f"each frame must be uint8 [H, W, 3], got {frame.dtype} {list(frame.shape)}"
         )
-    x = torch.from_numpy(np.ascontiguousarray(frame)).permute(2, 0, 1)[None].float()
-    x = F.interpolate(x, size=size, mode="bilinear", antialias=True, align_corners=False)
-    return x[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
+    return _resize_batch(_as_tensor(frame)[None], size)[0].numpy()
 
 
 def preprocess(

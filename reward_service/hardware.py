@@ -1,0 +1,33 @@
+"""What the machine can do fast, for ``dtype="auto"``.
+
+bfloat16 is ~3× faster than float32 for the image encoder on CPUs with AMX / AVX-512-BF16 (see
+PERF_NOTES) and on CUDA GPUs with bf16 support, at a documented cost in fidelity (probabilities
+within 1e-2 of float32). Elsewhere bf16 is emulated and slower, so ``auto`` means float32 there.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import torch
+
+
+@functools.cache
+def cpu_has_fast_bf16() -> bool:
+    """AMX-BF16 or AVX512-BF16 present (torch's own probe, else /proc/cpuinfo)."""
+    try:
+        capability = torch._C._cpu._get_cpu_capability()  # type: ignore[attr-defined]
+        return bool(capability.get("amx_bf16") or capability.get("avx512_bf16"))
+    except (AttributeError, RuntimeError):
+        cpuinfo = Path("/proc/cpuinfo")
+        flags = cpuinfo.read_text() if cpuinfo.exists() else ""
+        return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def auto_dtype(device: torch.device | str) -> str:
+    """The fastest dtype within the documented fidelity bound on ``device``."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return "bfloat16" if torch.cuda.is_bf16_supported() else "float16"
+    return "bfloat16" if cpu_has_fast_bf16() else "float32"
