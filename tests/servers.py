@@ -30,8 +30,17 @@ class ServerProcess:
         args: extra CLI flags.
     """
 
-    def __init__(self, cache_dir: Path, port: int | None = None, args: tuple[str, ...] = ()):
+    def __init__(
+        self,
+        cache_dir: Path,
+        port: int | None = None,
+        args: tuple[str, ...] = (),
+        *,
+        preset: str = "tiny",
+        dtype: str = "float32",
+    ) -> None:
         self.port = port or free_port()
+        self.preset, self.dtype = preset, dtype
         self.cache_dir = cache_dir
         self.args = args
         self.log_path = cache_dir / f"server-{self.port}.log"
@@ -44,7 +53,7 @@ class ServerProcess:
     def start(self, *, wait: bool = True, timeout_s: float = 90.0) -> ServerProcess:
         command = [
             sys.executable, "-m", "reward_service.cli", "serve",
-            "--checkpoint", "synthetic:0", "--model-preset", "tiny",
+            "--checkpoint", "synthetic:0", "--model-preset", self.preset, "--dtype", self.dtype,
             "--host", "127.0.0.1", "--port", str(self.port),
             "--cache-dir", str(self.cache_dir), "--log-level", "warning", *self.args,
         ]  # fmt: skip
