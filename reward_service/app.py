@@ -17,10 +17,12 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request, Response
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
 
 from . import __version__
 from .api import schemas
+from .api.auth import ApiKeyAuth
 from .api.errors import install_error_handlers
 from .api.guard import RequestGuard
 from .api.metrics import Metrics
@@ -160,6 +162,16 @@ def create_app(
     app.state.service = None
     install_error_handlers(app)
     app.add_middleware(RequestGuard, max_body_bytes=settings.limits.max_body_bytes)
+    keys = settings.auth.keys()
+    if keys:
+        app.add_middleware(ApiKeyAuth, keys=keys)  # outside the guard: no body read without a key
+    if settings.auth.cors_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.auth.cors_origins,
+            allow_methods=["GET", "POST"],
+            allow_headers=["Authorization", "X-API-Key", "Content-Type", "X-Request-ID"],
+        )
 
     @app.middleware("http")
     async def observe(

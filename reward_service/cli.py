@@ -243,7 +243,12 @@ def weights_destination(args: argparse.Namespace, settings: Settings) -> Path | 
 def cmd_weights_fetch(args: argparse.Namespace) -> int:
     from .weights_fetch import OFFICIAL_ATTN_MD5, OFFICIAL_ATTN_URL, fetch_weights
 
-    destination = weights_destination(args, Settings())
+    try:
+        settings = Settings()
+    except ValidationError as exc:
+        print(f"invalid settings:\n{exc}", file=sys.stderr)
+        return 2
+    destination = weights_destination(args, settings)
     if destination is None:
         print("checkpoint is synthetic:<seed>: no weights to fetch")
         return 0

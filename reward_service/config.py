@@ -9,11 +9,11 @@ Validators refuse contradictions at start-up instead of failing on the first req
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from .weights_fetch import default_weights_path
 
@@ -60,6 +60,35 @@ class LLMSettings(BaseModel):
     timeout_s: float = Field(10.0, gt=0.0, description="per-call timeout")
 
 
+class AuthSettings(BaseModel):
+    """Optional API keys; with none configured the service is open (bind it to localhost)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    api_keys: Annotated[list[SecretStr], NoDecode] = Field(
+        default_factory=list, description="accepted keys (comma-separated in the environment)"
+    )
+    api_keys_file: Path | None = Field(None, description="file with one key per line")
+    cors_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="origins allowed by CORS; empty = CORS off"
+    )
+
+    @field_validator("api_keys", "cors_origins", mode="before")
+    @classmethod
+    def _split_commas(cls, value: object) -> object:
+        if isinstance(value, str):
+            return [part.strip() for part in value.split(",") if part.strip()]
+        return value
+
+    def keys(self) -> list[str]:
+        """Every configured key (settings + file), as plain strings, for the auth layer only."""
+        keys = [key.get_secret_value() for key in self.api_keys]
+        if self.api_keys_file is not None:
+            lines = self.api_keys_file.expanduser().read_text("utf-8").splitlines()
+            keys += [line.strip() for line in lines if line.strip() and not line.startswith("#")]
+        return keys
+
+
 class Settings(BaseSettings):
     """The whole service configuration (``reward-service serve --help`` lists the flags)."""
 
@@ -96,6 +125,7 @@ class Settings(BaseSettings):
     batching: BatchingSettings = Field(default_factory=BatchingSettings)
     limits: LimitSettings = Field(default_factory=LimitSettings)
     llm: LLMSettings = Field(default_factory=LLMSettings)
+    auth: AuthSettings = Field(default_factory=AuthSettings)
 
     @field_validator("cache_dir")
     @classmethod
@@ -112,6 +142,11 @@ class Settings(BaseSettings):
             raise ValueError("model_preset=tiny only works with checkpoint=synthetic:<seed>")
         if self.batching.max_queue_frames < self.batching.max_batch_frames:
             raise ValueError("batching.max_queue_frames must be >= batching.max_batch_frames")
+        if (
+            self.auth.api_keys_file is not None
+            and not self.auth.api_keys_file.expanduser().is_file()
+        ):
+            raise ValueError(f"auth.api_keys_file {self.auth.api_keys_file} does not exist")
         if self.limits.max_frames_per_request > self.batching.max_queue_frames:
             raise ValueError("limits.max_frames_per_request must be <= batching.max_queue_frames")
         return self

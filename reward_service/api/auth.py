@@ -1,0 +1,63 @@
+"""Optional API keys: when any are configured, every route except the health checks needs one.
+
+Keys come as ``Authorization: Bearer <key>`` or ``X-API-Key: <key>`` and are compared in
+constant time against every configured key (no early exit that leaks which prefix matched).
+Failures get a bare 401 — no hint whether the key was missing, malformed or wrong — and keys are
+never logged.
+"""
+
+from __future__ import annotations
+
+import hmac
+import json
+from collections.abc import Sequence
+
+from .guard import ASGIApp, Receive, Scope, Send
+
+OPEN_PATHS = frozenset({"/healthz", "/readyz"})
+
+
+def presented_key(headers: dict[bytes, bytes]) -> bytes | None:
+    authorization = headers.get(b"authorization", b"")
+    if authorization[:7].lower() == b"bearer ":
+        return authorization[7:].strip()
+    return headers.get(b"x-api-key")
+
+
+def key_matches(presented: bytes, keys: Sequence[bytes]) -> bool:
+    matched = False
+    for key in keys:  # no short-circuit: time does not depend on which key matched
+        matched |= hmac.compare_digest(presented, key)
+    return matched
+
+
+class ApiKeyAuth:
+    def __init__(self, app: ASGIApp, keys: Sequence[str]) -> None:
+        self.app = app
+        self.keys = [key.encode() for key in keys]
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["path"] in OPEN_PATHS:
+            await self.app(scope, receive, send)
+            return
+        headers = {key.lower(): value for key, value in scope.get("headers", [])}
+        presented = presented_key(headers)
+        if presented is not None and key_matches(presented, self.keys):
+            await self.app(scope, receive, send)
+            return
+        request_id = scope.get("state", {}).get("request_id")
+        error = {"code": "unauthorized", "message": "unauthorized", "details": {},
+                 "request_id": request_id}  # fmt: skip
+        body = json.dumps({"error": error}).encode()
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 401,
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"www-authenticate", b"Bearer"),
+                    (b"content-length", str(len(body)).encode()),
+                ],
+            }
+        )
+        await send({"type": "http.response.body", "body": body})

@@ -1,0 +1,286 @@
+"""The ``reward-service`` CLI, run in process through ``main([...])``."""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import threading
+from collections.abc import Iterator
+from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+
+import cv2
+import pytest
+import yaml
+from pydantic import BaseModel
+
+from reward_service.cli import build_parser, env_name, main, settings_flags, settings_from_args
+from reward_service.config import Settings
+from tests.conftest import FRAMES_DIR
+
+REPO = Path(__file__).resolve().parent.parent
+OPENAPI = REPO / "openapi.yaml"
+TINY_FLAGS = ["--checkpoint", "synthetic:0", "--model-preset", "tiny"]
+
+
+@pytest.fixture(scope="module")
+def text_cache(tmp_path_factory) -> Path:
+    """One cache dir for the ``score`` runs, so the 66-word ensemble is computed once."""
+    return tmp_path_factory.mktemp("cli-cache")
+
+
+@pytest.fixture(autouse=True)
+def clean_env(monkeypatch):
+    """The CLI reads REWARD_SERVICE_* variables: start every test without them."""
+    for name in list(os.environ):
+        if name.startswith("REWARD_SERVICE_"):
+            monkeypatch.delenv(name)
+
+
+def leaf_paths(model: type[BaseModel], prefix: tuple[str, ...] = ()) -> set[tuple[str, ...]]:
+    paths: set[tuple[str, ...]] = set()
+    for name, field in model.model_fields.items():
+        annotation = field.annotation
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+            paths |= leaf_paths(annotation, (*prefix, name))
+        else:
+            paths.add((*prefix, name))
+    return paths
+
+
+# -------------------------------------------------------------------------- settings
+
+
+def test_cli_flag_wins_over_env(monkeypatch):
+    monkeypatch.setenv("REWARD_SERVICE_DTYPE", "bfloat16")
+    monkeypatch.setenv("REWARD_SERVICE_BATCHING__MAX_WAIT_MS", "7")
+    monkeypatch.setenv("REWARD_SERVICE_BATCHING__MAX_BATCH_FRAMES", "64")
+    args = build_parser().parse_args(["serve", "--dtype", "float32", "--batching-max-wait-ms", "9"])
+    settings = settings_from_args(args)
+    assert settings.dtype == "float32"
+    assert settings.batching.max_wait_ms == 9.0
+    assert settings.batching.max_batch_frames == 64  # env still fills the flags not given
+
+
+def test_cli_env_used_without_flag(monkeypatch):
+    monkeypatch.setenv("REWARD_SERVICE_DTYPE", "bfloat16")
+    monkeypatch.setenv("REWARD_SERVICE_PORT", "9001")
+    settings = settings_from_args(build_parser().parse_args(["serve"]))
+    assert (settings.dtype, settings.port) == ("bfloat16", 9001)
+
+
+def test_cli_flags_parse_types(tmp_path):
+    args = build_parser().parse_args(
+        [
+            "serve",
+            "--allow-unknown-weights",
+            "--port",
+            "0",
+            "--cache-dir",
+            str(tmp_path),
+            "--limits-max-frames-per-request",
+            "8",
+            "--llm-api-key",
+            "sk-test",
+        ]
+    )
+    settings = settings_from_args(args)
+    assert settings.allow_unknown_weights is True
+    assert settings.port == 0
+    assert settings.cache_dir == tmp_path
+    assert settings.limits.max_frames_per_request == 8
+    assert settings.llm.api_key is not None
+    assert settings.llm.api_key.get_secret_value() == "sk-test"
+    no = settings_from_args(build_parser().parse_args(["serve", "--no-allow-unknown-weights"]))
+    assert no.allow_unknown_weights is False
+
+
+def test_cli_every_settings_field_has_a_flag(capsys):
+    flags = settings_flags()
+    assert {path for _, path, _ in flags} == leaf_paths(Settings)
+    names = [flag for flag, _, _ in flags]
+    assert len(names) == len(set(names))
+    with pytest.raises(SystemExit) as info:
+        main(["serve", "--help"])
+    assert info.value.code == 0
+    help_text = capsys.readouterr().out
+    for flag, path, _ in flags:
+        assert flag in help_text, flag
+        assert env_name(path) in help_text, env_name(path)
+    assert "sk-" not in help_text
+
+
+def test_cli_flag_names_and_env_names():
+    flags = {path: flag for flag, path, _ in settings_flags()}
+    assert flags[("batching", "max_wait_ms")] == "--batching-max-wait-ms"
+    assert flags[("model_preset",)] == "--model-preset"
+    assert env_name(("batching", "max_wait_ms")) == "REWARD_SERVICE_BATCHING__MAX_WAIT_MS"
+
+
+def test_cli_invalid_choice_exits_2(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["serve", "--dtype", "float64"])
+    assert info.value.code == 2
+    assert "float64" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- serve
+
+
+def test_cli_serve_without_weights_explains_how_to_get_them(tmp_path, capsys):
+    assert main(["serve", "--cache-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "weights fetch" in err
+    assert "synthetic:0" in err
+    assert str(tmp_path / "weights" / "attn.pth") in err
+    assert list(tmp_path.iterdir()) == []  # nothing was created or downloaded
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["serve", "--dtype", "float16"],
+        ["serve", "--model-preset", "tiny"],
+        ["serve", "--batching-max-batch-frames", "64", "--batching-max-queue-frames", "32"],
+        ["score", "x.png", "--target", "cow", "--dtype", "float16"],
+    ],
+)
+def test_cli_invalid_settings_return_2(argv, capsys):
+    assert main(argv) == 2
+    assert "invalid settings" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- openapi
+
+
+def test_cli_openapi_check_committed_file_is_current(capsys):
+    assert main(["openapi", "--check", "--output", str(OPENAPI)]) == 0
+    assert "up to date" in capsys.readouterr().out
+
+
+def test_cli_openapi_check_modified_copy_fails(tmp_path, capsys):
+    copy = tmp_path / "openapi.yaml"
+    copy.write_text(OPENAPI.read_text("utf-8").replace("/v1/rewards", "/v1/rewardz", 1), "utf-8")
+    assert main(["openapi", "--check", "--output", str(copy)]) == 1
+    assert "out of date" in capsys.readouterr().err
+    assert main(["openapi", "--check", "--output", str(tmp_path / "missing.yaml")]) == 1
+
+
+def test_cli_openapi_writes_parseable_yaml(tmp_path):
+    out = tmp_path / "spec.yaml"
+    assert main(["openapi", "--output", str(out)]) == 0
+    spec = yaml.safe_load(out.read_text("utf-8"))
+    assert spec["openapi"].startswith("3.")
+    assert "/v1/rewards" in spec["paths"]
+    assert "post" in spec["paths"]["/v1/rewards"]
+    assert out.read_text("utf-8") == OPENAPI.read_text("utf-8")
+
+
+# ----------------------------------------------------------------------------- score
+
+
+def test_cli_score_prints_table_and_writes_overlays(tmp_path, text_cache, capsys):
+    frames = [FRAMES_DIR / "pig_hunt" / "000.png", FRAMES_DIR / "cow_hunt" / "040.png"]
+    out = tmp_path / "overlays"
+    argv = ["score", *map(str, frames), "--target", "cow", "--out", str(out)]
+    assert main([*argv, *TINY_FLAGS, "--cache-dir", str(text_cache)]) == 0
+    captured = capsys.readouterr()
+    lines = captured.out.strip().splitlines()
+    assert lines[0].split("\t") == ["frame", "target", "reward", "max_prob"]
+    assert len(lines) == 3
+    for line, frame in zip(lines[1:], frames, strict=True):
+        path, target, reward, max_prob = line.split("\t")
+        assert (path, target) == (str(frame), "cow")
+        assert 0.0 <= float(reward) <= 1.0
+        assert 0.0 < float(max_prob) <= 1.0
+    assert "synthetic" in captured.err.lower()
+    for frame in frames:
+        image = cv2.imread(str(out / f"{frame.stem}_overlay.png"), cv2.IMREAD_COLOR)
+        assert image is not None, frame
+        assert image.shape == (320, 512, 3)
+    assert sorted(p.name for p in out.iterdir()) == ["000_overlay.png", "040_overlay.png"]
+
+
+def test_cli_score_instruction_and_errors(tmp_path, text_cache, capsys):
+    frame = str(FRAMES_DIR / "pig_hunt" / "000.png")
+    cache = ["--cache-dir", str(text_cache)]
+    assert main(["score", frame, "--instruction", "hunt a pig", *TINY_FLAGS, *cache]) == 0
+    assert "\tpig\t" in capsys.readouterr().out
+    craft = ["score", frame, "--instruction", "craft a wooden sword", *TINY_FLAGS, *cache]
+    assert main(craft) == 2
+    assert "not object-centric" in capsys.readouterr().err
+    missing = ["score", str(tmp_path / "nope.png"), "--target", "cow", *TINY_FLAGS, *cache]
+    assert main(missing) == 2
+    assert "cannot read image" in capsys.readouterr().err
+    bad_kernel = ["score", frame, "--target", "cow", "--kernel", "box", *TINY_FLAGS, *cache]
+    assert main(bad_kernel) == 2
+    assert "unknown kernel" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------- weights fetch
+
+
+class QuietHandler(SimpleHTTPRequestHandler):
+    def log_message(self, format: str, *args: object) -> None:  # keep test output clean
+        pass
+
+
+@pytest.fixture
+def served_weights(tmp_path) -> Iterator[tuple[str, bytes]]:
+    """(URL, bytes) of a small attn.pth on a real HTTP server on 127.0.0.1."""
+    root = tmp_path / "served"
+    root.mkdir()
+    payload = os.urandom(200_000)
+    (root / "attn.pth").write_bytes(payload)
+    handler = functools.partial(QuietHandler, directory=str(root))
+    with ThreadingHTTPServer(("127.0.0.1", 0), handler) as server:
+        thread = threading.Thread(target=server.serve_forever, args=(0.05,), daemon=True)
+        thread.start()
+        try:
+            yield f"http://127.0.0.1:{server.server_address[1]}/attn.pth", payload
+        finally:
+            server.shutdown()
+            thread.join(timeout=5)
+
+
+def test_cli_weights_fetch_downloads_and_verifies(served_weights, tmp_path, capsys):
+    url, payload = served_weights
+    md5 = hashlib.md5(payload).hexdigest()
+    cache = tmp_path / "cache"
+    argv = ["weights", "fetch", "--url", url, "--md5", md5, "--cache-dir", str(cache)]
+    assert main([*argv, "--no-progress"]) == 0
+    dest = cache / "weights" / "attn.pth"
+    assert capsys.readouterr().out.strip() == str(dest)
+    assert hashlib.md5(dest.read_bytes()).hexdigest() == md5
+    assert sorted(p.name for p in dest.parent.iterdir()) == ["attn.pth"]  # no .part left
+    # idempotent: a second run finds the verified file
+    assert main([*argv, "--no-progress"]) == 0
+    assert Settings(cache_dir=cache).weights_path() == dest
+
+
+def test_cli_weights_fetch_wrong_md5_returns_2(served_weights, tmp_path, capsys):
+    url, _ = served_weights
+    cache = tmp_path / "cache"
+    argv = ["weights", "fetch", "--url", url, "--md5", "0" * 32, "--cache-dir", str(cache)]
+    assert main([*argv, "--no-progress"]) == 2
+    assert "md5 mismatch" in capsys.readouterr().err
+    assert not (cache / "weights" / "attn.pth").exists()
+
+
+def test_cli_weights_fetch_dest_flag(served_weights, tmp_path, capsys):
+    url, payload = served_weights
+    dest = tmp_path / "models" / "mineclip.pth"
+    md5 = hashlib.md5(payload).hexdigest()
+    argv = ["weights", "fetch", "--url", url, "--md5", md5, "--dest", str(dest), "--no-progress"]
+    assert main(argv) == 0
+    assert capsys.readouterr().out.strip() == str(dest)
+    assert dest.read_bytes() == payload
+
+
+def test_cli_weights_fetch_synthetic_checkpoint_is_a_no_op(monkeypatch, tmp_path, capsys):
+    monkeypatch.setenv("REWARD_SERVICE_CHECKPOINT", "synthetic:0")
+    monkeypatch.setenv("REWARD_SERVICE_CACHE_DIR", str(tmp_path))
+    assert main(["weights", "fetch", "--url", "http://127.0.0.1:9/none", "--no-progress"]) == 0
+    assert "no weights to fetch" in capsys.readouterr().out
+    assert list(tmp_path.iterdir()) == []
