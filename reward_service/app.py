@@ -188,6 +188,14 @@ def create_app(
         route = request.scope.get("route")
         path = getattr(route, "path", "unmatched")
         metrics.requests.labels(path, request.method, str(response.status_code)).inc()
+        if response.status_code >= 400:
+            log.info(
+                "request %s %s %s -> %d",
+                request.state.request_id,
+                request.method,
+                request.url.path,
+                response.status_code,
+            )
         metrics.latency.labels(path).observe(time.perf_counter() - started)
         response.headers["X-Request-ID"] = request.state.request_id
         return response

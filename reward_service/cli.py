@@ -135,6 +135,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def draining_server_class() -> type:
+    """uvicorn's Server, but readiness turns false the moment SIGTERM/SIGINT arrives.
+
+    uvicorn stops accepting connections and waits for in-flight requests; marking the service as
+    draining also makes keep-alive clients and load balancers see 503 ``not_ready`` (so they move
+    on) while queued work still finishes.
+    """
+    import uvicorn
+
+    class DrainingServer(uvicorn.Server):
+        def handle_exit(self, sig: int, frame: Any) -> None:
+            service = getattr(self.config.app.state, "service", None)
+            if service is not None and not service.draining:
+                log.info("signal %s: draining (readiness false, in-flight work finishes)", sig)
+                service.draining = True
+            super().handle_exit(sig, frame)
+
+    return DrainingServer
+
+
 def cmd_serve(settings: Settings) -> int:
     import torch
     import uvicorn
@@ -142,21 +162,21 @@ def cmd_serve(settings: Settings) -> int:
     from .app import create_app, resolve_checkpoint
 
     resolve_checkpoint(settings)  # fail now, with instructions, rather than inside uvicorn
+    DrainingServer = draining_server_class()
     if settings.torch_threads:
         torch.set_num_threads(settings.torch_threads)
     app = create_app(settings)
-    bind: dict[str, Any] = (
-        {"uds": str(settings.uds)}
-        if settings.uds
-        else {"host": settings.host, "port": settings.port}
-    )
-    uvicorn.run(
+    bind: dict[str, Any] = {"host": settings.host, "port": settings.port}
+    if settings.uds:
+        bind = {"uds": str(settings.uds)}
+    config = uvicorn.Config(
         app,
         **bind,
         log_level=settings.log_level,
         timeout_graceful_shutdown=int(settings.shutdown_grace_s),
         access_log=settings.log_level == "debug",
     )
+    DrainingServer(config).run()
     return 0
 
 

@@ -179,6 +179,7 @@ class RewardEngine:
         resolver: TargetResolver | None = None,
         text_cache_size: int = 4096,
         max_frames_per_forward: int = 32,
+        max_concurrent_encodes: int = 2,
     ) -> None:
         self.device = torch.device(device)
         if dtype == "auto":
@@ -209,6 +210,8 @@ class RewardEngine:
         self._kernels: dict[str, np.ndarray] = {}
         self._pad_embedding: np.ndarray | None = None
         self._ready = threading.Event()
+        # New words cost an 85-prompt ensemble each; bound how many run at once.
+        self._encode_slots = threading.BoundedSemaphore(max_concurrent_encodes)
 
     @classmethod
     def from_checkpoint(
@@ -284,7 +287,8 @@ class RewardEngine:
     def _encode_word(self, word: str) -> np.ndarray:
         """COPL's prompt ensemble: normalise each template's embedding, average, renormalise."""
         ids = get_tokenizer().tokenize([t.format(word) for t in self.templates])
-        embeddings = self.model.encode_text(ids.to(self.device)).float()  # [85, E]
+        with self._encode_slots:
+            embeddings = self.model.encode_text(ids.to(self.device)).float()  # [85, E]
         mean = F.normalize(embeddings, dim=-1).mean(dim=0)
         return F.normalize(mean, dim=-1).cpu().numpy()
 
