@@ -116,6 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--check", action="store_true", help="exit 1 if the file differs from the app's schema"
     )
 
+    commands.add_parser("settings", help="print every setting as a Markdown table (for the README)")
+
     weights = commands.add_parser("weights", help="manage the official MineCLIP checkpoint")
     weights_commands = weights.add_subparsers(dest="weights_command", required=True)
     fetch = weights_commands.add_parser("fetch", help="download attn.pth into the cache")
@@ -260,6 +262,17 @@ def weights_destination(args: argparse.Namespace, settings: Settings) -> Path | 
     return settings.weights_path()
 
 
+def settings_table() -> str:
+    """Markdown table of every setting: flag, environment variable, default, meaning."""
+    rows = ["| flag | environment variable | default | meaning |", "| --- | --- | --- | --- |"]
+    for flag, path, field in settings_flags():
+        default = field.get_default(call_default_factory=True)
+        shown = "" if default is None or default == [] else f"`{default}`"
+        description = (field.description or "").replace("|", "\\|").replace("<", "&lt;")
+        rows.append(f"| `{flag}` | `{env_name(path)}` | {shown} | {description} |")
+    return "\n".join(rows) + "\n"
+
+
 def cmd_weights_fetch(args: argparse.Namespace) -> int:
     from .weights_fetch import OFFICIAL_ATTN_MD5, OFFICIAL_ATTN_URL, fetch_weights
 
@@ -300,6 +313,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_score(args, settings)
         if args.command == "openapi":
             return cmd_openapi(args)
+        if args.command == "settings":
+            print(settings_table(), end="")
+            return 0
         return cmd_weights_fetch(args)
     except RewardServiceError as exc:
         print(f"error: {exc.message}", file=sys.stderr)

@@ -1,0 +1,90 @@
+"""The repository keeps its promises: README commands and examples, generated docs, layering."""
+
+from __future__ import annotations
+
+import ast
+import re
+import subprocess
+import sys
+
+import pytest
+
+from reward_service.cli import settings_table
+from tests.servers import REPO, ServerProcess
+
+README = (REPO / "README.md").read_text()
+
+
+def code_blocks(language: str) -> list[str]:
+    return re.findall(rf"```{language}\n(.*?)```", README, flags=re.S)
+
+
+def test_repo_ci_runs_exactly_the_readme_test_command():
+    readme_command = code_blocks("bash")[1].strip()  # "Test command (CI runs exactly this)"
+    assert "Test command" in README.split(readme_command)[0][-200:]
+    ci_lines = [
+        line.strip()
+        for line in (REPO / ".ci/run").read_text().splitlines()
+        if line.strip() and not line.strip().startswith("#")
+    ]
+    assert ci_lines[-1] == readme_command
+
+
+def test_repo_readme_settings_table_is_generated_from_the_settings():
+    table = README.split("<!-- settings-table:start -->\n")[1].split("<!-- settings-table:end -->")[
+        0
+    ]
+    assert table == settings_table(), "run `reward-service settings` and paste it into README.md"
+
+
+def test_repo_layering_fastapi_only_in_api_and_app_and_models_know_no_http():
+    package = REPO / "reward_service"
+    for path in package.rglob("*.py"):
+        relative = path.relative_to(package).as_posix()
+        imported = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                imported |= {alias.name for alias in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                imported.add(("." * node.level) + (node.module or ""))
+        roots = {name.lstrip(".").split(".")[0] for name in imported}
+        if not (relative.startswith("api/") or relative == "app.py"):
+            assert not roots & {"fastapi", "starlette"}, f"{relative} imports the web framework"
+        if relative.startswith(("models/", "rewards/", "targets/")):
+            assert not any(
+                name.lstrip(".").startswith(("api", "app", "service", "batching", "engine"))
+                for name in imported
+            ), f"{relative} imports an upper layer"
+        if relative not in ("config.py",):
+            assert "os.environ" not in path.read_text(), f"{relative} reads the environment"
+
+
+@pytest.mark.slow
+def test_repo_readme_in_process_example_runs():
+    example = next(block for block in code_blocks("python") if "RewardEngine" in block)
+    result = subprocess.run(
+        [sys.executable, "-c", example], cwd=REPO, capture_output=True, text=True, timeout=600
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "(4,) (4, 10, 16) cow"
+
+
+def test_repo_readme_client_and_curl_examples_run_against_a_server(tmp_path):
+    client_example = next(block for block in code_blocks("python") if "RewardClient(" in block)
+    curl_example = next(block for block in code_blocks("bash") if "base64 -w0" in block)
+    with ServerProcess(tmp_path, port=None) as server:
+        port = str(server.port)
+        python = client_example.replace("127.0.0.1:8000", f"127.0.0.1:{port}")
+        result = subprocess.run(
+            [sys.executable, "-c", python], cwd=REPO, capture_output=True, text=True, timeout=120
+        )
+        assert result.returncode == 0, result.stderr
+        assert result.stdout.strip() == "(4,) (4, 10, 16) True"
+        shell = curl_example.replace("localhost:8000", f"127.0.0.1:{port}").replace(
+            "/tmp/req.json", str(tmp_path / "req.json")
+        )
+        result = subprocess.run(
+            ["bash", "-c", shell], cwd=REPO, capture_output=True, text=True, timeout=120
+        )
+        assert result.returncode == 0, result.stderr
+        assert '"target":"cow"' in result.stdout and '"synthetic":true' in result.stdout
