@@ -27,7 +27,7 @@ class NaiveCOPL:
             mha.in_proj_bias.data.copy_(block.attn.in_proj_bias.data)
             mha.out_proj.weight.data.copy_(block.attn.out_proj.weight.data)
             mha.out_proj.bias.data.copy_(block.attn.out_proj.bias.data)
-            self.attention.append(mha.eval())
+            self.attention.append(mha.to(block.attn.in_proj_weight.device).eval())
 
     @torch.inference_mode()
     def encode_and_segment(self, pixels: torch.Tensor, text_features: torch.Tensor) -> torch.Tensor:

@@ -68,10 +68,21 @@ def summary(durations: list[float], frames_per_call: int) -> dict[str, float]:
     }
 
 
-def matmul_peak(dtype: torch.dtype, seconds: float) -> float:
-    a = torch.randn(2048, 2048, dtype=dtype)
-    b = torch.randn(2048, 2048, dtype=dtype)
-    durations = timed(lambda: [torch.mm(a, b) for _ in range(10)], seconds)
+def synchronize(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def matmul_peak(dtype: torch.dtype, seconds: float, device: str = "cpu") -> float:
+    a = torch.randn(2048, 2048, dtype=dtype, device=device)
+    b = torch.randn(2048, 2048, dtype=dtype, device=device)
+
+    def ten() -> None:
+        for _ in range(10):
+            torch.mm(a, b)
+        synchronize(device)
+
+    durations = timed(ten, seconds)
     return 10 * 2 * 2048**3 / statistics.median(durations) / 1e9
 
 
@@ -110,9 +121,9 @@ def concurrent_clients(url: str, clients: int, seconds: float, frames: np.ndarra
     return result
 
 
-def startup_seconds(cache_dir: Path, dtype: str) -> float:
+def startup_seconds(cache_dir: Path, dtype: str, device: str) -> float:
     started = time.perf_counter()
-    server = ServerProcess(cache_dir, preset="attn", dtype=dtype)
+    server = ServerProcess(cache_dir, preset="attn", dtype=dtype, args=("--device", device))
     server.start(timeout_s=600)
     elapsed = time.perf_counter() - started
     server.stop()
@@ -123,17 +134,22 @@ def run(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     seconds = args.seconds
     batches = [1, 4, 16] if args.quick else [1, 4, 16, 64]
-    report: dict = {"machine": {"threads": args.threads, "torch": torch.__version__}}
+    device = args.device
+    report: dict = {
+        "machine": {"threads": args.threads, "torch": torch.__version__, "device": device}
+    }
+    if device.startswith("cuda"):
+        report["machine"]["gpu"] = torch.cuda.get_device_name()
     print("matmul peak ...", flush=True)
     report["peak_gflops"] = {
-        "float32": matmul_peak(torch.float32, seconds),
-        "bfloat16": matmul_peak(torch.bfloat16, seconds),
+        "float32": matmul_peak(torch.float32, seconds, device),
+        "bfloat16": matmul_peak(torch.bfloat16, seconds, device),
     }
-    model = synthetic_model(MINECLIP_ATTN, seed=0)
+    model = synthetic_model(MINECLIP_ATTN, seed=0).to(device)
     loaded = LoadedModel(model, "synthetic", "synthetic:0", "synthetic:0")
     cache = Path(args.cache_dir or tempfile.mkdtemp(prefix="bench-cache-"))
     engines = {
-        dtype: RewardEngine(loaded, dtype=dtype, cache_dir=cache / "text")
+        dtype: RewardEngine(loaded, dtype=dtype, device=device, cache_dir=cache / "text")
         for dtype in ("float32", "bfloat16")
     }
     print("text ensemble (cold, float32, truncated) ...", flush=True)
@@ -144,7 +160,7 @@ def run(args: argparse.Namespace) -> dict:
     words = ["cow", "oak wood or birch wood"]
 
     prompts = [t.format(w) for w in words for t in engines["float32"].templates]
-    tokens = get_tokenizer().tokenize(prompts)
+    tokens = get_tokenizer().tokenize(prompts).to(device)
     with torch.inference_mode():
         full = timed(lambda: model.encode_text(tokens, truncate=False), 0, min_calls=1)
         short = timed(lambda: model.encode_text(tokens, truncate=True), 0, min_calls=1)
@@ -155,12 +171,13 @@ def run(args: argparse.Namespace) -> dict:
 
     print("naive COPL loop ...", flush=True)
     naive = NaiveCOPL(model)
-    text = engines["float32"].vocabulary_features(default_vocabulary())
+    text = engines["float32"].vocabulary_features(default_vocabulary()).to(device)
     envs = frames_batch(4)
-    report["naive_copl_4_envs"] = summary(
-        timed(lambda: naive.encode_and_segment(preprocess(torch.from_numpy(envs)), text), seconds),
-        4,
-    )
+
+    def naive_step() -> None:
+        naive.encode_and_segment(preprocess(torch.from_numpy(envs), device=device), text).cpu()
+
+    report["naive_copl_4_envs"] = summary(timed(naive_step, seconds), 4)
 
     report["in_process"] = {}
     for dtype, engine in engines.items():
@@ -173,7 +190,10 @@ def run(args: argparse.Namespace) -> dict:
     report["service"] = {}
     for dtype in ("bfloat16",) if args.quick else ("float32", "bfloat16"):
         server = ServerProcess(
-            cache, preset="attn", dtype=dtype, args=("--batching-max-wait-ms", "5")
+            cache,
+            preset="attn",
+            dtype=dtype,
+            args=("--batching-max-wait-ms", "5", "--device", device),
         ).start(timeout_s=600)
         try:
             for encoding in ("msgpack", "json"):
@@ -195,8 +215,10 @@ def run(args: argparse.Namespace) -> dict:
 
     print("start-up ...", flush=True)
     report["startup_s"] = {
-        "cold_text_cache": startup_seconds(Path(tempfile.mkdtemp(prefix="bench-cold-")), "auto"),
-        "warm_text_cache": startup_seconds(cache, "auto"),
+        "cold_text_cache": startup_seconds(
+            Path(tempfile.mkdtemp(prefix="bench-cold-")), "auto", device
+        ),
+        "warm_text_cache": startup_seconds(cache, "auto", device),
     }
     report["ratios"] = ratios(report, batches)
     return report
@@ -264,6 +286,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=None, help="timing per configuration")
     parser.add_argument("--threads", type=int, default=min(2, torch.get_num_threads()))
     parser.add_argument("--cache-dir", type=Path, default=None)
+    parser.add_argument("--device", default="cpu", help="cpu or cuda")
     parser.add_argument("--output", type=Path, default=RESULTS)
     args = parser.parse_args()
     args.seconds = args.seconds or (2.0 if args.quick else 5.0)
