@@ -14,7 +14,6 @@ frame's result never depends on which other frames share its batch.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import logging
 import re
@@ -196,6 +195,7 @@ class RewardEngine:
         self.model = loaded.model.to(self.device).eval()
         self.dtype_name = dtype
         self.compute_dtype = DTYPES[dtype]
+        self.image_towers = self.model.image_towers(self.compute_dtype)
         self.resolver = resolver or TargetResolver()
         self.max_frames_per_forward = max_frames_per_forward
         self.templates = prompt_templates()
@@ -304,11 +304,6 @@ class RewardEngine:
 
     # ------------------------------------------------------------------ image side
 
-    def _autocast(self) -> contextlib.AbstractContextManager[None]:
-        if self.compute_dtype == torch.float32:
-            return contextlib.nullcontext()
-        return torch.autocast(self.device.type, dtype=self.compute_dtype)
-
     @torch.inference_mode()
     def encode_frames(self, frames: Any) -> FrameFeatures:
         """uint8 RGB frames [N, H, W, 3] (array, tensor or list) → :class:`FrameFeatures`."""
@@ -317,12 +312,9 @@ class RewardEngine:
         for start in range(0, frames_uint8.shape[0], self.max_frames_per_forward):
             chunk = frames_uint8[start : start + self.max_frames_per_forward]
             pixels = preprocess(chunk, self.model.config.vision_size, self.device)
-            with self._autocast():
-                out = self.model.encode_frames(pixels, dense=True)
-                assert out.patch_embeddings is not None
-                patches = self.model.patch_features(out.patch_embeddings)  # [n, H, W, E]
-            patch_chunks.append(patches.float().cpu())
-            cls_chunks.append(out.cls_embeddings.float().cpu())
+            cls, patches = self.image_towers(pixels)  # [n, E], [n, H, W, E] float32
+            patch_chunks.append(patches.cpu())
+            cls_chunks.append(cls.cpu())
         return FrameFeatures(torch.cat(patch_chunks), torch.cat(cls_chunks))
 
     def pad_embedding(self) -> np.ndarray:

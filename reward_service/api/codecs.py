@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import math
 import struct
 from typing import Any
 
@@ -107,7 +108,7 @@ def decode_raw(data: bytes, shape: Any, max_pixels: int, field: str) -> np.ndarr
     if any(s < 1 for s in shape):
         raise InvalidInputError(f"{field}: shape {shape} has an empty dimension")
     check_pixels(shape[-3], shape[-2], max_pixels, field)
-    expected = int(np.prod(shape))
+    expected = math.prod(shape)  # exact: np.prod wraps around at 2**63 (a huge N fooled it)
     if len(data) != expected:
         raise InvalidInputError(
             f"{field}: {len(data)} bytes do not match shape {list(shape)} ({expected} bytes)",

@@ -132,6 +132,11 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        if exc.status_code == 400:
+            # FastAPI's "error parsing the body" (e.g. a JSON body that is not UTF-8): the same
+            # documented 422 invalid_input the routes that parse their own bodies answer.
+            message = f"invalid request: body: {exc.detail}"
+            return envelope(request, 422, "invalid_input", message)
         code = {404: "not_found", 405: "method_not_allowed", 401: "unauthorized"}.get(
             exc.status_code, "bad_request"
         )

@@ -7,6 +7,8 @@ E embedding width (512).
 
 from __future__ import annotations
 
+import copy
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -16,6 +18,42 @@ from .reward_head import RewardHead
 from .temporal import TemporalEncoder
 from .text import TextTransformer
 from .vision import VisionOutput, VisionTransformer
+
+
+def pool_patches(temporal: TemporalEncoder, patch_embeddings: torch.Tensor) -> torch.Tensor:
+    """Temporal encoder on every patch as its own length-1 sequence, then L2-normalised (float32).
+
+    patch_embeddings [B, rows, cols, E] → [B, rows, cols, E] unit vectors.
+    """
+    batch, rows, cols, width = patch_embeddings.shape
+    sequences = patch_embeddings.reshape(batch * rows * cols, 1, width)  # [B·H·W, 1, E]
+    pooled = temporal(sequences).reshape(batch, rows, cols, width)
+    return F.normalize(pooled.float(), dim=-1)
+
+
+class ImageTowers(nn.Module):
+    """The image side of the reward (ViT + temporal encoder), in the precision it runs in.
+
+    Reduced precision converts these weights once (faster than autocast, which re-casts every
+    weight on every call: ~20 % on AMX CPUs) and leaves the text tower in float32, so vocabulary
+    features, cached on disk, are the same whatever the image precision.
+    """
+
+    def __init__(self, vision: VisionTransformer, temporal: TemporalEncoder) -> None:
+        super().__init__()
+        self.vision = vision
+        self.temporal = temporal
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.vision.conv1.weight.dtype
+
+    def forward(self, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised pixels [B, 3, 160, 256] → (CLS [B, E], patch features [B, 10, 16, E]),
+        both float32."""
+        out = self.vision(pixels.to(self.dtype), dense=True)
+        assert out.patch_embeddings is not None
+        return out.cls_embeddings.float(), pool_patches(self.temporal, out.patch_embeddings)
 
 
 class MineCLIP(nn.Module):
@@ -39,6 +77,13 @@ class MineCLIP(nn.Module):
         self.reward_head = RewardHead(config.embed_dim)
         self.logit_scale = nn.Parameter(torch.empty(()))
 
+    def image_towers(self, dtype: torch.dtype = torch.float32) -> ImageTowers:
+        """The image side, sharing weights in float32 or as a converted copy otherwise."""
+        if dtype == torch.float32:
+            return ImageTowers(self.vision, self.temporal)
+        towers = ImageTowers(copy.deepcopy(self.vision), copy.deepcopy(self.temporal))
+        return towers.to(dtype).eval()
+
     @property
     def grid(self) -> tuple[int, int]:
         """(rows, cols) of the patch grid: (10, 16) for 160×256 frames."""
@@ -61,10 +106,7 @@ class MineCLIP(nn.Module):
         Returns:
             [B, rows, cols, E] unit vectors.
         """
-        batch, rows, cols, width = patch_embeddings.shape
-        sequences = patch_embeddings.reshape(batch * rows * cols, 1, width)  # [B·H·W, 1, E]
-        pooled = self.temporal(sequences).reshape(batch, rows, cols, width)
-        return F.normalize(pooled.float(), dim=-1)
+        return pool_patches(self.temporal, patch_embeddings)
 
     def encode_video(self, frame_embeddings: torch.Tensor) -> torch.Tensor:
         """CLS embeddings of a window [B, T, E] → video features [B, E] (before the adapter)."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -33,12 +34,16 @@ def _embeddings_block(value: Any) -> np.ndarray:
     if not isinstance(value, dict) or not isinstance(value.get("data"), bytes):
         raise InvalidInputError('embeddings must be {"data": <float32 bytes>, "shape": [B, T, E]}')
     shape = value.get("shape")
-    if not isinstance(shape, list) or len(shape) != 3 or not all(isinstance(s, int) for s in shape):
+    if (
+        not isinstance(shape, list)
+        or len(shape) != 3
+        or not all(isinstance(s, int) and not isinstance(s, bool) for s in shape)
+    ):
         raise InvalidInputError("embeddings.shape must be [B, T, E]")
     if any(s < 1 for s in shape):
         raise InvalidInputError(f"embeddings.shape {shape} has an empty dimension")
     data = value["data"]
-    expected = int(np.prod(shape)) * 4
+    expected = math.prod(shape) * 4  # exact: np.prod wraps around at 2**63
     if len(data) != expected:
         raise InvalidInputError(f"embeddings: {len(data)} bytes for shape {shape} ({expected})")
     return np.frombuffer(data, dtype="<f4").reshape(shape)
@@ -70,6 +75,8 @@ async def mineclip_rewards(
             raise InvalidInputError("every window must have the same T and every row the same E")
         embeddings = np.asarray(parsed.embeddings, dtype=np.float32)
     rewards = await service.mineclip_rewards(embeddings, parsed.prompt, parsed.negative_prompts)
+    if not np.isfinite(rewards).all():  # finite but huge inputs overflow float32 in the model
+        raise InvalidInputError("embeddings are out of range: the reward is not finite")
     engine = service.engine
     headers = model_headers(engine)
     if wants_msgpack(request.headers.get("accept")):
