@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 import types
 import typing
@@ -153,6 +154,10 @@ def draining_server_class() -> type:
                 log.info("signal %s: draining (readiness false, in-flight work finishes)", sig)
                 service.draining = True
             super().handle_exit(sig, frame)
+            # uvicorn re-raises captured signals after shutting down (exit status -15); a drained
+            # SIGTERM is a clean stop, so exit 0 as process managers expect.
+            if sig == signal.SIGTERM and hasattr(self, "_captured_signals"):
+                self._captured_signals[:] = [s for s in self._captured_signals if s != sig]
 
     return DrainingServer
 

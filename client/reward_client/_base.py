@@ -152,6 +152,9 @@ class BaseClient:
         unknown = set(options) - OPTION_NAMES
         if unknown:
             raise TypeError(f"unknown reward options: {sorted(unknown)}")
+        for name, value in (("instructions", instructions), ("targets", targets)):
+            if isinstance(value, str):  # list("pig") would silently be ["p", "i", "g"]
+                raise TypeError(f"{name} takes one string per frame; use {name[:-1]}= for one")
         task = task_fields(
             instruction,
             list(instructions) if instructions is not None else None,

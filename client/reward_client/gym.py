@@ -91,6 +91,7 @@ class FocalRewardWrapper(gym.Wrapper):
         self.coef, self.extrinsic_coef, self.delta = coef, extrinsic_coef, delta
         self.add_map_to_obs, self.frame_key = add_map_to_obs, frame_key
         self._previous = 0.0
+        self._stale = False  # True after a degraded step: the delta baseline is unknown
         if add_map_to_obs:
             self.observation_space = with_map_space(env.observation_space)
 
@@ -108,9 +109,11 @@ class FocalRewardWrapper(gym.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(action)
         focal, focal_map, missing = self._score(obs)
         intrinsic = focal - self._previous if self.delta else focal
-        if missing:
-            intrinsic = 0.0
-        self._previous = focal
+        if missing or (self.delta and self._stale):
+            intrinsic = 0.0  # no answer, or no valid baseline since the outage: no change to reward
+        self._stale = missing
+        if not missing:
+            self._previous = focal
         info = {
             **info,
             "focal_reward": focal,
@@ -161,6 +164,7 @@ class VectorFocalRewardWrapper(VectorWrapper):
             raise ValueError(f"unsupported autoreset mode {self.autoreset_mode}")
         self._previous = np.zeros(env.num_envs, np.float32)
         self._resetting = np.zeros(env.num_envs, bool)
+        self._stale = False  # True after a degraded step: the delta baselines are unknown
         if add_map_to_obs:
             self.single_observation_space = with_map_space(env.single_observation_space)
             self.observation_space = batch_space(self.single_observation_space, env.num_envs)
@@ -191,10 +195,12 @@ class VectorFocalRewardWrapper(VectorWrapper):
         focal[final] = score.rewards[self.num_envs :]  # terminal steps: the true last frame
         intrinsic = focal - self._previous if self.delta else focal.copy()
         intrinsic[self._resetting] = 0.0  # NEXT_STEP reset step: no transition happened
-        if score.missing:
-            intrinsic[:] = 0.0
+        if score.missing or (self.delta and self._stale):
+            intrinsic[:] = 0.0  # no answer, or no valid delta baseline since the outage
+        self._stale = score.missing
         # A new episode's baseline is its first frame (reset obs); otherwise this frame.
-        self._previous = current
+        if not score.missing:
+            self._previous = current
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             self._resetting = np.logical_or(terminated, truncated)
         info = {
@@ -236,7 +242,9 @@ class MineCLIPRewardWrapper(gym.Wrapper):
         self._pad: np.ndarray | None = None
 
     def _embedding(self, obs: Any) -> np.ndarray:
-        frame = extract_frame(obs, self.frame_key)
+        return self._frame_embedding(extract_frame(obs, self.frame_key))
+
+    def _frame_embedding(self, frame: np.ndarray) -> np.ndarray:
         # The map is discarded: CLS embeddings do not depend on the target word.
         result = self.client.rewards(
             frame, target="scene", return_maps=False, return_embeddings=True
@@ -247,7 +255,13 @@ class MineCLIPRewardWrapper(gym.Wrapper):
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
         if self._pad is None:
-            self._pad = np.asarray(self.client.model()["pad_embedding"], np.float32)
+            pad = self.client.model()["pad_embedding"]
+            # A server still warming up has none yet: it is the all-black frame's embedding.
+            self._pad = (
+                np.asarray(pad, np.float32)
+                if pad is not None
+                else self._frame_embedding(np.zeros((160, 256, 3), np.uint8))
+            )
         self.window.clear()
         self.window.extend([self._pad] * (self.window.maxlen - 1))
         self.window.append(self._embedding(obs))

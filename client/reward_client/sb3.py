@@ -59,6 +59,7 @@ class FocalRewardVecEnv(VecEnvWrapper):
         self._pending: Future[FocalScore] | None = None
         self._previous = np.zeros(venv.num_envs, np.float32)
         self._episode_start = np.ones(venv.num_envs, bool)
+        self._stale = False  # True after a degraded step: the delta baselines are unknown
 
     def _split(self, obs: Any) -> list[np.ndarray]:
         if isinstance(obs, dict):
@@ -89,9 +90,11 @@ class FocalRewardVecEnv(VecEnvWrapper):
         intrinsic = focal - self._previous if self.delta else focal.copy()
         if self.delta:
             intrinsic[self._episode_start] = 0.0
-        if score.missing:
-            intrinsic[:] = 0.0
-        self._previous = focal
+        if score.missing or (self.delta and self._stale):
+            intrinsic[:] = 0.0  # no answer, or no valid delta baseline since the outage
+        self._stale = score.missing
+        if not score.missing:
+            self._previous = focal
         self._episode_start = np.asarray(dones, bool).copy()
         for i, info in enumerate(infos):
             info["focal_reward"] = float(focal[i])
