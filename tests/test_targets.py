@@ -11,7 +11,6 @@ import doctest
 import importlib.util
 import json
 import logging
-import re
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -22,6 +21,7 @@ import httpx
 import pytest
 
 import reward_service.targets as targets_pkg
+from bench.eval_targets import passes
 from reward_service.errors import InvalidInputError
 from reward_service.targets import (
     MAX_INSTRUCTION_CHARS,
@@ -38,28 +38,7 @@ CASES = ROOT / "tests/data/target_resolution/public.jsonl"
 API_KEY = "sk-test-secret-123"
 
 
-# --- README scoring rule (verbatim) ---------------------------------------------------------
-ARTICLES = {"a", "an", "the"}
-
-
-def norm(s: str) -> str:
-    s = s.lower()
-    s = re.sub(r"[_\-]+", " ", s)
-    s = re.sub(r"[^a-z0-9 ]+", " ", s)
-    w = s.split()
-    while w and w[0] in ARTICLES:
-        w.pop(0)
-    if w and len(w[-1]) > 3 and w[-1].endswith("s") and not w[-1].endswith(("ss", "us", "is")):
-        w[-1] = w[-1][:-1]
-    return " ".join(w)
-
-
-def passes(case: dict, pred_object_centric: bool, pred_target: str | None) -> bool:
-    if pred_object_centric != case["object_centric"]:
-        return False
-    if not case["object_centric"]:
-        return True
-    return pred_target is not None and norm(pred_target) in {norm(a) for a in case["accept"]}
+# The README's scoring rule lives in bench/eval_targets.py (one copy, used by both).
 
 
 @pytest.fixture(scope="module")
