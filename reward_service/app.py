@@ -134,7 +134,7 @@ def create_app(
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         started = time.perf_counter()
-        loaded = engine or await asyncio.to_thread(build_engine, settings)
+        loaded = engine if engine is not None else await asyncio.to_thread(build_engine, settings)
         _log_loaded(loaded, time.perf_counter() - started)
         service = RewardService(loaded, settings)
         metrics.attach(service)

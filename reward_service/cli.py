@@ -15,7 +15,7 @@ import types
 import typing
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
@@ -23,6 +23,9 @@ from pydantic.fields import FieldInfo
 from .config import Settings
 from .errors import RewardServiceError
 from .weights_fetch import default_weights_path
+
+if TYPE_CHECKING:
+    from fastapi import FastAPI
 
 log = logging.getLogger("reward_service")
 
@@ -42,7 +45,7 @@ def _flag_type(field: FieldInfo) -> tuple[dict[str, Any], str]:
 
 def settings_flags() -> list[tuple[str, tuple[str, ...], FieldInfo]]:
     """(flag, path in Settings, field) for every leaf setting."""
-    flags = []
+    flags: list[tuple[str, tuple[str, ...], FieldInfo]] = []
     for name, field in Settings.model_fields.items():
         annotation = field.annotation
         if isinstance(annotation, type) and issubclass(annotation, BaseModel):
@@ -149,7 +152,8 @@ def draining_server_class() -> type:
 
     class DrainingServer(uvicorn.Server):
         def handle_exit(self, sig: int, frame: Any) -> None:
-            service = getattr(self.config.app.state, "service", None)
+            app = cast("FastAPI", self.config.app)  # cmd_serve passes create_app()'s app
+            service = getattr(app.state, "service", None)
             if service is not None and not service.draining:
                 log.info("signal %s: draining (readiness false, in-flight work finishes)", sig)
                 service.draining = True

@@ -17,7 +17,7 @@ import torch
 def cpu_has_fast_bf16() -> bool:
     """AMX-BF16 or AVX512-BF16 present (torch's own probe, else /proc/cpuinfo)."""
     try:
-        capability = torch._C._cpu._get_cpu_capability()  # type: ignore[attr-defined]
+        capability = torch._C._cpu._get_cpu_capability()
         return bool(capability.get("amx_bf16") or capability.get("avx512_bf16"))
     except (AttributeError, RuntimeError):
         cpuinfo = Path("/proc/cpuinfo")

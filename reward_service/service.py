@@ -98,7 +98,7 @@ class RewardService:
         if self.draining:
             raise NotReadyError("the service is shutting down")
         started = time.perf_counter()
-        frames_uint8 = frames_to_tensor(list(frames) if isinstance(frames, list) else frames)
+        frames_uint8 = frames_to_tensor(frames if isinstance(frames, np.ndarray) else list(frames))
         count = int(frames_uint8.shape[0])
         resolved = await asyncio.to_thread(
             self.engine.resolve_targets, count, targets=targets, instructions=instructions

@@ -86,7 +86,7 @@ class FocalScorer:
 
     def score(self, frames: Sequence[np.ndarray], env_indices: Sequence[int]) -> FocalScore:
         """Score ``frames[k]`` with the task of sub-env ``env_indices[k]``, in ONE request."""
-        task = {self.kind: [self.values[i] for i in env_indices]}
+        task: dict[str, Any] = {self.kind: [self.values[i] for i in env_indices]}
         self.requests += 1
         count = len(frames)
         try:

@@ -262,8 +262,10 @@ class MineCLIPRewardWrapper(gym.Wrapper):
                 if pad is not None
                 else self._frame_embedding(np.zeros((160, 256, 3), np.uint8))
             )
+        maxlen = self.window.maxlen
+        assert maxlen is not None  # built with maxlen=window
         self.window.clear()
-        self.window.extend([self._pad] * (self.window.maxlen - 1))
+        self.window.extend([self._pad] * (maxlen - 1))
         self.window.append(self._embedding(obs))
         return obs, info
 

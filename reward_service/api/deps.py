@@ -50,7 +50,7 @@ async def read_body(request: Request, max_bytes: int) -> bytes:
 
 
 def validation_message(exc: ValidationError) -> tuple[str, list[dict[str, Any]]]:
-    errors = [
+    errors: list[dict[str, Any]] = [
         {"loc": [str(p) for p in err["loc"]], "msg": err["msg"], "type": err["type"]}
         for err in exc.errors(include_url=False, include_input=False)
     ]

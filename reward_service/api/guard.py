@@ -35,9 +35,9 @@ class RequestGuard:
         headers = {key.lower(): value for key, value in scope.get("headers", [])}
         ctype = media_type(headers.get(b"content-type", b"").decode("latin-1"))
         if ctype not in ("", MEDIA_JSON) and ctype not in MSGPACK_ALIASES:
-            message = f"unsupported Content-Type {ctype!r}; use {MEDIA_JSON} or application/msgpack"
+            reason = f"unsupported Content-Type {ctype!r}; use {MEDIA_JSON} or application/msgpack"
             await _refuse(
-                scope, send, 415, "unsupported_media_type", message, {"content_type": ctype}
+                scope, send, 415, "unsupported_media_type", reason, {"content_type": ctype}
             )
             return
         declared = headers.get(b"content-length", b"").decode("latin-1")

@@ -4,8 +4,10 @@ model time, text-cache hits. One registry per app, so tests can build many apps 
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
-from prometheus_client.core import CounterMetricFamily
+from prometheus_client.core import CounterMetricFamily, Metric
 from prometheus_client.registry import Collector
 
 from ..service import RewardService
@@ -20,7 +22,7 @@ class _TextCacheCollector(Collector):
     def __init__(self, service: RewardService | None) -> None:
         self.service = service
 
-    def collect(self):  # type: ignore[no-untyped-def]
+    def collect(self) -> Iterator[Metric]:
         family = CounterMetricFamily(
             "reward_text_cache_lookups",
             "text-feature lookups by where they were served from",

@@ -55,6 +55,7 @@ def _temporal_name(local: str) -> str:
 def official_names(name: str) -> OfficialNames:
     """Map one of our parameter names (``MineCLIP.named_parameters()``) to its official names."""
     group, _, local = name.partition(".")
+    aliases: tuple[str, ...]
     if group == "vision":
         canonical = f"clip_model.vision_model.{local}"
         aliases = (

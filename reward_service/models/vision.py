@@ -16,6 +16,7 @@ and v through ``out_proj`` and discards two of them).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -74,7 +75,7 @@ class VisionTransformer(nn.Module):
         Returns:
             [B, 1, D] (CLS only) or [B, N, D] (CLS row then value-path patch rows).
         """
-        block = self.blocks[-1]
+        block = cast(ResidualAttentionBlock, self.blocks[-1])
         attn = block.attn
         width = attn.width
         y = block.ln_1(x)  # [B, N, D]
