@@ -88,3 +88,19 @@ def test_repo_readme_client_and_curl_examples_run_against_a_server(tmp_path):
         )
         assert result.returncode == 0, result.stderr
         assert '"target":"cow"' in result.stdout and '"synthetic":true' in result.stdout
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["ruff", "check", "."],
+        ["ruff", "format", "--check", "."],
+        ["mypy", "reward_service", "client/reward_client"],
+    ],
+    ids=["ruff-check", "ruff-format", "mypy"],
+)
+def test_repo_lint_format_and_types_are_clean(command):
+    result = subprocess.run(
+        [sys.executable, "-m", *command], cwd=REPO, capture_output=True, text=True, timeout=600
+    )
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
