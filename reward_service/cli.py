@@ -15,7 +15,7 @@ import types
 import typing
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, cast
+from typing import Any, cast
 
 from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
@@ -23,9 +23,6 @@ from pydantic.fields import FieldInfo
 from .config import Settings
 from .errors import RewardServiceError
 from .weights_fetch import default_weights_path
-
-if TYPE_CHECKING:
-    from fastapi import FastAPI
 
 log = logging.getLogger("reward_service")
 
@@ -152,7 +149,7 @@ def draining_server_class() -> type:
 
     class DrainingServer(uvicorn.Server):
         def handle_exit(self, sig: int, frame: Any) -> None:
-            app = cast("FastAPI", self.config.app)  # cmd_serve passes create_app()'s app
+            app = cast(Any, self.config.app)  # cmd_serve passes create_app()'s FastAPI app
             service = getattr(app.state, "service", None)
             if service is not None and not service.draining:
                 log.info("signal %s: draining (readiness false, in-flight work finishes)", sig)

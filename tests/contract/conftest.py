@@ -17,10 +17,6 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
-import signal
-import socket
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
@@ -35,6 +31,7 @@ from reward_service.app import create_app
 from reward_service.config import Settings
 from reward_service.engine import RewardEngine
 from reward_service.models.config import TINY
+from tests.servers import ServerProcess
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 READY_TIMEOUT_S = 60.0
@@ -205,47 +202,6 @@ def asgi_api(engine: RewardEngine, contract_cache_dir: Path) -> Iterator[AsgiApi
         api.close()
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def _wait_for_server(process: subprocess.Popen[bytes], url: str, log_path: Path) -> None:
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    last = "no answer"
-    with httpx.Client(base_url=url, timeout=2.0) as client:
-        while time.monotonic() < deadline:
-            if process.poll() is not None:
-                pytest.fail(
-                    f"reward-service serve exited with {process.returncode}:\n"
-                    + log_path.read_text(errors="replace")[-4000:]
-                )
-            try:
-                response = client.get("/readyz")
-            except httpx.TransportError as exc:
-                last = repr(exc)
-            else:
-                if response.status_code == 200:
-                    return
-                last = f"{response.status_code} {response.text[:200]}"
-            time.sleep(0.05)
-    pytest.fail(
-        f"reward-service serve not ready after {READY_TIMEOUT_S} s ({last}):\n"
-        + log_path.read_text(errors="replace")[-4000:]
-    )
-
-
-def _stop_server(process: subprocess.Popen[bytes]) -> None:
-    if process.poll() is None:
-        process.send_signal(signal.SIGTERM)
-        try:
-            process.wait(timeout=STOP_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(timeout=STOP_TIMEOUT_S)
-
-
 @pytest.fixture(scope="session")
 def server_url(
     engine: RewardEngine, contract_cache_dir: Path, tmp_path_factory: pytest.TempPathFactory
@@ -254,38 +210,13 @@ def server_url(
 
     Depends on ``engine`` so the shared disk text cache is filled before the server warms up.
     """
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
     log_path = tmp_path_factory.mktemp("server") / "server.log"
-    command = [
-        sys.executable,
-        "-m",
-        "reward_service.cli",
-        "serve",
-        "--checkpoint",
-        "synthetic:0",
-        "--model-preset",
-        "tiny",
-        "--host",
-        "127.0.0.1",
-        "--port",
-        str(port),
-        "--cache-dir",
-        str(contract_cache_dir),
-        "--dtype",
-        "float32",
-        "--shutdown-grace-s",
-        "5",
-    ]
-    with log_path.open("wb") as log:
-        process = subprocess.Popen(
-            command, cwd=REPO_ROOT, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT
-        )
+    server = ServerProcess(contract_cache_dir, log_path=log_path)
     try:
-        _wait_for_server(process, url, log_path)
-        yield url
+        server.start(timeout_s=READY_TIMEOUT_S)
+        yield server.url
     finally:
-        _stop_server(process)
+        server.stop()
 
 
 @pytest.fixture(scope="session")
