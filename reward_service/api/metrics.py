@@ -17,7 +17,8 @@ FRAME_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
 
 
 class _TextCacheCollector(Collector):
-    """Reads the engine's cache counters at scrape time (no locking on the hot path)."""
+    """Reads the engine's cache and the batcher's counters at scrape time (no locking on the
+    hot path)."""
 
     def __init__(self, service: RewardService | None) -> None:
         self.service = service
@@ -38,6 +39,18 @@ class _TextCacheCollector(Collector):
                 family.add_metric([cache_name, "disk"], stats.disk_hits)
                 family.add_metric([cache_name, "computed"], stats.computed)
         yield family
+        batcher = CounterMetricFamily(
+            "reward_batcher_events",
+            "micro-batcher outcomes: requests rejected (queue full), expired (deadline passed "
+            "in the queue, never computed), failed batches",
+            labels=["event"],
+        )
+        if self.service is not None:
+            counts = self.service.batcher.stats
+            batcher.add_metric(["rejected"], counts.rejected)
+            batcher.add_metric(["expired"], counts.expired)
+            batcher.add_metric(["failed_batches"], counts.failed_batches)
+        yield batcher
 
 
 class Metrics:

@@ -9,7 +9,7 @@ import numpy as np
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse
 
-from ...errors import InvalidInputError
+from ...errors import InvalidInputError, PayloadTooLargeError
 from ..codecs import (
     MEDIA_MSGPACK,
     float32_block,
@@ -23,6 +23,8 @@ from ..schemas import MineclipRewardsRequest, MineclipRewardsResponse
 from .common import body_format, json_request_body, model_headers, model_summary, synthetic_warning
 
 router = APIRouter(tags=["rewards"])
+
+MAX_WINDOWS = 256  # the JSON schema's bound (MineclipRewardsRequest.embeddings max_length)
 
 MSGPACK_NOTE = (
     'msgpack map: {"embeddings": {"data": <B*T*E little-endian float32 bytes>, '
@@ -42,6 +44,11 @@ def _embeddings_block(value: Any) -> np.ndarray:
         raise InvalidInputError("embeddings.shape must be [B, T, E]")
     if any(s < 1 for s in shape):
         raise InvalidInputError(f"embeddings.shape {shape} has an empty dimension")
+    if shape[0] > MAX_WINDOWS:
+        raise PayloadTooLargeError(
+            f"{shape[0]} windows in one request; at most {MAX_WINDOWS} are allowed",
+            details={"windows": shape[0], "max": MAX_WINDOWS},
+        )
     data = value["data"]
     expected = math.prod(shape) * 4  # exact: np.prod wraps around at 2**63
     if len(data) != expected:
