@@ -31,7 +31,7 @@ from .config import Settings
 from .engine import RewardEngine
 from .errors import CheckpointError
 from .models.config import PRESETS
-from .service import RewardService
+from .service import RewardService, model_thread
 from .targets import LLMResolver, TargetResolver
 
 log = logging.getLogger("reward_service")
@@ -134,9 +134,15 @@ def create_app(
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         started = time.perf_counter()
-        loaded = engine if engine is not None else await asyncio.to_thread(build_engine, settings)
+        executor = model_thread()  # every torch op of the process runs on this one thread
+        loop = asyncio.get_running_loop()
+        loaded = (
+            engine
+            if engine is not None
+            else await loop.run_in_executor(executor, build_engine, settings)
+        )
         _log_loaded(loaded, time.perf_counter() - started)
-        service = RewardService(loaded, settings)
+        service = RewardService(loaded, settings, executor=executor)
         metrics.attach(service)
         await service.start(warm_up=warm_up and not loaded.ready)
         app.state.service = service

@@ -22,7 +22,7 @@ import logging
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
@@ -80,6 +80,8 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         max_queue_size: units allowed to wait; more → ``OverloadedError``.
         size_of: units of an item (frames of a request); default 1.
         on_batch: optional callback ``(units, seconds)`` after each batch, for metrics.
+        executor: where ``process`` runs (default: a thread of its own). Pass the executor that
+            owns the model when other model work must share its one thread.
 
     Example:
         >>> async def demo():
@@ -102,6 +104,7 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         size_of: Callable[[ItemT], int] = lambda _item: 1,
         on_batch: Callable[[int, float], None] | None = None,
         retry_after_s: float = 1.0,
+        executor: Executor | None = None,
     ) -> None:
         if max_batch_size < 1:
             raise ValueError("max_batch_size must be >= 1")
@@ -120,9 +123,11 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         self._queued_units = 0
         self._wakeup: asyncio.Event | None = None
         self._worker: asyncio.Task[None] | None = None
-        self._executor: ThreadPoolExecutor | None = None
+        self._executor: Executor | None = executor
+        self._owns_executor = executor is None
         self._accepting = False
         self._in_flight = 0
+        self._expected_items = max_batch_size  # until a batch has run: wait the full max_wait
         self.stats = BatcherStats()
 
     @property
@@ -140,7 +145,8 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         if self._worker is not None:
             return
         self._wakeup = asyncio.Event()
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="model")
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="model")
         self._accepting = True
         self._worker = asyncio.create_task(self._run(), name="micro-batcher")
 
@@ -160,7 +166,7 @@ class MicroBatcher(Generic[ItemT, ResultT]):
                 pending.future.set_exception(NotReadyError("the service is shutting down"))
         self._queue.clear()
         self._queued_units = 0
-        if self._executor is not None:
+        if self._executor is not None and self._owns_executor:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
 
@@ -233,6 +239,12 @@ class MicroBatcher(Generic[ItemT, ResultT]):
             units += pending.size
         return batch
 
+    def _should_wait(self) -> bool:
+        """Wait for more only while the batch is smaller than the last one (the expected cohort
+        of concurrent callers) and not full: a lone caller never pays ``max_wait``, N callers in
+        lockstep are gathered into one batch instead of a small one and a large one."""
+        return self._queued_units < self.max_batch_size and len(self._queue) < self._expected_items
+
     async def _run(self) -> None:
         assert self._wakeup is not None
         loop = asyncio.get_running_loop()
@@ -243,13 +255,11 @@ class MicroBatcher(Generic[ItemT, ResultT]):
                 continue
             first = self._queue[0]
             wait = first.enqueued + self.max_wait_s - time.monotonic()
-            if wait > 0 and self._queued_units < self.max_batch_size:
+            if wait > 0 and self._should_wait():
                 self._wakeup.clear()
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._wakeup.wait(), timeout=wait)
-                if self._queued_units < self.max_batch_size and (
-                    first.enqueued + self.max_wait_s > time.monotonic()
-                ):
+                if self._should_wait() and first.enqueued + self.max_wait_s > time.monotonic():
                     continue
             batch = self._take_batch()
             if batch:
@@ -285,6 +295,7 @@ class MicroBatcher(Generic[ItemT, ResultT]):
             self.stats.last_batch_units = units
             for pending in batch:
                 pending.finished, pending.batch_units = finished, units
+        self._expected_items = max(1, len(batch))
         self.stats.batches += 1
         self.stats.items += len(batch)
         self.stats.units += units

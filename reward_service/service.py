@@ -1,18 +1,24 @@
 """The serving core: engine + micro-batcher + limits, independent of HTTP.
 
 Requests go *decode → resolve → batch (model) → score → encode*. Only the image encoder, the one
-expensive step, goes through the shared batcher; target resolution and scoring are cheap and run
-in worker threads so a slow new word (one 85-prompt ensemble) never blocks the event loop.
+expensive step, goes through the shared batcher; scoring is cheap.
+
+All torch work (loading, warm-up, batches, scoring, the video reward) runs on ONE thread, the
+model thread: torch's OpenMP pool is per calling thread, and a second thread running torch ops
+gives the process two thread teams on the same cores, which slowed the image encoder by ~45 % on
+2 cores (measured: 50 ms → 73 ms per bf16 frame). The event loop never runs a torch op.
 """
 
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -24,6 +30,8 @@ from .errors import NotReadyError
 from .models.preprocess import frames_to_tensor
 
 log = logging.getLogger(__name__)
+
+T = TypeVar("T")
 
 
 @dataclass
@@ -37,9 +45,15 @@ class RewardOutcome:
 class RewardService:
     """Owns the engine and the batcher for the lifetime of a server process."""
 
-    def __init__(self, engine: RewardEngine, settings: Settings) -> None:
+    def __init__(
+        self,
+        engine: RewardEngine,
+        settings: Settings,
+        executor: ThreadPoolExecutor | None = None,
+    ) -> None:
         self.engine = engine
         self.settings = settings
+        self.executor = executor or model_thread()
         batching = settings.batching
         self.batcher: MicroBatcher[torch.Tensor, FrameFeatures] = MicroBatcher(
             self._encode_batch,
@@ -48,6 +62,7 @@ class RewardService:
             max_queue_size=batching.max_queue_frames,
             size_of=lambda frames: int(frames.shape[0]),
             on_batch=self._observe_batch,
+            executor=self.executor,
         )
         self.batch_observers: list[Any] = []
         self.draining = False
@@ -56,11 +71,17 @@ class RewardService:
     async def start(self, *, warm_up: bool = True) -> None:
         await self.batcher.start()
         if warm_up:
-            self._warm_task = asyncio.create_task(asyncio.to_thread(self.engine.warm_up))
+            self._warm_task = asyncio.create_task(self.on_model_thread(self.engine.warm_up))
 
     async def stop(self, *, drain_timeout_s: float = 30.0) -> None:
         self.draining = True
         await self.batcher.stop(drain_timeout_s=drain_timeout_s)
+        self.executor.shutdown(wait=True, cancel_futures=True)
+
+    async def on_model_thread(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+        """Run torch work on the model thread (serialised with the batches)."""
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self.executor, functools.partial(fn, *args, **kwargs))
 
     @property
     def ready(self) -> bool:
@@ -98,7 +119,9 @@ class RewardService:
         if self.draining:
             raise NotReadyError("the service is shutting down")
         started = time.perf_counter()
-        frames_uint8 = frames_to_tensor(frames if isinstance(frames, np.ndarray) else list(frames))
+        frames_uint8 = await self.on_model_thread(
+            frames_to_tensor, frames if isinstance(frames, np.ndarray) else list(frames)
+        )
         count = int(frames_uint8.shape[0])
         resolved = await asyncio.to_thread(
             self.engine.resolve_targets, count, targets=targets, instructions=instructions
@@ -108,7 +131,7 @@ class RewardService:
             frames_uint8, timeout_s=self.settings.batching.request_timeout_s
         )
         encoded_at = time.perf_counter()
-        result = await asyncio.to_thread(
+        result = await self.on_model_thread(
             self.engine.score, features, resolved, options, return_embeddings=return_embeddings
         )
         done = time.perf_counter()
@@ -121,9 +144,14 @@ class RewardService:
     ) -> np.ndarray:
         if self.draining:
             raise NotReadyError("the service is shutting down")
-        return await asyncio.to_thread(
+        return await self.on_model_thread(
             self.engine.mineclip_rewards, embeddings, prompt, negative_prompts
         )
+
+
+def model_thread() -> ThreadPoolExecutor:
+    """The one thread that runs torch in a server process."""
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="model")
 
 
 def _timings(
