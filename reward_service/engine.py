@@ -311,6 +311,8 @@ class RewardEngine:
         patch_chunks, cls_chunks = [], []
         for start in range(0, frames_uint8.shape[0], self.max_frames_per_forward):
             chunk = frames_uint8[start : start + self.max_frames_per_forward]
+            if self.device.type == "cuda":  # page-locked uint8 → asynchronous host-to-device copy
+                chunk = chunk.pin_memory()
             pixels = preprocess(chunk, self.model.config.vision_size, self.device)
             cls, patches = self.image_towers(pixels)  # [n, E], [n, H, W, E] float32
             patch_chunks.append(patches.cpu())
