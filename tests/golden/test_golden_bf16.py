@@ -45,3 +45,23 @@ def test_golden_bf16_probabilities_and_rewards_within_bound(bf16_engine, golden,
         assert np.abs(result.maps - golden["target_prob_maps"][row]).max() <= PROBABILITY_BOUND
         delta = np.abs(result.rewards - golden["focal_reward_gaussian_plain"][row])
         assert delta.max() <= REWARD_BOUND
+
+
+def test_golden_bf16_close_to_fp32_on_all_shared_minecraft_frames(bf16_engine, full_engine):
+    """The bound on every frame we ship (real MineDojo frames), for the three animal targets."""
+    from tests.conftest import FRAMES_DIR, read_frame
+
+    names = sorted(p.relative_to(FRAMES_DIR).as_posix() for p in FRAMES_DIR.rglob("*.png"))
+    frames = np.stack([read_frame(name) for name in names])
+    worst_probability = worst_reward = 0.0
+    for target in ("cow", "pig", "sheep"):
+        exact = full_engine.rewards(frames, targets=target)
+        reduced = bf16_engine.rewards(frames, targets=target)
+        worst_probability = max(worst_probability, float(np.abs(exact.maps - reduced.maps).max()))
+        worst_reward = max(worst_reward, float(np.abs(exact.rewards - reduced.rewards).max()))
+    print(
+        f"\nbf16 vs fp32 on {len(names)} frames x 3 targets: max |dp| {worst_probability:.2e}, "
+        f"max |dr| {worst_reward:.2e}"
+    )
+    assert worst_probability <= PROBABILITY_BOUND
+    assert worst_reward <= REWARD_BOUND
