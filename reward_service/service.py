@@ -25,13 +25,24 @@ import torch
 
 from .batching import BatchTiming, MicroBatcher
 from .config import Settings
-from .engine import FrameFeatures, RewardEngine, RewardOptions, RewardResult
-from .errors import NotReadyError
-from .models.preprocess import frames_to_tensor
+from .engine import RewardEngine, RewardOptions, RewardResult
+from .errors import NotReadyError, RewardServiceError
+from .models.preprocess import count_frames, frames_to_tensor
 
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class RewardJob:
+    """One request's work for the model thread."""
+
+    frames: np.ndarray | list[np.ndarray]
+    count: int
+    targets: list[str]
+    options: RewardOptions
+    return_embeddings: bool
 
 
 @dataclass
@@ -55,12 +66,12 @@ class RewardService:
         self.settings = settings
         self.executor = executor or model_thread()
         batching = settings.batching
-        self.batcher: MicroBatcher[torch.Tensor, FrameFeatures] = MicroBatcher(
-            self._encode_batch,
+        self.batcher: MicroBatcher[RewardJob, RewardResult | RewardServiceError] = MicroBatcher(
+            self._run_jobs,
             max_batch_size=batching.max_batch_frames,
             max_wait_ms=batching.max_wait_ms,
             max_queue_size=batching.max_queue_frames,
-            size_of=lambda frames: int(frames.shape[0]),
+            size_of=lambda job: job.count,
             on_batch=self._observe_batch,
             executor=self.executor,
         )
@@ -91,20 +102,36 @@ class RewardService:
         for observer in self.batch_observers:
             observer(frames, seconds)
 
-    def _encode_batch(self, items: list[torch.Tensor]) -> list[FrameFeatures]:
-        """Worker thread: one model call per frame size for all queued requests."""
-        by_shape: dict[tuple[int, ...], list[int]] = {}
-        for index, frames in enumerate(items):
-            by_shape.setdefault(tuple(frames.shape[1:]), []).append(index)
-        results: list[FrameFeatures | None] = [None] * len(items)
-        for indices in by_shape.values():
-            features = self.engine.encode_frames(torch.cat([items[i] for i in indices]))
+    def _run_jobs(self, jobs: list[RewardJob]) -> list[RewardResult | RewardServiceError]:
+        """Model thread: prepare, encode (one forward for every queued frame) and score.
+
+        Scoring happens here too, not in a later hop: a later hop would queue behind the next
+        batch on the single model thread, and new requests could not even be prepared while a
+        batch runs. A job's own bad input fails only that job; a model failure fails the batch.
+        """
+        outcomes: list[RewardResult | RewardServiceError | None] = [None] * len(jobs)
+        tensors: list[torch.Tensor] = []
+        ready: list[int] = []
+        for index, job in enumerate(jobs):
+            try:
+                tensors.append(frames_to_tensor(job.frames))  # resizes to 160×256
+                ready.append(index)
+            except RewardServiceError as exc:
+                outcomes[index] = exc
+        if ready:
+            features = self.engine.encode_frames(torch.cat(tensors))
             start = 0
-            for i in indices:
-                count = items[i].shape[0]
-                results[i] = features.select(slice(start, start + count))
-                start += count
-        return [r for r in results if r is not None]
+            for index, frames in zip(ready, tensors, strict=True):
+                job = jobs[index]
+                own = features.select(slice(start, start + frames.shape[0]))
+                start += frames.shape[0]
+                try:
+                    outcomes[index] = self.engine.score(
+                        own, job.targets, job.options, return_embeddings=job.return_embeddings
+                    )
+                except RewardServiceError as exc:
+                    outcomes[index] = exc
+        return [outcome for outcome in outcomes if outcome is not None]
 
     async def rewards(
         self,
@@ -119,25 +146,20 @@ class RewardService:
         if self.draining:
             raise NotReadyError("the service is shutting down")
         started = time.perf_counter()
-        frames_uint8 = await self.on_model_thread(
-            frames_to_tensor, frames if isinstance(frames, np.ndarray) else list(frames)
-        )
-        count = int(frames_uint8.shape[0])
+        frames = frames if isinstance(frames, np.ndarray) else list(frames)
+        count = count_frames(frames)  # validation without torch: the event loop runs none
         resolved = await asyncio.to_thread(
             self.engine.resolve_targets, count, targets=targets, instructions=instructions
         )
         resolved_at = time.perf_counter()
-        features, timing = await self.batcher.submit(
-            frames_uint8, timeout_s=self.settings.batching.request_timeout_s
+        job = RewardJob(frames, count, resolved, options, return_embeddings)
+        outcome, timing = await self.batcher.submit(
+            job, timeout_s=self.settings.batching.request_timeout_s
         )
-        encoded_at = time.perf_counter()
-        result = await self.on_model_thread(
-            self.engine.score, features, resolved, options, return_embeddings=return_embeddings
-        )
+        if isinstance(outcome, RewardServiceError):
+            raise outcome
         done = time.perf_counter()
-        return RewardOutcome(
-            result, timings_ms=_timings(started, resolved_at, encoded_at, done, timing)
-        )
+        return RewardOutcome(outcome, timings_ms=_timings(started, resolved_at, done, timing))
 
     async def mineclip_rewards(
         self, embeddings: np.ndarray, prompt: str, negative_prompts: Sequence[str] | None
@@ -154,14 +176,11 @@ def model_thread() -> ThreadPoolExecutor:
     return ThreadPoolExecutor(max_workers=1, thread_name_prefix="model")
 
 
-def _timings(
-    started: float, resolved: float, encoded: float, done: float, timing: BatchTiming
-) -> dict[str, float]:
+def _timings(started: float, resolved: float, done: float, timing: BatchTiming) -> dict[str, float]:
     return {
         "resolve": round((resolved - started) * 1000, 3),
         "queue": round(timing.queue_s * 1000, 3),
-        "model": round(timing.model_s * 1000, 3),
-        "score": round((done - encoded) * 1000, 3),
+        "model": round(timing.model_s * 1000, 3),  # the whole batch: encode + score
         "total": round((done - started) * 1000, 3),
         "batch_frames": float(timing.batch_units),
     }

@@ -53,6 +53,41 @@ def frames_to_tensor(frames: np.ndarray | torch.Tensor | list[np.ndarray]) -> to
     return tensor
 
 
+def count_frames(frames: np.ndarray | list[np.ndarray]) -> int:
+    """Validate numpy frames without torch (cheap, for the event loop) and count them.
+
+    The same rules as :func:`frames_to_tensor`, which does the conversion later.
+    """
+    items = frames if isinstance(frames, list) else None
+    if items is not None:
+        if not items:
+            raise InvalidInputError("no frames given: the batch is empty")
+        for index, frame in enumerate(items):
+            array = np.asarray(frame)
+            if array.dtype != np.uint8 or array.ndim != 3 or array.shape[-1] != 3:
+                raise InvalidInputError(
+                    f"frames[{index}] must be uint8 [H, W, 3] RGB, got {array.dtype} "
+                    f"{list(array.shape)}"
+                )
+            if min(array.shape[:2]) < 1:
+                raise InvalidInputError(f"frames[{index}] has an empty side")
+        return len(items)
+    array = np.asarray(frames)
+    if array.dtype != np.uint8:
+        raise InvalidInputError(f"frames must be uint8 RGB, got dtype {array.dtype}")
+    if array.ndim == 3:
+        array = array[None]
+    if array.ndim != 4 or array.shape[-1] != 3:
+        raise InvalidInputError(
+            f"frames must be [N, H, W, 3] RGB (channels last), got shape {list(array.shape)}"
+        )
+    if array.shape[0] == 0:
+        raise InvalidInputError("no frames given: the batch is empty")
+    if min(array.shape[1:3]) < 1:
+        raise InvalidInputError(f"frames have an empty side: shape {list(array.shape)}")
+    return int(array.shape[0])
+
+
 def _resize_batch(frames_uint8: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """uint8 [N, H, W, 3] → uint8 [N, *size, 3] (bilinear + antialias, rounded)."""
     x = frames_uint8.permute(0, 3, 1, 2).float()
