@@ -104,3 +104,16 @@ def test_repo_lint_format_and_types_are_clean(command):
         [sys.executable, "-m", *command], cwd=REPO, capture_output=True, text=True, timeout=600
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+
+
+def test_repo_readme_performance_section_is_rendered_from_the_committed_bench_run():
+    import json
+
+    from bench.report import END, START, render
+
+    report = json.loads((REPO / "docs/bench/bench.json").read_text())
+    section = README.split(START, 1)[1].split(END, 1)[0]
+    assert START + section == render(report, "docs/bench"), (
+        "run `python -m bench.run`, copy bench/results/bench.{json,png} to docs/bench/ and "
+        "`python -m bench.report --results docs/bench/bench.json --readme README.md`"
+    )

@@ -1,0 +1,133 @@
+"""Render a bench run (``bench/results/bench.json``) as the README's performance section.
+
+python -m bench.report                      # print the Markdown
+python -m bench.report --readme README.md   # replace the text between the perf markers
+"""
+
+# ruff: noqa: E501  (the Markdown table rows of the template are long lines by nature)
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from bench.run import DENSE_GFLOP_PER_FRAME, RESULTS
+
+START, END = "<!-- perf:start -->", "<!-- perf:end -->"
+
+
+def fps(value: float) -> str:
+    return f"{value:.1f}"
+
+
+def render(report: dict, source: str) -> str:
+    inproc, service, ratios = report["in_process"], report["service"], report["ratios"]
+    peak = report["peak_gflops"]
+    rows = []
+    for b in (1, 4, 16, 64):
+        rows.append(
+            f"| {b} | {fps(inproc[f'float32/{b}']['frames_per_s'])} "
+            f"| {fps(inproc[f'bfloat16/{b}']['frames_per_s'])} "
+            f"| {ratios[f'bf16_vs_fp32/batch{b}']:.2f}× "
+            f"| {fps(service[f'float32/msgpack/{b}']['frames_per_s'])} "
+            f"({ratios[f'service_float32_msgpack_vs_inprocess/batch{b}']:.0%}) "
+            f"| {fps(service[f'bfloat16/msgpack/{b}']['frames_per_s'])} "
+            f"({ratios[f'service_bfloat16_msgpack_vs_inprocess/batch{b}']:.0%}) "
+            f"| {fps(service[f'bfloat16/json/{b}']['frames_per_s'])} "
+            f"({ratios[f'service_bfloat16_json_vs_inprocess/batch{b}']:.0%}) "
+            f"| {inproc[f'bfloat16/{b}']['p50_ms']:.0f} / "
+            f"{service[f'bfloat16/msgpack/{b}']['p50_ms']:.0f} / "
+            f"{service[f'bfloat16/msgpack/{b}']['p99_ms']:.0f} |"
+        )
+    concurrent = []
+    for c in (1, 4, 16, 32):
+        fp32, bf16 = service[f"float32/concurrent/{c}"], service[f"bfloat16/concurrent/{c}"]
+        concurrent.append(
+            f"| {c} | {fps(fp32['frames_per_s'])} | {fps(bf16['frames_per_s'])} "
+            f"| {bf16['p50_ms']:.0f} / {bf16['p95_ms']:.0f} / {bf16['p99_ms']:.0f} |"
+        )
+    fp32_service = [
+        ratios[f"service_float32_msgpack_vs_inprocess/batch{b}"] for b in (1, 4, 16, 64)
+    ]
+    bf16_service = [
+        ratios[f"service_bfloat16_msgpack_vs_inprocess/batch{b}"] for b in (1, 4, 16, 64)
+    ]
+    text = report["text_per_word_s"]
+    startup = report["startup_s"]
+    return f"""{START}
+One run of `python -m bench.run` (rendered by `python -m bench.report --readme README.md`) on this
+2-core CPU (AMX/AVX-512-BF16), full-size MineCLIP with `synthetic:0` weights (weights do not change
+speed), everything measured side by side in the same run. The benchmark's clients run on the same
+2 cores as the server, so HTTP figures are conservative, and throughput on this VM drifts by up to
+~25 % between runs (PERF_NOTES): read ratios, not absolute values. Raw numbers:
+[`{source}/bench.json`]({source}/bench.json), plot: [`{source}/bench.png`]({source}/bench.png).
+
+Roofline: matmul peak measured in the same run {peak["float32"]:.0f} GFLOP/s fp32 and
+{peak["bfloat16"]:.0f} GFLOP/s bf16 (AMX); the dense path costs {DENSE_GFLOP_PER_FRAME:.1f} GFLOP per
+frame, so the ceilings are {peak["float32"] / DENSE_GFLOP_PER_FRAME:.1f} and
+{peak["bfloat16"] / DENSE_GFLOP_PER_FRAME:.0f} frames/s. In-process fp32 reaches
+{ratios["roofline_fraction/float32/4"]:.0%} of its ceiling at batch 4, bf16
+{ratios["roofline_fraction/bfloat16/4"]:.0%} (its non-matmul work does not speed up with AMX).
+
+Frames/s by batch size: in-process `RewardEngine.rewards`, and the service over loopback HTTP with
+one client sending that many frames per request (% = share of in-process at the same batch/dtype):
+
+| batch | in-proc fp32 | in-proc bf16 | bf16 / fp32 | HTTP fp32 msgpack | HTTP bf16 msgpack | HTTP bf16 JSON | bf16 ms: in-proc p50 / HTTP p50 / HTTP p99 |
+| --- | --- | --- | --- | --- | --- | --- | --- |
+{chr(10).join(rows)}
+
+Rows with large batches rest on few calls (5 s per configuration: 2–10 calls at batch 16 and
+64) and move by tens of percent between runs — the ratios above 100 % and the batch-16 HTTP row
+are that noise (an earlier run gave 72 % msgpack / 94 % JSON there); `--seconds 30` steadies them.
+
+Concurrent single-frame clients (msgpack; the micro-batcher merges them):
+
+| clients | HTTP fp32 frames/s | HTTP bf16 frames/s | bf16 latency ms p50 / p95 / p99 |
+| --- | --- | --- | --- |
+{chr(10).join(concurrent)}
+
+| target (issue #7) | achieved in this run |
+| --- | --- |
+| default configuration (bf16 here) ≥ 3× the naive COPL loop at 4 envs | **{ratios["default_vs_naive/4_envs"]:.2f}×** ({fps(inproc["bfloat16/4"]["frames_per_s"])} vs {fps(report["naive_copl_4_envs"]["frames_per_s"])} frames/s; fp32 alone {ratios["fp32_vs_naive/4_envs"]:.2f}×) |
+| bf16 ≥ 3× fp32 | {ratios["bf16_vs_fp32/batch1"]:.2f}× / {ratios["bf16_vs_fp32/batch4"]:.2f}× / {ratios["bf16_vs_fp32/batch16"]:.2f}× / {ratios["bf16_vs_fp32/batch64"]:.2f}× at batch 1 / 4 / 16 / 64 |
+| service ≥ 90 % of in-process at equal batch | fp32 {min(fp32_service):.0%}–{max(fp32_service):.0%}; bf16 {" / ".join(f"{r:.0%}" for r in bf16_service)} at batch 1 / 4 / 16 / 64 (msgpack) |
+| 16 concurrent single-frame clients ≥ 75 % of in-process batch 16 | fp32 {ratios["service_float32_16_clients_vs_inprocess_batch16"]:.0%}, bf16 {ratios["service_bfloat16_16_clients_vs_inprocess_batch16"]:.0%} |
+| default vocabulary cold < 1 min, from disk < 1 s | text ensemble cold **{report["text_warm_up_cold_s"]:.1f} s** (EOT truncation: {text["truncated"]:.2f} s/word vs {text["77_tokens"]:.2f} s at 77 tokens); server start to `/readyz` {startup["cold_text_cache"]:.1f} s cold, {startup["warm_text_cache"]:.1f} s with a warm cache (including ~2.3 s generating the synthetic weights) |
+
+With many concurrent clients the model thread is busy all the time (`reward_model_seconds` ≈
+wall time); clients settle into alternating cohorts, so batches average about half the client
+count, and the remaining gap to in-process batch 16 is that batch size plus the cores the 16
+client threads take from the server on this 2-core machine.
+
+What made it fast, without changing the numbers: one forward for CLS and dense features, the last
+block computing only the CLS query and the patches' value path, the temporal encoder's exact
+length-1 shortcut (no q/k), `scaled_dot_product_attention`, text truncated after the longest EOT,
+bf16 weights converted once (instead of autocast on every call: +19 %), msgpack frames without
+base64, and, the largest server-side win, every torch op of the server on one thread (two OpenMP
+thread teams on 2 cores made the encoder ~45 % slower). torch.compile gave nothing on this CPU
+(PERF_NOTES) and is not used. The bf16 precision bound is tested against the goldens.
+
+On a CUDA machine: `bash bench/gpu_check.sh` (< 5 min, one summary line; not run yet: no GPU has
+been available to this project).
+"""
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--results", type=Path, default=RESULTS / "bench.json")
+    parser.add_argument("--source", default="docs/bench", help="where the README links to")
+    parser.add_argument("--readme", type=Path, default=None)
+    args = parser.parse_args()
+    section = render(json.loads(args.results.read_text()), args.source)
+    if args.readme is None:
+        print(section + END)
+        return
+    readme = args.readme.read_text()
+    before, rest = readme.split(START, 1)
+    after = rest.split(END, 1)[1]
+    args.readme.write_text(before + section + END + after)
+    print(f"updated {args.readme}")
+
+
+if __name__ == "__main__":
+    main()
