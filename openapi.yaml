@@ -692,20 +692,8 @@ components:
       type: object
     MineclipRewardsRequest:
       additionalProperties: false
-      description: Windows of CLS embeddings (from ``return_embeddings``), oldest first.
+      description: Windows of CLS embeddings (from ``return_embeddings``), oldest first (JSON form).
       properties:
-        embeddings:
-          description: '[B][T ≤ 32][512]'
-          items:
-            items:
-              items:
-                type: number
-              type: array
-            type: array
-          maxItems: 256
-          minItems: 1
-          title: Embeddings
-          type: array
         prompt:
           examples:
           - hunt a cow
@@ -726,8 +714,20 @@ components:
           default: null
           description: 'default: COPL''s 31 negatives'
           title: Negative Prompts
+        embeddings:
+          description: '[B][T ≤ 32][512]'
+          items:
+            items:
+              items:
+                type: number
+              type: array
+            type: array
+          maxItems: 256
+          minItems: 1
+          title: Embeddings
+          type: array
       required:
-      - embeddings
       - prompt
+      - embeddings
       title: MineclipRewardsRequest
       type: object

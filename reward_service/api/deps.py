@@ -8,7 +8,7 @@ from fastapi import Depends, Request
 from pydantic import BaseModel, ValidationError
 
 from ..config import Settings
-from ..errors import InvalidInputError, NotReadyError, PayloadTooLargeError
+from ..errors import InvalidInputError, NotReadyError
 from ..service import RewardService
 
 ModelT = TypeVar("ModelT", bound=BaseModel)
@@ -27,26 +27,6 @@ def get_settings(request: Request) -> Settings:
 
 ServiceDep = Annotated[RewardService, Depends(get_service)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
-
-
-async def read_body(request: Request, max_bytes: int) -> bytes:
-    """The request body, refusing (413) anything over ``max_bytes`` without reading it all."""
-    declared = request.headers.get("content-length")
-    if declared is not None and declared.isdigit() and int(declared) > max_bytes:
-        raise PayloadTooLargeError(
-            f"body is {declared} bytes; at most {max_bytes} are allowed",
-            details={"bytes": int(declared), "max": max_bytes},
-        )
-    chunks: list[bytes] = []
-    size = 0
-    async for chunk in request.stream():
-        size += len(chunk)
-        if size > max_bytes:
-            raise PayloadTooLargeError(
-                f"body exceeds {max_bytes} bytes", details={"max": max_bytes}
-            )
-        chunks.append(chunk)
-    return b"".join(chunks)
 
 
 def validation_message(exc: ValidationError) -> tuple[str, list[dict[str, Any]]]:

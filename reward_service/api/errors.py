@@ -62,14 +62,6 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
-class ApiError(RewardServiceError):
-    """An HTTP-only failure (media type, route) that still uses the envelope."""
-
-    def __init__(self, code: str, message: str, **kwargs: Any) -> None:
-        super().__init__(message, **kwargs)
-        self.code = code
-
-
 def request_id(request: Request) -> str | None:
     return getattr(request.state, "request_id", None)
 

@@ -143,17 +143,26 @@ class TargetsResponse(BaseModel):
     source: Literal["explicit", "rules", "llm"]
 
 
-class MineclipRewardsRequest(BaseModel):
-    """Windows of CLS embeddings (from ``return_embeddings``), oldest first."""
+class MineclipRewardsTask(BaseModel):
+    """The prompts of a video-reward request; the msgpack form validates this part alone (its
+    embeddings travel as one float32 block)."""
 
     model_config = ConfigDict(extra="forbid")
 
-    embeddings: list[list[list[float]]] = Field(
-        ..., min_length=1, max_length=256, description="[B][T ≤ 32][512]"
-    )
     prompt: str = Field(..., min_length=1, max_length=1000, examples=["hunt a cow"])
     negative_prompts: list[Annotated[str, Field(min_length=1, max_length=1000)]] | None = Field(
         None, min_length=1, max_length=255, description="default: COPL's 31 negatives"
+    )
+
+
+MAX_WINDOWS = 256
+
+
+class MineclipRewardsRequest(MineclipRewardsTask):
+    """Windows of CLS embeddings (from ``return_embeddings``), oldest first (JSON form)."""
+
+    embeddings: list[list[list[float]]] = Field(
+        ..., min_length=1, max_length=MAX_WINDOWS, description="[B][T ≤ 32][512]"
     )
 
 

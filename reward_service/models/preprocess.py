@@ -36,56 +36,52 @@ def frames_to_tensor(frames: np.ndarray | torch.Tensor | list[np.ndarray]) -> to
             frames = [resize_uint8(np.asarray(f)) for f in frames]
         frames = np.stack([np.asarray(f) for f in frames])
     tensor = _as_tensor(frames) if isinstance(frames, np.ndarray) else frames
-    if tensor.dtype != torch.uint8:
-        raise InvalidInputError(f"frames must be uint8 RGB, got dtype {tensor.dtype}")
+    _check_batch(tensor.dtype == torch.uint8, tensor.dtype, tuple(tensor.shape))
     if tensor.ndim == 3:
         tensor = tensor.unsqueeze(0)
-    if tensor.ndim != 4 or tensor.shape[-1] != 3:
-        raise InvalidInputError(
-            f"frames must be [N, H, W, 3] RGB (channels last), got shape {list(tensor.shape)}"
-        )
-    if tensor.shape[0] == 0:
-        raise InvalidInputError("no frames given: the batch is empty")
-    if tensor.shape[1] < 1 or tensor.shape[2] < 1:
-        raise InvalidInputError(f"frames have an empty side: shape {list(tensor.shape)}")
     if tuple(tensor.shape[1:3]) != MINECLIP_SIZE:
         tensor = _resize_batch(tensor, MINECLIP_SIZE)
     return tensor
 
 
 def count_frames(frames: np.ndarray | list[np.ndarray]) -> int:
-    """Validate numpy frames without torch (cheap, for the event loop) and count them.
-
-    The same rules as :func:`frames_to_tensor`, which does the conversion later.
-    """
-    items = frames if isinstance(frames, list) else None
-    if items is not None:
-        if not items:
+    """Validate numpy frames without torch (cheap, for the event loop) and count them, by the
+    same rules :func:`frames_to_tensor` applies when it converts them later."""
+    if isinstance(frames, list):
+        if not frames:
             raise InvalidInputError("no frames given: the batch is empty")
-        for index, frame in enumerate(items):
-            array = np.asarray(frame)
-            if array.dtype != np.uint8 or array.ndim != 3 or array.shape[-1] != 3:
-                raise InvalidInputError(
-                    f"frames[{index}] must be uint8 [H, W, 3] RGB, got {array.dtype} "
-                    f"{list(array.shape)}"
-                )
-            if min(array.shape[:2]) < 1:
-                raise InvalidInputError(f"frames[{index}] has an empty side")
-        return len(items)
+        for index, frame in enumerate(frames):
+            _check_frame(np.asarray(frame), f"frames[{index}]")
+        return len(frames)
     array = np.asarray(frames)
-    if array.dtype != np.uint8:
-        raise InvalidInputError(f"frames must be uint8 RGB, got dtype {array.dtype}")
-    if array.ndim == 3:
-        array = array[None]
-    if array.ndim != 4 or array.shape[-1] != 3:
+    return _check_batch(array.dtype == np.uint8, array.dtype, array.shape)[0]
+
+
+def _check_batch(is_uint8: bool, dtype: object, shape: tuple[int, ...]) -> tuple[int, ...]:
+    """Shape [N, H, W, 3] (or one [H, W, 3] frame) of uint8 RGB; returns the 4-d shape."""
+    if not is_uint8:
+        raise InvalidInputError(f"frames must be uint8 RGB, got dtype {dtype}")
+    if len(shape) == 3:
+        shape = (1, *shape)
+    if len(shape) != 4 or shape[-1] != 3:
         raise InvalidInputError(
-            f"frames must be [N, H, W, 3] RGB (channels last), got shape {list(array.shape)}"
+            f"frames must be [N, H, W, 3] RGB (channels last), got shape {list(shape)}"
         )
-    if array.shape[0] == 0:
+    if shape[0] == 0:
         raise InvalidInputError("no frames given: the batch is empty")
-    if min(array.shape[1:3]) < 1:
-        raise InvalidInputError(f"frames have an empty side: shape {list(array.shape)}")
-    return int(array.shape[0])
+    if min(shape[1:3]) < 1:
+        raise InvalidInputError(f"frames have an empty side: shape {list(shape)}")
+    return shape
+
+
+def _check_frame(frame: np.ndarray, field: str) -> None:
+    """One list item: uint8 [H, W, 3] with non-empty sides."""
+    if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[-1] != 3:
+        raise InvalidInputError(
+            f"{field} must be uint8 [H, W, 3] RGB, got {frame.dtype} {list(frame.shape)}"
+        )
+    if min(frame.shape[:2]) < 1:
+        raise InvalidInputError(f"{field} has an empty side: shape {list(frame.shape)}")
 
 
 def _resize_batch(frames_uint8: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -106,10 +102,7 @@ def _as_tensor(frames: np.ndarray) -> torch.Tensor:
 
 def resize_uint8(frame: np.ndarray, size: tuple[int, int] = MINECLIP_SIZE) -> np.ndarray:
     """Resize one uint8 [H, W, 3] frame to ``size`` (used to stack mixed-size lists)."""
-    if frame.ndim != 3 or frame.shape[-1] != 3 or frame.dtype != np.uint8:
-        raise InvalidInputError(
-            f"each frame must be uint8 [H, W, 3], got {frame.dtype} {list(frame.shape)}"
-        )
+    _check_frame(frame, "each frame")
     return _resize_batch(_as_tensor(frame)[None], size)[0].numpy()
 
 

@@ -8,22 +8,13 @@ from fastapi import Request
 
 from ...engine import RewardEngine
 from ..codecs import MEDIA_JSON, MSGPACK_ALIASES, media_type
-from ..errors import ApiError
 from ..schemas import SYNTHETIC_WARNING
 
 
 def body_format(request: Request) -> str:
-    """``"json"`` or ``"msgpack"`` from Content-Type; anything else is a 415."""
+    """``"msgpack"`` or ``"json"`` from Content-Type (the RequestGuard has refused the rest)."""
     ctype = media_type(request.headers.get("content-type"))
-    if ctype in ("", MEDIA_JSON):
-        return "json"
-    if ctype in MSGPACK_ALIASES:
-        return "msgpack"
-    raise ApiError(
-        "unsupported_media_type",
-        f"unsupported Content-Type {ctype!r}; use application/json or application/msgpack",
-        details={"content_type": ctype},
-    )
+    return "msgpack" if ctype in MSGPACK_ALIASES else "json"
 
 
 def model_summary(engine: RewardEngine) -> dict[str, Any]:

@@ -17,14 +17,18 @@ from ..codecs import (
     unpack_msgpack,
     wants_msgpack,
 )
-from ..deps import ServiceDep, SettingsDep, read_body, validate
+from ..deps import ServiceDep, validate
 from ..errors import ERROR_RESPONSES
-from ..schemas import MineclipRewardsRequest, MineclipRewardsResponse
+from ..schemas import (
+    MAX_WINDOWS,
+    MineclipRewardsRequest,
+    MineclipRewardsResponse,
+    MineclipRewardsTask,
+)
 from .common import body_format, json_request_body, model_headers, model_summary, synthetic_warning
 
 router = APIRouter(tags=["rewards"])
 
-MAX_WINDOWS = 256  # the JSON schema's bound (MineclipRewardsRequest.embeddings max_length)
 
 MSGPACK_NOTE = (
     'msgpack map: {"embeddings": {"data": <B*T*E little-endian float32 bytes>, '
@@ -64,23 +68,21 @@ def _embeddings_block(value: Any) -> np.ndarray:
     responses=ERROR_RESPONSES,
     openapi_extra=json_request_body("MineclipRewardsRequest", MSGPACK_NOTE),
 )
-async def mineclip_rewards(
-    request: Request, service: ServiceDep, settings: SettingsDep
-) -> Response:
+async def mineclip_rewards(request: Request, service: ServiceDep) -> Response:
     fmt = body_format(request)
-    body = await read_body(request, settings.limits.max_body_bytes)
+    body = await request.body()  # size and media type already checked by the RequestGuard
     if fmt == "msgpack":
         payload = unpack_msgpack(body)
         embeddings = _embeddings_block(payload.pop("embeddings", None))
-        payload["embeddings"] = [[[0.0]]]  # validated separately above
-        parsed = validate(MineclipRewardsRequest, payload)
+        parsed: MineclipRewardsTask = validate(MineclipRewardsTask, payload)
     else:
-        parsed = validate(MineclipRewardsRequest, body, json=True)
-        lengths = {len(window) for window in parsed.embeddings}
-        widths = {len(row) for window in parsed.embeddings for row in window}
+        request_json = validate(MineclipRewardsRequest, body, json=True)
+        lengths = {len(window) for window in request_json.embeddings}
+        widths = {len(row) for window in request_json.embeddings for row in window}
         if len(lengths) != 1 or len(widths) != 1:
             raise InvalidInputError("every window must have the same T and every row the same E")
-        embeddings = np.asarray(parsed.embeddings, dtype=np.float32)
+        embeddings = np.asarray(request_json.embeddings, dtype=np.float32)
+        parsed = request_json
     rewards = await service.mineclip_rewards(embeddings, parsed.prompt, parsed.negative_prompts)
     if not np.isfinite(rewards).all():  # finite but huge inputs overflow float32 in the model
         raise InvalidInputError("embeddings are out of range: the reward is not finite")

@@ -19,7 +19,7 @@ from ..codecs import (
     unpack_msgpack,
     wants_msgpack,
 )
-from ..deps import ServiceDep, SettingsDep, read_body, validate
+from ..deps import ServiceDep, SettingsDep, validate
 from ..errors import ERROR_RESPONSES
 from ..schemas import RewardOptionsModel, RewardsRequest, RewardsResponse, RewardsTask
 from .common import body_format, json_request_body, model_headers, model_summary, synthetic_warning
@@ -58,7 +58,7 @@ def engine_options(opts: RewardOptionsModel) -> RewardOptions:
 async def rewards(request: Request, service: ServiceDep, settings: SettingsDep) -> Response:
     started = time.perf_counter()
     fmt = body_format(request)
-    body = await read_body(request, settings.limits.max_body_bytes)
+    body = await request.body()  # size and media type already checked by the RequestGuard
     limits = settings.limits
     if fmt == "msgpack":
         payload = unpack_msgpack(body)
