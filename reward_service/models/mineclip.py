@@ -8,12 +8,15 @@ E embedding width (512).
 from __future__ import annotations
 
 import copy
+from typing import cast
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from .config import MineCLIPConfig
+from .layers import ResidualAttentionBlock, fold_quick_gelu
+from .packed import pack_linears, packing_supported
 from .reward_head import RewardHead
 from .temporal import TemporalEncoder
 from .text import TextTransformer
@@ -82,7 +85,12 @@ class MineCLIP(nn.Module):
         if dtype == torch.float32:
             return ImageTowers(self.vision, self.temporal)
         towers = ImageTowers(copy.deepcopy(self.vision), copy.deepcopy(self.temporal))
-        return towers.to(dtype).eval()
+        for block in towers.vision.blocks:
+            fold_quick_gelu(cast(ResidualAttentionBlock, block))
+        towers = towers.to(dtype).eval()
+        if packing_supported(self.logit_scale.device, dtype):
+            pack_linears(towers, rows_hint=self.config.vision.num_tokens)
+        return towers
 
     @property
     def grid(self) -> tuple[int, int]:

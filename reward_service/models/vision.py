@@ -79,8 +79,8 @@ class VisionTransformer(nn.Module):
         attn = block.attn
         width = attn.width
         y = block.ln_1(x)  # [B, N, D]
-        q_cls = attn.project(y[:, :1], slice(0, width))  # [B, 1, D]
-        k, v = attn.project(y, slice(width, 3 * width)).split(width, dim=-1)  # [B, N, D] each
+        q_cls = attn.project(y[:, :1], "q")  # [B, 1, D]
+        k, v = attn.project(y, "kv").split(width, dim=-1)  # [B, N, D] each
         heads = attn.heads
         cls_attended = F.scaled_dot_product_attention(
             split_heads(q_cls, heads), split_heads(k, heads), split_heads(v, heads)
