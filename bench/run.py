@@ -193,7 +193,7 @@ def run(args: argparse.Namespace) -> dict:
             cache,
             preset="attn",
             dtype=dtype,
-            args=("--batching-max-wait-ms", "5", "--device", device),
+            args=("--device", device),
         ).start(timeout_s=600)
         try:
             for encoding in ("msgpack", "json"):

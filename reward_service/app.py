@@ -10,13 +10,12 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-import uuid
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
-from fastapi import FastAPI, Request, Response
+from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
 
@@ -26,6 +25,7 @@ from .api.auth import ApiKeyAuth
 from .api.errors import install_error_handlers
 from .api.guard import RequestGuard
 from .api.metrics import Metrics
+from .api.observe import RequestObserver
 from .api.routes import ROUTERS
 from .config import Settings
 from .engine import RewardEngine
@@ -179,32 +179,7 @@ def create_app(
             allow_headers=["Authorization", "X-API-Key", "Content-Type", "X-Request-ID"],
         )
 
-    @app.middleware("http")
-    async def observe(
-        request: Request, call_next: Callable[[Request], Awaitable[Response]]
-    ) -> Response:
-        rid = request.headers.get("x-request-id") or uuid.uuid4().hex
-        request.state.request_id = rid[:64]
-        started = time.perf_counter()
-        metrics.in_flight.inc()
-        try:
-            response = await call_next(request)
-        finally:
-            metrics.in_flight.dec()
-        route = request.scope.get("route")
-        path = getattr(route, "path", "unmatched")
-        metrics.requests.labels(path, request.method, str(response.status_code)).inc()
-        if response.status_code >= 400:
-            log.info(
-                "request %s %s %s -> %d",
-                request.state.request_id,
-                request.method,
-                request.url.path,
-                response.status_code,
-            )
-        metrics.latency.labels(path).observe(time.perf_counter() - started)
-        response.headers["X-Request-ID"] = request.state.request_id
-        return response
+    app.add_middleware(RequestObserver, metrics=metrics)  # outermost: ids every answer
 
     for router in ROUTERS:
         app.include_router(router)

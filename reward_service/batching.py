@@ -76,7 +76,8 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         process: called in the worker thread with a list of items; returns one result per item,
             in order. An exception fails every item of that batch (and only those).
         max_batch_size: units per call (a single item larger than this runs alone).
-        max_wait_ms: how long the first item of a batch waits for others to join.
+        max_wait_ms: how long a batch may wait, from when it could start, for the rest of the
+            expected cohort (see :meth:`_should_wait`) to join.
         max_queue_size: units allowed to wait; more → ``OverloadedError``.
         size_of: units of an item (frames of a request); default 1.
         on_batch: optional callback ``(units, seconds)`` after each batch, for metrics.
@@ -128,6 +129,8 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         self._accepting = False
         self._in_flight = 0
         self._expected_items = max_batch_size  # until a batch has run: wait the full max_wait
+        self._peak_in_flight = 0  # most callers waiting at once while the current batch ran
+        self._idle_since = 0.0  # when the last batch finished
         self.stats = BatcherStats()
 
     @property
@@ -197,6 +200,7 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         self._queue.append(pending)
         self._queued_units += size
         self._in_flight += 1
+        self._peak_in_flight = max(self._peak_in_flight, self._in_flight)
         self._wakeup.set()
         try:
             result = await pending.future
@@ -240,9 +244,15 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         return batch
 
     def _should_wait(self) -> bool:
-        """Wait for more only while the batch is smaller than the last one (the expected cohort
-        of concurrent callers) and not full: a lone caller never pays ``max_wait``, N callers in
-        lockstep are gathered into one batch instead of a small one and a large one."""
+        """Wait for more only while the batch is smaller than the expected cohort and not full.
+
+        The cohort is the most callers that were waiting at once while the previous batch ran
+        (those in it plus those queued behind it). A lone caller never pays ``max_wait``; N
+        callers in lockstep are gathered into one batch. Expecting only the last batch's size
+        instead lets N callers split for good into a large and a small alternating cohort (the
+        first few to come back start a batch, the rest queue behind it, and so on): half-size
+        batches, measurably slower per frame.
+        """
         return self._queued_units < self.max_batch_size and len(self._queue) < self._expected_items
 
     async def _run(self) -> None:
@@ -253,13 +263,15 @@ class MicroBatcher(Generic[ItemT, ResultT]):
                 self._wakeup.clear()
                 await self._wakeup.wait()
                 continue
-            first = self._queue[0]
-            wait = first.enqueued + self.max_wait_s - time.monotonic()
+            # The batch may wait max_wait from when it could first have started: items that
+            # queued behind the previous batch wait for the rest of their cohort too.
+            flush_at = max(self._queue[0].enqueued, self._idle_since) + self.max_wait_s
+            wait = flush_at - time.monotonic()
             if wait > 0 and self._should_wait():
                 self._wakeup.clear()
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._wakeup.wait(), timeout=wait)
-                if self._should_wait() and first.enqueued + self.max_wait_s > time.monotonic():
+                if self._should_wait() and flush_at > time.monotonic():
                     continue
             batch = self._take_batch()
             if batch:
@@ -270,6 +282,7 @@ class MicroBatcher(Generic[ItemT, ResultT]):
     ) -> None:
         units = sum(p.size for p in batch)
         started = time.monotonic()
+        self._peak_in_flight = self._in_flight
         try:
             results = await loop.run_in_executor(
                 self._executor, self._process, [p.item for p in batch]
@@ -289,13 +302,13 @@ class MicroBatcher(Generic[ItemT, ResultT]):
                     pending.future.set_exception(error)
             return
         finally:
-            finished = time.monotonic()
+            finished = self._idle_since = time.monotonic()
             elapsed = finished - started
             self.stats.busy_seconds += elapsed
             self.stats.last_batch_units = units
             for pending in batch:
                 pending.finished, pending.batch_units = finished, units
-        self._expected_items = max(1, len(batch))
+        self._expected_items = max(1, self._peak_in_flight)
         self.stats.batches += 1
         self.stats.items += len(batch)
         self.stats.units += units

@@ -26,8 +26,14 @@ class BatchingSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     max_batch_frames: int = Field(32, ge=1, le=1024, description="frames per model call")
+    # Only paid when more concurrent callers are expected than are queued (a lone caller never
+    # waits); 20 ms covers 16 single-frame clients coming back over loopback on 2 cores, where
+    # 5 ms left them split into half-size batches.
     max_wait_ms: float = Field(
-        5.0, ge=0.0, le=1000.0, description="how long a batch waits for more requests to join"
+        20.0,
+        ge=0.0,
+        le=1000.0,
+        description="how long a batch waits for the rest of the expected concurrent requests",
     )
     max_queue_frames: int = Field(
         512, ge=1, description="frames waiting for the model before new requests get 503"

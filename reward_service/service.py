@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any, TypeVar
 
 import numpy as np
@@ -148,9 +149,12 @@ class RewardService:
         started = time.perf_counter()
         frames = frames if isinstance(frames, np.ndarray) else list(frames)
         count = count_frames(frames)  # validation without torch: the event loop runs none
-        resolved = await asyncio.to_thread(
+        resolve = partial(
             self.engine.resolve_targets, count, targets=targets, instructions=instructions
         )
+        # Explicit targets are only normalised (microseconds: no thread hop); instructions may
+        # go to an LLM resolver, so they resolve in a thread.
+        resolved = resolve() if instructions is None else await asyncio.to_thread(resolve)
         resolved_at = time.perf_counter()
         job = RewardJob(frames, count, resolved, options, return_embeddings)
         outcome, timing = await self.batcher.submit(

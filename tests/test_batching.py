@@ -126,6 +126,55 @@ def test_batcher_flushes_lone_item_after_max_wait():
     assert timing.batch_units == 1
 
 
+def test_batcher_lone_caller_pays_max_wait_only_before_the_first_batch():
+    """After one batch the batcher knows a single caller is active and stops waiting for more."""
+    recorder = Recorder()
+
+    async def scenario() -> list[BatchTiming]:
+        batcher = await started(MicroBatcher(recorder, max_batch_size=8, max_wait_ms=1500))
+        try:
+            return [(await batcher.submit(i))[1] for i in range(3)]
+        finally:
+            await batcher.stop()
+
+    timings = run(scenario)
+    assert timings[0].queue_s >= 1.4  # nothing known yet: the first batch waits max_wait
+    assert all(timing.queue_s < 0.5 for timing in timings[1:])
+    assert recorder.batches == [[0], [1], [2]]
+
+
+def test_batcher_merges_a_cohort_split_by_a_long_batch():
+    """Callers that queued behind a running batch wait for the ones in it to come back.
+
+    4 callers are in a batch that runs longer than max_wait while 2 more queue behind it. The
+    next batch then expects all 6 (the most that were waiting at once) and gathers them, instead
+    of running the 2 alone and leaving the callers split into a large and a small cohort.
+    """
+    recorder = Recorder()
+
+    async def scenario() -> None:
+        batcher = await started(MicroBatcher(recorder, max_batch_size=16, max_wait_ms=150))
+
+        async def caller(name: str, rounds: int) -> None:
+            for round_ in range(rounds):
+                await batcher.submit(f"{name}{round_}")
+
+        try:
+            recorder.hold.clear()
+            first = [asyncio.create_task(caller(f"a{i}-", 2)) for i in range(4)]
+            await wait_entered(recorder)  # the 4 are in a batch, held there
+            late = [asyncio.create_task(caller(f"b{i}-", 1)) for i in range(2)]
+            await asyncio.sleep(0.3)  # longer than max_wait: the 2 have waited long enough alone
+            recorder.hold.set()
+            await asyncio.wait_for(asyncio.gather(*first, *late), timeout=10)
+        finally:
+            await batcher.stop()
+
+    run(scenario)
+    assert [len(batch) for batch in recorder.batches] == [4, 6]
+    assert sorted(recorder.batches[1]) == ["a0-1", "a1-1", "a2-1", "a3-1", "b0-0", "b1-0"]
+
+
 def test_batcher_size_of_units_respected():
     recorder = Recorder()
     sizes = [3, 3, 3, 3, 3, 10, 3]

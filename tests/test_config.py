@@ -36,7 +36,7 @@ def test_settings_defaults():
     assert settings.shutdown_grace_s == 30.0
     assert settings.torch_threads is None
     assert settings.batching.max_batch_frames == 32
-    assert settings.batching.max_wait_ms == 5.0
+    assert settings.batching.max_wait_ms == 20.0
     assert settings.batching.max_queue_frames == 512
     assert settings.batching.request_timeout_s == 60.0
     assert settings.limits.max_frames_per_request == 256

@@ -135,6 +135,11 @@ def decode_frame(frame: dict[str, Any], max_pixels: int, field: str) -> np.ndarr
     return decode_image(bytes(data), kind, max_pixels, field)
 
 
+def is_raw_block(frames: Any) -> bool:
+    """Whether a ``frames`` value is one raw msgpack block (decoding it is a zero-copy view)."""
+    return isinstance(frames, dict)
+
+
 def decode_frames(frames: Any, max_pixels: int, max_frames: int) -> np.ndarray | list[np.ndarray]:
     """A msgpack ``frames`` value (block or list) or JSON frame dicts → uint8 frames."""
     if isinstance(frames, dict):

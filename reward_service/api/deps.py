@@ -14,17 +14,18 @@ from ..service import RewardService
 ModelT = TypeVar("ModelT", bound=BaseModel)
 
 
-def get_service(request: Request) -> RewardService:
+async def get_service(request: Request) -> RewardService:
     service = getattr(request.app.state, "service", None)
     if service is None:
         raise NotReadyError("the model is still loading")
     return service
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
+# async (not def) so FastAPI does not hop to its thread pool for them on every request.
 ServiceDep = Annotated[RewardService, Depends(get_service)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 

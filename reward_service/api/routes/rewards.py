@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -15,6 +16,7 @@ from ..codecs import (
     MEDIA_MSGPACK,
     decode_frames,
     float32_block,
+    is_raw_block,
     pack_msgpack,
     unpack_msgpack,
     wants_msgpack,
@@ -68,9 +70,12 @@ async def rewards(request: Request, service: ServiceDep, settings: SettingsDep) 
         parsed = validate(RewardsRequest, body, json=True)
         raw_frames = [frame.model_dump() for frame in parsed.frames]
         task = parsed
-    frames = await asyncio.to_thread(
+    decode = partial(
         decode_frames, raw_frames, limits.max_image_pixels, limits.max_frames_per_request
     )
+    # A raw msgpack block decodes to a view of the body: inline is cheaper than a thread hop.
+    # Images (PNG/JPEG, base64) decode in a thread so the event loop keeps serving meanwhile.
+    frames = decode() if is_raw_block(raw_frames) else await asyncio.to_thread(decode)
     decoded_at = time.perf_counter()
     outcome = await service.rewards(
         frames,
