@@ -43,7 +43,11 @@ def render(report: dict, source: str) -> str:
     for c in (1, 4, 16, 32):
         fp32, bf16 = service[f"float32/concurrent/{c}"], service[f"bfloat16/concurrent/{c}"]
         concurrent.append(
-            f"| {c} | {fps(fp32['frames_per_s'])} | {fps(bf16['frames_per_s'])} "
+            f"| {c} | {fps(fp32['frames_per_s'])} "
+            f"({ratios[f'service_float32_{c}_clients_vs_inprocess_batch16']:.0%}) "
+            f"| {fps(bf16['frames_per_s'])} "
+            f"({ratios[f'service_bfloat16_{c}_clients_vs_inprocess_batch16']:.0%}) "
+            f"| {bf16['batch_frames_mean']:.1f} "
             f"| {bf16['p50_ms']:.0f} / {bf16['p95_ms']:.0f} / {bf16['p99_ms']:.0f} |"
         )
     fp32_service = [
@@ -52,14 +56,17 @@ def render(report: dict, source: str) -> str:
     bf16_service = [
         ratios[f"service_bfloat16_msgpack_vs_inprocess/batch{b}"] for b in (1, 4, 16, 64)
     ]
+    bf16_16 = service["bfloat16/concurrent/16"]
     text = report["text_per_word_s"]
     startup = report["startup_s"]
     return f"""{START}
 One run of `python -m bench.run` (rendered by `python -m bench.report --readme README.md`) on this
 2-core CPU (AMX/AVX-512-BF16), full-size MineCLIP with `synthetic:0` weights (weights do not change
-speed), everything measured side by side in the same run. The benchmark's clients run on the same
-2 cores as the server, so HTTP figures are conservative, and throughput on this VM drifts by up to
-~25 % between runs (PERF_NOTES): read ratios, not absolute values. Raw numbers:
+speed). Throughput on this VM drifts by up to ~25 % over minutes (PERF_NOTES), so every ratio
+compares configurations measured **in alternating rounds** (one call of each per round, for
+several seconds): fp32 against bf16 against the naive loop in-process, and each HTTP figure against
+the in-process engine timed in the same rounds. The benchmark's clients run on the same 2 cores as
+the server, so HTTP figures are conservative. Raw numbers:
 [`{source}/bench.json`]({source}/bench.json), plot: [`{source}/bench.png`]({source}/bench.png).
 
 Roofline: matmul peak measured in the same run {peak["float32"]:.0f} GFLOP/s fp32 and
@@ -67,45 +74,52 @@ Roofline: matmul peak measured in the same run {peak["float32"]:.0f} GFLOP/s fp3
 frame, so the ceilings are {peak["float32"] / DENSE_GFLOP_PER_FRAME:.1f} and
 {peak["bfloat16"] / DENSE_GFLOP_PER_FRAME:.0f} frames/s. In-process fp32 reaches
 {ratios["roofline_fraction/float32/4"]:.0%} of its ceiling at batch 4, bf16
-{ratios["roofline_fraction/bfloat16/4"]:.0%} (its non-matmul work does not speed up with AMX).
+{ratios["roofline_fraction/bfloat16/4"]:.0%} at batch 4 and {ratios["roofline_fraction/bfloat16/16"]:.0%} at batch 16 (attention, LayerNorm and the
+elementwise work do not speed up with AMX).
 
 Frames/s by batch size: in-process `RewardEngine.rewards`, and the service over loopback HTTP with
-one client sending that many frames per request (% = share of in-process at the same batch/dtype):
+one client sending that many frames per request (% = share of the in-process engine measured in
+the same rounds, same dtype and batch):
 
 | batch | in-proc fp32 | in-proc bf16 | bf16 / fp32 | HTTP fp32 msgpack | HTTP bf16 msgpack | HTTP bf16 JSON | bf16 ms: in-proc p50 / HTTP p50 / HTTP p99 |
 | --- | --- | --- | --- | --- | --- | --- | --- |
 {chr(10).join(rows)}
 
-Rows with large batches rest on few calls (5 s per configuration: 2–10 calls at batch 16 and
-64) and move by tens of percent between runs — the ratios above 100 % and the batch-16 HTTP row
-are that noise (an earlier run gave 72 % msgpack / 94 % JSON there); `--seconds 30` steadies them.
+Concurrent single-frame clients (msgpack; the micro-batcher merges them; % = share of in-process
+batch 16 measured just before and after):
 
-Concurrent single-frame clients (msgpack; the micro-batcher merges them):
-
-| clients | HTTP fp32 frames/s | HTTP bf16 frames/s | bf16 latency ms p50 / p95 / p99 |
-| --- | --- | --- | --- |
+| clients | HTTP fp32 frames/s | HTTP bf16 frames/s | bf16 mean batch (frames) | bf16 latency ms p50 / p95 / p99 |
+| --- | --- | --- | --- | --- |
 {chr(10).join(concurrent)}
 
 | target (issue #7) | achieved in this run |
 | --- | --- |
 | default configuration (bf16 here) ≥ 3× the naive COPL loop at 4 envs | **{ratios["default_vs_naive/4_envs"]:.2f}×** ({fps(inproc["bfloat16/4"]["frames_per_s"])} vs {fps(report["naive_copl_4_envs"]["frames_per_s"])} frames/s; fp32 alone {ratios["fp32_vs_naive/4_envs"]:.2f}×) |
 | bf16 ≥ 3× fp32 | {ratios["bf16_vs_fp32/batch1"]:.2f}× / {ratios["bf16_vs_fp32/batch4"]:.2f}× / {ratios["bf16_vs_fp32/batch16"]:.2f}× / {ratios["bf16_vs_fp32/batch64"]:.2f}× at batch 1 / 4 / 16 / 64 |
-| service ≥ 90 % of in-process at equal batch | fp32 {min(fp32_service):.0%}–{max(fp32_service):.0%}; bf16 {" / ".join(f"{r:.0%}" for r in bf16_service)} at batch 1 / 4 / 16 / 64 (msgpack) |
+| service ≥ 90 % of in-process at equal batch | fp32 {" / ".join(f"{r:.0%}" for r in fp32_service)}; bf16 {" / ".join(f"{r:.0%}" for r in bf16_service)} at batch 1 / 4 / 16 / 64 (msgpack) |
 | 16 concurrent single-frame clients ≥ 75 % of in-process batch 16 | fp32 {ratios["service_float32_16_clients_vs_inprocess_batch16"]:.0%}, bf16 {ratios["service_bfloat16_16_clients_vs_inprocess_batch16"]:.0%} |
-| default vocabulary cold < 1 min, from disk < 1 s | text ensemble cold **{report["text_warm_up_cold_s"]:.1f} s** (EOT truncation: {text["truncated"]:.2f} s/word vs {text["77_tokens"]:.2f} s at 77 tokens); server start to `/readyz` {startup["cold_text_cache"]:.1f} s cold, {startup["warm_text_cache"]:.1f} s with a warm cache (including ~2.3 s generating the synthetic weights) |
+| default vocabulary cold < 1 min, from disk < 1 s | text ensemble cold **{report["text_warm_up_cold_s"]:.1f} s** (EOT truncation: {text["truncated"]:.2f} s/word vs {text["77_tokens"]:.2f} s at 77 tokens); read back from the disk cache by a new engine **{report["text_warm_up_from_disk_s"]:.2f} s**; server start to `/readyz` {startup["cold_text_cache"]:.1f} s cold, {startup["warm_text_cache"]:.1f} s with a warm cache (most of it generating the synthetic weights and converting the bf16 copy) |
 
-With many concurrent clients the model thread is busy all the time (`reward_model_seconds` ≈
-wall time); clients settle into alternating cohorts, so batches average about half the client
-count, and the remaining gap to in-process batch 16 is that batch size plus the cores the 16
-client threads take from the server on this 2-core machine.
+With 16 concurrent clients the batches average {bf16_16["batch_frames_mean"]:.1f} frames (bf16). The batcher
+expects as many requests as were in flight while the previous batch ran and waits for them up to
+`max_wait_ms` (20 ms) from when the batch could start; a lone caller never waits. Without that
+(expecting only the last batch's size, counting the wait from the oldest request) the 16 clients
+split into a large and a small alternating cohort with batches averaging about half the clients.
+What is left of the gap is the clients' round trip between batches, during which the model idles,
+and the CPU the 16 client threads take from the server on these 2 cores.
 
 What made it fast, without changing the numbers: one forward for CLS and dense features, the last
 block computing only the CLS query and the patches' value path, the temporal encoder's exact
 length-1 shortcut (no q/k), `scaled_dot_product_attention`, text truncated after the longest EOT,
-bf16 weights converted once (instead of autocast on every call: +19 %), msgpack frames without
-base64, and, the largest server-side win, every torch op of the server on one thread (two OpenMP
-thread teams on 2 cores made the encoder ~45 % slower). torch.compile gave nothing on this CPU
-(PERF_NOTES) and is not used. The bf16 precision bound is tested against the goldens.
+bf16 weights converted once (instead of autocast on every call: +19 %). For bf16 on CPU, the
+QuickGELU `h·σ(1.702h)` folded into one SiLU (1.702 moved into the weights before the cast, an exact
+identity) and every linear layer's weight pre-packed once for oneDNN with the bias and SiLU fused
+into the matmul (1.3× at batch 1, 1.5× at batch 16 over plain bf16 `F.linear`, measured in one
+process). Server side: msgpack frames without base64, every torch op on one thread (two OpenMP
+thread teams on 2 cores made the encoder ~45 % slower), a plain ASGI request observer instead of
+Starlette's `BaseHTTPMiddleware`, no thread-pool hops for dependencies, raw frames or explicit
+targets (single-frame request overhead 3.1 → 1.8 ms). torch.compile gave nothing in fp32 on this
+CPU (PERF_NOTES) and is not used. The bf16 precision bound is tested against the goldens.
 
 On a CUDA machine: `bash bench/gpu_check.sh` (< 5 min, one summary line; not run yet: no GPU has
 been available to this project).

@@ -1,6 +1,6 @@
 """One benchmark run, every figure side by side on the same machine, reported as ratios.
 
-    python -m bench.run                      # full run (~6 min on 2 cores), writes bench/results/
+    python -m bench.run                      # full run (~10 min on 2 cores), writes bench/results/
     python -m bench.run --quick              # shorter timings, smaller batches
 
 Measures: the matmul peak (roofline), the naive COPL loop, the in-process RewardEngine in float32
@@ -18,8 +18,10 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
+import httpx
 import numpy as np
 import torch
 
@@ -53,6 +55,31 @@ def timed(fn: Callable[[], object], seconds: float, min_calls: int = 2) -> list[
     return durations
 
 
+def interleaved(
+    fns: dict[str, Callable[[], object]], seconds: float, min_rounds: int = 3
+) -> dict[str, list[float]]:
+    """Per-call wall times of several configurations measured in alternating rounds.
+
+    One warm-up call of each, then rounds of one call of each (the order rotating), until
+    ``seconds`` have passed and at least ``min_rounds`` rounds ran. Throughput on this VM drifts by
+    up to ~25 % over minutes; measured this way the drift hits every configuration alike, so their
+    ratios hold even when the absolute figures move.
+    """
+    for fn in fns.values():
+        fn()
+    names = list(fns)
+    durations: dict[str, list[float]] = {name: [] for name in names}
+    started = time.perf_counter()
+    rounds = 0
+    while rounds < min_rounds or time.perf_counter() - started < seconds:
+        for name in names[rounds % len(names) :] + names[: rounds % len(names)]:
+            t0 = time.perf_counter()
+            fns[name]()
+            durations[name].append(time.perf_counter() - t0)
+        rounds += 1
+    return durations
+
+
 def summary(durations: list[float], frames_per_call: int) -> dict[str, float]:
     ms = sorted(d * 1000 for d in durations)
 
@@ -65,7 +92,16 @@ def summary(durations: list[float], frames_per_call: int) -> dict[str, float]:
         "p95_ms": pct(95),
         "p99_ms": pct(99),
         "calls": len(durations),
+        "durations_ms": [round(d * 1000, 3) for d in durations],  # in call (= round) order
     }
+
+
+def paired_ratio(numerator: dict, denominator: dict) -> float:
+    """Throughput of ``numerator`` over ``denominator`` (summaries of interleaved calls with the
+    same frames per call): the median over rounds of the per-round time ratio, so that a round
+    the VM happened to slow down does not tip a ratio resting on a few large-batch calls."""
+    slow, fast = denominator["durations_ms"], numerator["durations_ms"]
+    return statistics.median(d / n for d, n in zip(slow, fast, strict=True))
 
 
 def synchronize(device: str) -> None:
@@ -92,33 +128,55 @@ def frames_batch(count: int) -> np.ndarray:
 
 
 def concurrent_clients(url: str, clients: int, seconds: float, frames: np.ndarray) -> dict:
-    """``clients`` threads, each sending single-frame msgpack requests for ``seconds``."""
+    """``clients`` threads, each sending single-frame msgpack requests for ``seconds``.
+
+    Each client makes one untimed call first; the clock starts once all of them have, and
+    throughput is the calls completed after that over the time until the last one returned.
+    """
     durations: list[float] = []
+    finished: list[float] = []
     lock = threading.Lock()
-    stop_at = time.perf_counter() + seconds
+    window: dict[str, float] = {}
+
+    def start_clock() -> None:  # run once, when every client has made its untimed call
+        window["started"] = time.perf_counter()
+        window["stop_at"] = window["started"] + seconds
+
+    ready = threading.Barrier(clients, action=start_clock)
 
     def worker(index: int) -> None:
         with RewardClient(url) as client:
             frame = frames[index % len(frames)]
             client.rewards(frame, target="cow")
-            local = []
-            while time.perf_counter() < stop_at:
+            ready.wait()
+            local, ends = [], []
+            while time.perf_counter() < window["stop_at"]:
                 t0 = time.perf_counter()
                 client.rewards(frame, target="cow")
-                local.append(time.perf_counter() - t0)
+                ends.append(time.perf_counter())
+                local.append(ends[-1] - t0)
             with lock:
                 durations.extend(local)
+                finished.extend(ends)
 
     threads = [threading.Thread(target=worker, args=(i,)) for i in range(clients)]
-    started = time.perf_counter()
     for thread in threads:
         thread.start()
     for thread in threads:
         thread.join()
-    elapsed = time.perf_counter() - started
     result = summary(durations, 1)
-    result["frames_per_s"] = len(durations) / elapsed
+    result["frames_per_s"] = len(durations) / (max(finished) - window["started"])
     return result
+
+
+def batch_counters(url: str) -> tuple[float, float]:
+    """(frames, batches) the server's model has run so far, from its Prometheus histogram."""
+    values = {}
+    for line in httpx.get(f"{url}/metrics").text.splitlines():
+        name, _, value = line.partition(" ")
+        if name in ("reward_batch_frames_sum", "reward_batch_frames_count"):
+            values[name] = float(value)
+    return values["reward_batch_frames_sum"], values["reward_batch_frames_count"]
 
 
 def startup_seconds(cache_dir: Path, dtype: str, device: str) -> float:
@@ -157,6 +215,10 @@ def run(args: argparse.Namespace) -> dict:
     engines["float32"].warm_up()
     report["text_warm_up_cold_s"] = time.perf_counter() - t0
     engines["bfloat16"].warm_up()
+    fresh = RewardEngine(loaded, dtype="float32", device=device, cache_dir=cache / "text")
+    t0 = time.perf_counter()
+    fresh.warm_up()  # a new engine on the same cache directory: what a restart reads from disk
+    report["text_warm_up_from_disk_s"] = time.perf_counter() - t0
     words = ["cow", "oak wood or birch wood"]
 
     prompts = [t.format(w) for w in words for t in engines["float32"].templates]
@@ -169,7 +231,6 @@ def run(args: argparse.Namespace) -> dict:
         "truncated": statistics.median(short) / len(words),
     }
 
-    print("naive COPL loop ...", flush=True)
     naive = NaiveCOPL(model)
     text = engines["float32"].vocabulary_features(default_vocabulary()).to(device)
     envs = frames_batch(4)
@@ -177,38 +238,65 @@ def run(args: argparse.Namespace) -> dict:
     def naive_step() -> None:
         naive.encode_and_segment(preprocess(torch.from_numpy(envs), device=device), text).cpu()
 
-    report["naive_copl_4_envs"] = summary(timed(naive_step, seconds), 4)
-
     report["in_process"] = {}
-    for dtype, engine in engines.items():
-        for batch in batches:
-            print(f"in-process {dtype} batch {batch} ...", flush=True)
-            frames = frames_batch(batch)
-            durations = timed(lambda e=engine, f=frames: e.rewards(f, targets="cow"), seconds)
-            report["in_process"][f"{dtype}/{batch}"] = summary(durations, batch)
+    for batch in batches:
+        print(f"in-process float32 / bfloat16 batch {batch} ...", flush=True)
+        frames = frames_batch(batch)
+        fns: dict[str, Callable[[], object]] = {
+            dtype: (lambda e=engine, f=frames: e.rewards(f, targets="cow"))
+            for dtype, engine in engines.items()
+        }
+        if batch == 4:
+            fns["naive"] = naive_step
+        durations = interleaved(fns, seconds * 2)
+        for dtype in engines:
+            report["in_process"][f"{dtype}/{batch}"] = summary(durations[dtype], batch)
+        if batch == 4:
+            report["naive_copl_4_envs"] = summary(durations["naive"], 4)
 
-    report["service"] = {}
+    # The service, each figure next to the in-process engine measured in the same rounds.
+    report["service"], report["service_baseline"] = {}, {}
     for dtype in ("bfloat16",) if args.quick else ("float32", "bfloat16"):
-        server = ServerProcess(
-            cache,
-            preset="attn",
-            dtype=dtype,
-            args=("--device", device),
-        ).start(timeout_s=600)
+        engine = engines[dtype]
+        server = ServerProcess(cache, preset="attn", dtype=dtype, args=("--device", device))
+        server.start(timeout_s=600)
         try:
-            for encoding in ("msgpack", "json"):
-                with RewardClient(server.url, encoding=encoding) as client:
-                    for batch in batches:
-                        print(f"service {dtype} {encoding} batch {batch} ...", flush=True)
-                        frames = frames_batch(batch)
-                        durations = timed(
-                            lambda c=client, f=frames: c.rewards(f, target="cow"), seconds
+            with (
+                RewardClient(server.url, encoding="msgpack") as binary,
+                RewardClient(server.url, encoding="json") as text,
+            ):
+                for batch in batches:
+                    print(f"service {dtype} batch {batch} ...", flush=True)
+                    frames = frames_batch(batch)
+                    durations = interleaved(
+                        {
+                            "in_process": lambda e=engine, f=frames: e.rewards(f, targets="cow"),
+                            "msgpack": lambda f=frames: binary.rewards(f, target="cow"),
+                            "json": lambda f=frames: text.rewards(f, target="cow"),
+                        },
+                        seconds * 3,
+                        min_rounds=5,
+                    )
+                    report["service_baseline"][f"{dtype}/{batch}"] = summary(
+                        durations["in_process"], batch
+                    )
+                    for encoding in ("msgpack", "json"):
+                        report["service"][f"{dtype}/{encoding}/{batch}"] = summary(
+                            durations[encoding], batch
                         )
-                        report["service"][f"{dtype}/{encoding}/{batch}"] = summary(durations, batch)
+            baseline_16 = partial(engine.rewards, frames_batch(16), targets="cow")
             for clients in (1, 4, 16, 32):
                 print(f"service {dtype} {clients} concurrent clients ...", flush=True)
-                report["service"][f"{dtype}/concurrent/{clients}"] = concurrent_clients(
-                    server.url, clients, seconds * 1.5, frames_batch(4)
+                # in-process batch 16 just before and just after, averaged: the same minutes
+                before = timed(baseline_16, seconds / 2)
+                counted = batch_counters(server.url)
+                result = concurrent_clients(server.url, clients, seconds * 2, frames_batch(4))
+                frames_sum, batches_run = np.subtract(batch_counters(server.url), counted)
+                after = timed(baseline_16, seconds / 2)
+                result["batch_frames_mean"] = float(frames_sum / max(1.0, batches_run))
+                report["service"][f"{dtype}/concurrent/{clients}"] = result
+                report["service_baseline"][f"{dtype}/concurrent/{clients}"] = summary(
+                    before + after, 16
                 )
         finally:
             server.stop()
@@ -226,21 +314,24 @@ def run(args: argparse.Namespace) -> dict:
 
 def ratios(report: dict, batches: list[int]) -> dict[str, float]:
     inproc, service = report["in_process"], report["service"]
+    baseline = report["service_baseline"]
     fps = {key: value["frames_per_s"] for key, value in inproc.items()}
-    out = {f"bf16_vs_fp32/batch{b}": fps[f"bfloat16/{b}"] / fps[f"float32/{b}"] for b in batches}
-    naive = report["naive_copl_4_envs"]["frames_per_s"]
-    out["default_vs_naive/4_envs"] = fps["bfloat16/4"] / naive
-    out["fp32_vs_naive/4_envs"] = fps["float32/4"] / naive
+    out = {
+        f"bf16_vs_fp32/batch{b}": paired_ratio(inproc[f"bfloat16/{b}"], inproc[f"float32/{b}"])
+        for b in batches
+    }
+    naive = report["naive_copl_4_envs"]
+    out["default_vs_naive/4_envs"] = paired_ratio(inproc["bfloat16/4"], naive)
+    out["fp32_vs_naive/4_envs"] = paired_ratio(inproc["float32/4"], naive)
     for key, value in service.items():
         dtype, kind, size = key.split("/")
-        if kind == "concurrent":
-            if size == "16":
-                out[f"service_{dtype}_16_clients_vs_inprocess_batch16"] = (
-                    value["frames_per_s"] / fps[f"{dtype}/16"]
-                )
+        if kind == "concurrent":  # not call-for-call: throughput against the batch-16 sandwich
+            out[f"service_{dtype}_{size}_clients_vs_inprocess_batch16"] = (
+                value["frames_per_s"] / baseline[key]["frames_per_s"]
+            )
         else:
-            out[f"service_{dtype}_{kind}_vs_inprocess/batch{size}"] = (
-                value["frames_per_s"] / fps[f"{dtype}/{size}"]
+            out[f"service_{dtype}_{kind}_vs_inprocess/batch{size}"] = paired_ratio(
+                value, baseline[f"{dtype}/{size}"]
             )
     peak = report["peak_gflops"]
     for key, value in fps.items():

@@ -151,7 +151,11 @@ def test_drain_handle_exit_turns_readiness_false_while_queued_work_finishes(engi
     flips readiness to 503 ``not_ready`` at once and refuses new scoring requests, while the
     requests already queued complete with 200."""
     settings = Settings(
-        checkpoint="synthetic:0", model_preset="tiny", dtype="float32", cache_dir=tmp_path
+        checkpoint="synthetic:0",
+        model_preset="tiny",
+        dtype="float32",
+        cache_dir=tmp_path,
+        batching={"max_queue_frames": 1024},  # room for all three, even before one starts
     )
     app = create_app(settings, engine=engine)
     server = draining_server_class()(uvicorn.Config(app))
