@@ -118,8 +118,10 @@ into the matmul (1.3× at batch 1, 1.5× at batch 16 over plain bf16 `F.linear`,
 process). Server side: msgpack frames without base64, every torch op on one thread (two OpenMP
 thread teams on 2 cores made the encoder ~45 % slower), a plain ASGI request observer instead of
 Starlette's `BaseHTTPMiddleware`, no thread-pool hops for dependencies, raw frames or explicit
-targets (single-frame request overhead 3.1 → 1.8 ms). torch.compile gave nothing in fp32 on this
-CPU (PERF_NOTES) and is not used. The bf16 precision bound is tested against the goldens.
+targets (single-frame request overhead 3.1 → 1.8 ms). torch.compile is not used: in fp32 it gave
+nothing (PERF_NOTES); in bf16 (inductor, with or without freezing) it took 16–31 s per batch size
+to compile and then ran about as fast as the packed eager path, which needs no compiling (and
+inductor cannot lower the packed weights). The bf16 precision bound is tested against the goldens.
 
 On a CUDA machine: `bash bench/gpu_check.sh` (< 5 min, one summary line; not run yet: no GPU has
 been available to this project).
