@@ -13,6 +13,7 @@ bit for bit); :func:`packing_supported` says whether this torch build has the op
 
 from __future__ import annotations
 
+import functools
 import logging
 
 import torch
@@ -24,14 +25,25 @@ _MKLDNN = torch.ops.mkldnn
 
 
 def packing_supported(device: torch.device, dtype: torch.dtype) -> bool:
-    """Whether :func:`pack_linears` can run: bfloat16 on a CPU whose torch has oneDNN."""
-    return (
-        device.type == "cpu"
-        and dtype == torch.bfloat16
-        and torch.backends.mkldnn.is_available()
-        and hasattr(_MKLDNN, "_reorder_linear_weight")
-        and hasattr(_MKLDNN, "_linear_pointwise")
-    )
+    """Whether :func:`pack_linears` can run: bfloat16 on a CPU where the packed ops work."""
+    return device.type == "cpu" and dtype == torch.bfloat16 and _packed_ops_work()
+
+
+@functools.cache
+def _packed_ops_work() -> bool:
+    """Probe once: the ops exist in this build *and* run on this CPU (oneDNN refuses bf16 on
+    CPUs without AVX-512), giving what ``F.linear`` gives. Otherwise bf16 stays unpacked."""
+    if not (torch.backends.mkldnn.is_available() and hasattr(_MKLDNN, "_linear_pointwise")):
+        return False
+    try:
+        weight = torch.eye(8, dtype=torch.bfloat16)
+        x = torch.arange(16, dtype=torch.bfloat16).reshape(2, 8)
+        packed = _MKLDNN._reorder_linear_weight(weight, 2)
+        out = _MKLDNN._linear_pointwise(x, packed, None, "none", [], "")
+    except (RuntimeError, AttributeError) as exc:
+        log.info("oneDNN weight packing unavailable on this CPU (%s); bf16 runs unpacked", exc)
+        return False
+    return bool(torch.equal(out, x))
 
 
 class PackedLinear(nn.Module):
@@ -107,5 +119,5 @@ def pack_linears(module: nn.Module, *, rows_hint: int = 161) -> int:
             if fuse_silu:
                 setattr(parent, names[position + 1], nn.Identity())
             packed += 1
-    log.debug("packed %d linear layers for oneDNN", packed)
+    log.info("%d matmuls now run on pre-packed oneDNN weights", packed)
     return packed
