@@ -1,6 +1,6 @@
 """One benchmark run, every figure side by side on the same machine, reported as ratios.
 
-    python -m bench.run                      # full run (~10 min on 2 cores), writes bench/results/
+    python -m bench.run                      # full run (~13 min on 2 cores), writes bench/results/
     python -m bench.run --quick              # shorter timings, smaller batches
 
 Measures: the matmul peak (roofline), the naive COPL loop, the in-process RewardEngine in float32
