@@ -142,7 +142,7 @@ def is_raw_block(frames: Any) -> bool:
 
 def decode_frames(frames: Any, max_pixels: int, max_frames: int) -> np.ndarray | list[np.ndarray]:
     """A msgpack ``frames`` value (block or list) or JSON frame dicts → uint8 frames."""
-    if isinstance(frames, dict):
+    if is_raw_block(frames):
         data = frames.get("data")
         if not isinstance(data, bytes):
             raise InvalidInputError("frames.data must be raw bytes")

@@ -99,7 +99,7 @@ def pack_linears(module: nn.Module, *, rows_hint: int = 161) -> int:
     packed = 0
     for parent in list(module.modules()):
         pack = getattr(parent, "pack", None)
-        if callable(pack) and not isinstance(parent, PackedLinear):
+        if callable(pack):
             packed += pack(rows_hint=rows_hint)
         names = list(parent._modules)
         for position, name in enumerate(names):

@@ -1041,6 +1041,34 @@ def test_rewards_body_over_limit_is_413(run_app: Callable[..., Any]) -> None:
     run_app(scenario, limits={"max_body_bytes": limit})
 
 
+def test_unhandled_error_is_500_counted_and_keeps_its_request_id(
+    run_app: Callable[..., Any],
+) -> None:
+    """A bug inside a route (not a domain error) still gets the envelope, the caller's request
+    id, a 500 in the request counter, and leaves the in-flight gauge at 0."""
+
+    async def boom(*_args: Any, **_kwargs: Any) -> Any:
+        raise RuntimeError("simulated bug")
+
+    async def scenario(_client: httpx.AsyncClient, app: Any) -> tuple[httpx.Response, str]:
+        app.state.service.rewards = boom
+        transport = httpx.ASGITransport(app=app, raise_app_exceptions=False)
+        async with httpx.AsyncClient(transport=transport, base_url="http://t") as client:
+            response = await client.post(
+                "/v1/rewards",
+                json={"frames": [SMALL_RAW], "target": "cow"},
+                headers={"X-Request-ID": "bug-1"},
+            )
+            return response, (await client.get("/metrics")).text
+
+    response, metrics = run_app(scenario)
+    error = assert_error(response, 500, "internal_error")
+    assert error["request_id"] == "bug-1" and "simulated bug" not in response.text
+    assert response.headers["x-request-id"] == "bug-1"
+    assert _metric(metrics, "reward_http_requests_total", route="/v1/rewards", status="500") == 1
+    assert _metric(metrics, "reward_in_flight_requests") == 1  # only the /metrics call itself
+
+
 def test_visualize_body_over_limit_is_413(run_app: Callable[..., Any]) -> None:
     async def scenario(client: httpx.AsyncClient, _app: Any) -> httpx.Response:
         frame = raw_frame(np.zeros((32, 32, 3), dtype=np.uint8))
