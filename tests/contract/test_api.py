@@ -45,6 +45,7 @@ GRID = (10, 16)
 TINY_EMBED_DIM = 32
 SMALL = np.full((8, 8, 3), 127, dtype=np.uint8)
 SYNTHETIC_HEADER = ("X-Reward-Weights", "synthetic")
+PIPELINE_PROMPT = "a cow in the grass"
 
 
 def assert_same(got: dict[str, Any], expected: RewardResult, *, maps: bool = True) -> None:
@@ -377,17 +378,30 @@ def test_targets_reports_non_object_centric_task(api: Api) -> None:
     assert body["source"] in {"rules", "llm"}
 
 
+def prompt_windows(engine: RewardEngine, prompt: str) -> np.ndarray:
+    """Three windows [3, 4, E] near the prompt's own text embedding, at growing noise levels.
+
+    Random windows and the real frames' windows lose to the 31 default negatives on the tiny
+    model (reward exactly 0), which would let a service that drops the negatives pass; these beat
+    chance by different margins, so every expected reward is non-zero and distinct.
+    """
+    text = engine.prompt_embeddings.features([prompt])[0]  # [E]
+    noise = np.random.default_rng(0).standard_normal((3, 4, text.shape[0]))
+    scale = np.array([0.0, 0.1, 0.2])[:, None, None]
+    return (text + scale * noise).astype(np.float32)
+
+
 def test_mineclip_rewards_json_matches_engine(api: Api, engine: RewardEngine) -> None:
-    windows = np.random.default_rng(0).standard_normal((3, 4, TINY_EMBED_DIM)).astype(np.float32)
+    windows = prompt_windows(engine, "hunt a cow")
     response = api.post(
         "/v1/mineclip-rewards", json={"embeddings": windows.tolist(), "prompt": "hunt a cow"}
     )
     assert response.status_code == 200, response.text
     body = response.json()
     assert len(body["rewards"]) == 3
-    np.testing.assert_allclose(
-        body["rewards"], engine.mineclip_rewards(windows, "hunt a cow"), atol=ATOL, rtol=0
-    )
+    expected = engine.mineclip_rewards(windows, "hunt a cow")
+    assert np.all(expected > 0.05) and len(set(expected.tolist())) == 3
+    np.testing.assert_allclose(body["rewards"], expected, atol=ATOL, rtol=0)
     assert_synthetic(response, body)
     negatives = ["dig a hole", "craft a wooden sword", "swim in the water"]
     custom = api.post(
@@ -399,16 +413,17 @@ def test_mineclip_rewards_json_matches_engine(api: Api, engine: RewardEngine) ->
         },
     )
     assert custom.status_code == 200, custom.text
-    np.testing.assert_allclose(
-        custom.json()["rewards"],
-        engine.mineclip_rewards(windows, "hunt a cow", negatives),
-        atol=ATOL,
-        rtol=0,
-    )
+    expected_custom = engine.mineclip_rewards(windows, "hunt a cow", negatives)
+    assert np.all(expected_custom > 0.05) and not np.allclose(expected_custom, expected)
+    np.testing.assert_allclose(custom.json()["rewards"], expected_custom, atol=ATOL, rtol=0)
 
 
 def test_mineclip_rewards_msgpack_from_returned_embeddings(api: Api, engine: RewardEngine) -> None:
-    """The documented pipeline: return_embeddings → a window → the MineCLIP video reward."""
+    """The documented pipeline: return_embeddings → a window → the MineCLIP video reward.
+
+    "a cow in the grass" is a prompt this window of real frames scores well above chance against
+    the default negatives on the tiny model ("hunt a cow" scores exactly 0 there).
+    """
     got = rewards_msgpack(
         api.post(
             "/v1/rewards",
@@ -424,7 +439,7 @@ def test_mineclip_rewards_msgpack_from_returned_embeddings(api: Api, engine: Rew
     window = np.ascontiguousarray(got["embeddings"][None], dtype="<f4")  # [1, 4, E]
     payload = {
         "embeddings": {"data": window.tobytes(), "shape": list(window.shape)},
-        "prompt": "hunt a cow",
+        "prompt": PIPELINE_PROMPT,
     }
     response = api.post("/v1/mineclip-rewards", **msgpack_post(payload))
     assert response.status_code == 200, response.text
@@ -432,7 +447,9 @@ def test_mineclip_rewards_msgpack_from_returned_embeddings(api: Api, engine: Rew
     body = msgpack.unpackb(response.content, raw=False)
     rewards = block_array(body["rewards"])
     assert rewards is not None and rewards.shape == (1,)
-    np.testing.assert_allclose(rewards, engine.mineclip_rewards(window, "hunt a cow"), atol=ATOL)
+    expected = engine.mineclip_rewards(window, PIPELINE_PROMPT)
+    assert expected[0] > 0.05
+    np.testing.assert_allclose(rewards, expected, atol=ATOL)
     assert body["model"]["synthetic"] is True and body["warning"]
     as_json = api.post("/v1/mineclip-rewards", **msgpack_post(payload, reply="json"))
     np.testing.assert_array_equal(as_json.json()["rewards"], rewards)
