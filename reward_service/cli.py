@@ -122,20 +122,38 @@ def build_parser() -> argparse.ArgumentParser:
     weights = commands.add_parser("weights", help="manage the official MineCLIP checkpoint")
     weights_commands = weights.add_subparsers(dest="weights_command", required=True)
     fetch = weights_commands.add_parser("fetch", help="download attn.pth into the cache")
-    fetch.add_argument(
+    add_weights_destination_arguments(fetch)
+    fetch.add_argument("--url", default=None, help="download URL (a mirror); default: official")
+    fetch.add_argument("--md5", default=None, help="expected md5; default: the official one")
+    fetch.add_argument("--no-progress", action="store_true")
+    imp = weights_commands.add_parser(
+        "import", help="md5-verify a downloaded attn.pth and copy it atomically into the cache"
+    )
+    imp.add_argument("path", type=Path, help="the checkpoint file (e.g. ~/Downloads/attn.pth)")
+    add_weights_destination_arguments(imp)
+    imp.add_argument(
+        "--allow-unknown-weights",
+        action="store_true",
+        default=None,
+        help="import a file whose md5 is not the official one "
+        "[env REWARD_SERVICE_ALLOW_UNKNOWN_WEIGHTS]",
+    )
+    imp.add_argument("--no-progress", action="store_true")
+    return parser
+
+
+def add_weights_destination_arguments(parser: argparse.ArgumentParser) -> None:
+    """--dest / --cache-dir, shared by ``weights fetch`` and ``weights import``."""
+    parser.add_argument(
         "--dest",
         type=Path,
         default=None,
         help="file to write (default: REWARD_SERVICE_CHECKPOINT "
         "if it is a path, else <cache_dir>/weights/attn.pth)",
     )
-    fetch.add_argument(
+    parser.add_argument(
         "--cache-dir", type=Path, default=None, help="write <cache-dir>/weights/attn.pth"
     )
-    fetch.add_argument("--url", default=None, help="download URL (a mirror); default: official")
-    fetch.add_argument("--md5", default=None, help="expected md5; default: the official one")
-    fetch.add_argument("--no-progress", action="store_true")
-    return parser
 
 
 def draining_server_class() -> type:
@@ -302,6 +320,25 @@ def cmd_weights_fetch(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_weights_import(args: argparse.Namespace) -> int:
+    from .weights_import import import_weights
+
+    try:
+        settings = Settings()
+    except ValidationError as exc:
+        print(f"invalid settings:\n{exc}", file=sys.stderr)
+        return 2
+    # A synthetic checkpoint in the configuration fetches nothing, but an explicit import still
+    # means "put this file where serve looks for the official weights".
+    destination = weights_destination(args, settings) or settings.weights_path()
+    allow = args.allow_unknown_weights or settings.allow_unknown_weights
+    path = import_weights(
+        args.path, destination, allow_unknown_weights=allow, progress=not args.no_progress
+    )
+    print(path)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -322,6 +359,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "settings":
             print(settings_table(), end="")
             return 0
+        if args.weights_command == "import":
+            return cmd_weights_import(args)
         return cmd_weights_fetch(args)
     except RewardServiceError as exc:
         print(f"error: {exc.message}", file=sys.stderr)

@@ -160,7 +160,7 @@ def fetch_weights(
             raise _error(what + " (the partial file was deleted)", dest)
         _fsync(part)
         os.replace(part, dest)
-        _fsync_dir(dest.parent)
+        fsync_dir(dest.parent)
     except OSError as exc:
         raise _error(f"disk error while fetching {dest.name}: {exc}", dest) from exc
     logger.info("downloaded %s (md5 %s)", dest, actual)
@@ -209,7 +209,7 @@ def _download_once(client: httpx.Client, url: str, part: Path, dest: Path, progr
             hasher = hashlib.md5(usedforsecurity=False)
             length = resp.headers.get("content-length")
             total = int(length) if length and length.isdigit() else None
-        bar = tqdm(total=total, initial=offset, desc=dest.name, disable=not progress, **_BAR)
+        bar = progress_bar(total, dest.name, initial=offset, enabled=progress)
         with open(part, mode) as f, bar:
             for chunk in resp.iter_bytes(_CHUNK_BYTES):
                 f.write(chunk)
@@ -235,12 +235,17 @@ def _content_range(value: str | None) -> tuple[int | None, int | None]:
     )
 
 
+def progress_bar(total: int | None, desc: str, *, initial: int = 0, enabled: bool = True) -> tqdm:
+    """A byte-counting progress bar on stderr (shared by fetch and import)."""
+    return tqdm(total=total, initial=initial, desc=desc, disable=not enabled, **_BAR)
+
+
 def _fsync(path: Path) -> None:
     with open(path, "ab") as f:
         os.fsync(f.fileno())
 
 
-def _fsync_dir(directory: Path) -> None:
+def fsync_dir(directory: Path) -> None:
     # Makes the rename itself durable on POSIX; not possible (nor needed) everywhere.
     with contextlib.suppress(OSError):
         fd = os.open(directory, os.O_RDONLY)

@@ -210,22 +210,26 @@ def test_rewards_msgpack_per_frame_instructions(api: Api, engine: RewardEngine) 
     assert_same(got, engine.rewards(batch, targets=["pig", "cow"]))
 
 
+# Thresholds sit inside the tiny model's range of cow probabilities on these frames (about
+# 0.0001..0.04 with the 66 default words; COPL's 0.2 / 0.5 would zero every reward here), so each
+# option visibly changes the rewards and a server that ignores it fails.
 OPTION_CASES = [
     pytest.param({"kernel": "gaussian"}, id="gaussian"),
     pytest.param({"kernel": "gaussian_thin"}, id="gaussian_thin"),
     pytest.param({"kernel": "linear"}, id="linear"),
     pytest.param({"kernel": "none"}, id="flat"),
     pytest.param({"argmax_mask": True}, id="argmax"),
-    pytest.param({"argmax_mask": True, "binarize": 0.2}, id="argmax_binarize"),
-    pytest.param({"binarize": 0.05}, id="binarize"),
-    pytest.param({"denoise": 0.5}, id="denoise"),
+    pytest.param({"argmax_mask": True, "binarize": 0.02}, id="argmax_binarize"),
+    pytest.param({"binarize": 0.015}, id="binarize"),
+    pytest.param({"denoise": 0.03}, id="denoise"),
     pytest.param({"vocabulary": ["cow", "pig", "sheep", "grass", "sky"]}, id="vocabulary"),
     pytest.param({"extra_words": ["mooshroom"]}, id="extra_words"),
     pytest.param(
-        {"kernel": "linear", "argmax_mask": True, "denoise": 0.5, "vocabulary": ["pig", "sky"]},
+        {"kernel": "linear", "argmax_mask": True, "denoise": 0.6, "vocabulary": ["pig", "sky"]},
         id="combined",
     ),
 ]
+DEFAULT_OPTIONS = {"kernel": "gaussian"}
 
 
 @pytest.mark.parametrize("options", OPTION_CASES)
@@ -243,6 +247,13 @@ def test_rewards_options_match_engine(
     assert_same(as_msgpack, expected)
     if options.get("kernel") == "none" and len(options) == 1:  # flat kernel: the map's mean
         np.testing.assert_allclose(got["rewards"], got["maps"].mean(axis=(1, 2)), atol=ATOL)
+    assert np.all(expected.rewards > 0), "a case that scores 0 cannot show its option is used"
+    for name, value in options.items():
+        if DEFAULT_OPTIONS.get(name) == value:
+            continue
+        without = {key: v for key, v in options.items() if key != name}
+        unchanged = engine.rewards(batch, targets="cow", **without).rewards
+        assert np.abs(expected.rewards - unchanged).max() > 100 * ATOL, f"{name} has no effect"
 
 
 def test_rewards_options_change_the_reward(api: Api) -> None:
