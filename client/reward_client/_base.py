@@ -103,8 +103,26 @@ class BaseClient:
         self._headers = {"User-Agent": "reward-client/0.1"}
         if api_key:
             self._headers["Authorization"] = f"Bearer {api_key}"
+        self._api_key = api_key
         self._next_url = 0
         self.requests_sent = 0
+        self._warned_synthetic = False
+
+    def config(self) -> dict[str, Any]:
+        """The constructor's arguments, to build an equal client: ``type(c)(**c.config())``.
+
+        Wrappers record this (not the client object, which holds sockets) so Gymnasium can
+        re-create them from their spec. A custom ``transport=`` is not part of it. The API key
+        is, so do not log a wrapper's spec when one is set.
+        """
+        return {
+            "base_url": list(self.base_urls),
+            "encoding": self.encoding,
+            "timeout": self.timeout,
+            "retry": self.retry,
+            "api_key": self._api_key,
+            "uds": self.uds,
+        }
 
     # --- URL rotation and retry decisions ------------------------------------------------
 
@@ -115,7 +133,9 @@ class BaseClient:
         return self.base_urls[(self._next_url + attempt) % len(self.base_urls)]
 
     def _on_transport_error(self, exc: httpx.TransportError, url: str) -> RewardClientError:
-        log.warning("reward service %s unreachable: %s", url, exc)
+        # INFO, not WARNING: a caller that degrades during an outage warns once itself, and one
+        # that does not gets the final UnavailableError; a warning per attempt drowns both.
+        log.info("reward service %s unreachable: %s", url, exc)
         return UnavailableError(f"cannot reach {url}: {exc}", code="unreachable")
 
     def _check(
@@ -133,8 +153,9 @@ class BaseClient:
             return None, error, _retry_after(response)
         raise error
 
-    def _give_up(self, error: RewardClientError | None, path: str) -> RewardClientError:
-        attempts = self.retry.max_attempts
+    def _give_up(
+        self, error: RewardClientError | None, path: str, attempts: int
+    ) -> RewardClientError:
         message = f"{path} failed after {attempts} attempts: {error.message if error else '?'}"
         return UnavailableError(message, code=error.code if error else "unavailable")
 
@@ -164,9 +185,17 @@ class BaseClient:
         clean = {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()}
         return encode_rewards_request(as_frames(frames), task, clean, self.encoding)
 
-    @staticmethod
-    def _rewards_result(response: httpx.Response) -> RewardResult:
-        return decode_rewards_response(response.content, response.headers.get("content-type", ""))
+    def _rewards_result(self, response: httpx.Response) -> RewardResult:
+        result = decode_rewards_response(response.content, response.headers.get("content-type", ""))
+        if result.synthetic and not self._warned_synthetic:
+            self._warned_synthetic = True  # once per client: a run can't miss it, nor drown in it
+            log.warning(
+                "reward service %s runs SYNTHETIC (untrained) weights %s: its rewards are "
+                "meaningless noise",
+                self.base_urls[0],
+                result.model.fingerprint,
+            )
+        return result
 
     @staticmethod
     def _mineclip_call(

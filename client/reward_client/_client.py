@@ -10,7 +10,7 @@ from typing import Any
 import httpx
 import numpy as np
 
-from ._base import BaseClient
+from ._base import BaseClient, RetryPolicy
 from ._errors import RewardClientError
 from ._wire import RewardResult
 
@@ -41,10 +41,16 @@ class RewardClient(BaseClient):
         self.close()
 
     def _request(
-        self, method: str, path: str, content: bytes | None = None, headers: dict | None = None
+        self,
+        method: str,
+        path: str,
+        content: bytes | None = None,
+        headers: dict | None = None,
+        retry: RetryPolicy | None = None,
     ) -> httpx.Response:
+        policy = retry or self.retry
         error: RewardClientError | None = None
-        for attempt in range(self.retry.max_attempts):
+        for attempt in range(policy.max_attempts):
             url = self._url_for(attempt)
             retry_after = None
             try:
@@ -55,9 +61,9 @@ class RewardClient(BaseClient):
                     return ok
             except httpx.TransportError as exc:
                 error = self._on_transport_error(exc, url)
-            if attempt + 1 < self.retry.max_attempts:
-                time.sleep(self.retry.delay(attempt, retry_after))
-        raise self._give_up(error, path)
+            if attempt + 1 < policy.max_attempts:
+                time.sleep(policy.delay(attempt, retry_after))
+        raise self._give_up(error, path, policy.max_attempts)
 
     def rewards(
         self,
@@ -67,13 +73,18 @@ class RewardClient(BaseClient):
         instructions: Sequence[str] | None = None,
         target: str | None = None,
         targets: Sequence[str] | None = None,
+        retry: RetryPolicy | None = None,
         **options: Any,
     ) -> RewardResult:
-        """Focal rewards and maps for uint8 RGB frames [N, H, W, 3] (or one [H, W, 3] frame)."""
+        """Focal rewards and maps for uint8 RGB frames [N, H, W, 3] (or one [H, W, 3] frame).
+
+        ``retry`` overrides the client's policy for this call (a probe sends one attempt).
+        """
         body, headers = self._rewards_call(
             frames, instruction, instructions, target, targets, options
         )
-        return self._rewards_result(self._request("POST", "/v1/rewards", body, headers))
+        response = self._request("POST", "/v1/rewards", body, headers, retry)
+        return self._rewards_result(response)
 
     def targets(self, instruction: str) -> dict[str, Any]:
         """``{"target", "object_centric", "source"}`` for an instruction."""
@@ -121,10 +132,16 @@ class AsyncRewardClient(BaseClient):
         await self.aclose()
 
     async def _request(
-        self, method: str, path: str, content: bytes | None = None, headers: dict | None = None
+        self,
+        method: str,
+        path: str,
+        content: bytes | None = None,
+        headers: dict | None = None,
+        retry: RetryPolicy | None = None,
     ) -> httpx.Response:
+        policy = retry or self.retry
         error: RewardClientError | None = None
-        for attempt in range(self.retry.max_attempts):
+        for attempt in range(policy.max_attempts):
             url = self._url_for(attempt)
             retry_after = None
             try:
@@ -137,9 +154,9 @@ class AsyncRewardClient(BaseClient):
                     return ok
             except httpx.TransportError as exc:
                 error = self._on_transport_error(exc, url)
-            if attempt + 1 < self.retry.max_attempts:
-                await asyncio.sleep(self.retry.delay(attempt, retry_after))
-        raise self._give_up(error, path)
+            if attempt + 1 < policy.max_attempts:
+                await asyncio.sleep(policy.delay(attempt, retry_after))
+        raise self._give_up(error, path, policy.max_attempts)
 
     async def rewards(
         self,
@@ -149,12 +166,14 @@ class AsyncRewardClient(BaseClient):
         instructions: Sequence[str] | None = None,
         target: str | None = None,
         targets: Sequence[str] | None = None,
+        retry: RetryPolicy | None = None,
         **options: Any,
     ) -> RewardResult:
         body, headers = self._rewards_call(
             frames, instruction, instructions, target, targets, options
         )
-        return self._rewards_result(await self._request("POST", "/v1/rewards", body, headers))
+        response = await self._request("POST", "/v1/rewards", body, headers, retry)
+        return self._rewards_result(response)
 
     async def targets(self, instruction: str) -> dict[str, Any]:
         response = await self._request("POST", "/v1/targets", *_json({"instruction": instruction}))

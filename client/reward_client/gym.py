@@ -2,15 +2,17 @@
 
 ``reward = extrinsic_coef · env_reward + coef · focal`` where ``focal`` is the service's reward of
 the frame *after* the step (or its change since the previous step with ``delta=True``). With
-``add_map_to_obs`` the 10×16 map joins the observation under ``"confidence_map"``, as COPL's
-policy consumes it. The raw parts go to ``info``: ``focal_reward``, ``intrinsic_reward``,
-``extrinsic_reward``, ``reward_missing``.
+``add_map_to_obs`` the confidence map (the server's patch grid, 10×16 for MineCLIP, read from
+``/v1/model``) joins the observation under ``"confidence_map"``, as COPL's policy consumes it. The
+raw parts go to ``info``: ``focal_reward``, ``intrinsic_reward``, ``extrinsic_reward``,
+``reward_missing`` and ``reward_missing_s`` (degraded mode), ``synthetic`` (untrained weights
+answered), and ``timings_ms`` with ``timings_in_info=True``.
 
 Autoreset (vector envs): in ``NEXT_STEP`` mode (Gymnasium's default) the step after a terminal one
 only resets — it gets no intrinsic reward and starts a new delta baseline; in ``SAME_STEP`` mode the
 terminal step's reward comes from ``info["final_obs"]`` (the true last frame), never from the reset
 frame, while the returned observation's map is the reset frame's. Either way: one HTTP request per
-vector step for all sub-envs.
+vector step for all sub-envs. ``DISABLED`` mode: ``reset(options={"reset_mask": ...})``.
 
 Example (five lines in an existing loop)::
 
@@ -23,56 +25,57 @@ Example (five lines in an existing loop)::
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 from gymnasium.vector.utils import batch_space
 
 from ._client import RewardClient
-from ._focal import GRID, MAP_KEY, FocalScorer, extract_frame
+from ._focal import ClientLike
+from ._frames import FrameFormat
+from ._wrapper import FocalParts, FocalWrapperMixin, with_map, with_map_space
 
 __all__ = ["FocalRewardWrapper", "MineCLIPRewardWrapper", "VectorFocalRewardWrapper"]
 
-
-def with_map_space(space: spaces.Space) -> spaces.Dict:
-    """The observation space plus a ``confidence_map`` Box(0, 1, (10, 16))."""
-    map_space = spaces.Box(0.0, 1.0, GRID, np.float32)
-    if isinstance(space, spaces.Dict):
-        return spaces.Dict({**space.spaces, MAP_KEY: map_space})
-    return spaces.Dict({"observation": space, MAP_KEY: map_space})
+SUPPORTED_AUTORESET = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED)
 
 
-def with_map(obs: Any, maps: np.ndarray) -> dict[str, Any]:
-    if isinstance(obs, dict):
-        return {**obs, MAP_KEY: maps}
-    return {"observation": obs, MAP_KEY: maps}
-
-
-class FocalRewardWrapper(gym.Wrapper):
+class FocalRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs, FocalWrapperMixin):
     """Single-env wrapper (one request per step).
 
     Args:
         env: the environment; frames are ``obs`` or ``obs[frame_key]``, uint8 RGB.
-        client: a :class:`~reward_client.RewardClient`.
-        instruction / target: what to look for (exactly one).
+        client: a :class:`~reward_client.RewardClient`, a base URL, or a client configuration
+            (``RewardClient.config()``, which is what the wrapper's spec records so Gymnasium
+            can re-create it).
+        instruction / target: what to look for (exactly one); an instruction is resolved (and
+            checked to name an object) now. Change it with :meth:`set_task` or
+            ``reset(options={"target": ...})``.
         coef: weight of the focal reward (COPL: 5 with extrinsic ×100).
         extrinsic_coef: weight of the environment's reward.
         delta: reward the change ``r_t − r_{t−1}`` instead of ``r_t``.
         add_map_to_obs: put the map into a Dict observation.
         frame_key: key of the frame in Dict observations.
-        degrade: return 0 (``info["reward_missing"]``) when the service stays unavailable.
+        float_frames / grayscale / stacked: accept [0, 1] float frames (×255), one-channel
+            frames (channel repeated) or frame stacks (the last frame scored); see
+            :class:`~reward_client._frames.FrameFormat`. Anything else non-RGB-uint8 is refused.
+        degrade: return 0 (``info["reward_missing"]``) when the service stays unavailable,
+            failing fast for ``breaker_cooldown_s`` between single-attempt probes.
+        grid: the map's (rows, columns); read from ``/v1/model`` when not given.
+        timings_in_info: add this step's ``timings_ms`` to ``info``.
+        close_client: close the client when the wrapper closes (always, for one it built).
         **options: reward options (kernel, argmax_mask, binarize, denoise, ...).
     """
 
     def __init__(
         self,
         env: gym.Env,
-        client: RewardClient,
+        client: ClientLike,
         *,
         instruction: str | None = None,
         target: str | None = None,
@@ -81,62 +84,108 @@ class FocalRewardWrapper(gym.Wrapper):
         delta: bool = False,
         add_map_to_obs: bool = True,
         frame_key: str | None = None,
+        float_frames: bool = False,
+        grayscale: bool = False,
+        stacked: bool = False,
         degrade: bool = False,
+        breaker_cooldown_s: float = 5.0,
+        grid: tuple[int, int] | None = None,
+        timings_in_info: bool = False,
+        close_client: bool = True,
         **options: Any,
     ) -> None:
-        super().__init__(env)
-        self.scorer = FocalScorer(
-            client, 1, instruction=instruction, target=target, options=options, degrade=degrade
+        self.focal = FocalParts(
+            client,
+            1,
+            env.observation_space,
+            instruction=instruction,
+            target=target,
+            delta=delta,
+            frame_format=FrameFormat(frame_key, float_frames, grayscale, stacked),
+            grid=grid,
+            options=options,
+            degrade=degrade,
+            breaker_cooldown_s=breaker_cooldown_s,
+            close_client=close_client,
         )
-        self.coef, self.extrinsic_coef, self.delta = coef, extrinsic_coef, delta
-        self.add_map_to_obs, self.frame_key = add_map_to_obs, frame_key
-        self._previous = 0.0
-        self._stale = False  # True after a degraded step: the delta baseline is unknown
+        # The client's configuration, not the client (sockets cannot be deep-copied).
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            client=self.focal.client_config,
+            instruction=instruction,
+            target=target,
+            coef=coef,
+            extrinsic_coef=extrinsic_coef,
+            delta=delta,
+            add_map_to_obs=add_map_to_obs,
+            frame_key=frame_key,
+            float_frames=float_frames,
+            grayscale=grayscale,
+            stacked=stacked,
+            degrade=degrade,
+            breaker_cooldown_s=breaker_cooldown_s,
+            grid=self.focal.grid,
+            timings_in_info=timings_in_info,
+            close_client=close_client,
+            **options,
+        )
+        gym.Wrapper.__init__(self, env)
+        self.scorer = self.focal.scorer
+        self.coef, self.extrinsic_coef = coef, extrinsic_coef
+        self.add_map_to_obs, self.timings_in_info = add_map_to_obs, timings_in_info
         if add_map_to_obs:
-            self.observation_space = with_map_space(env.observation_space)
+            self.observation_space = with_map_space(env.observation_space, self.focal.grid)
 
-    def _score(self, obs: Any) -> tuple[float, np.ndarray, bool]:
-        score = self.scorer.score([extract_frame(obs, self.frame_key)], [0])
-        return float(score.rewards[0]), score.maps[0], score.missing
-
-    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        obs, info = self.env.reset(**kwargs)
-        focal, focal_map, _ = self._score(obs)
-        self._previous = focal
-        return (with_map(obs, focal_map) if self.add_map_to_obs else obs), info
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        options = self.focal.take_task_options(options)
+        obs, info = self.env.reset(seed=seed, options=options)
+        score = self.scorer.score([self.focal.frames.frame(obs)], [0])
+        self.focal.state.start(score.rewards, score.missing)
+        return (with_map(obs, score.maps[0]) if self.add_map_to_obs else obs), info
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        started = time.perf_counter()
         obs, reward, terminated, truncated, info = self.env.step(action)
-        focal, focal_map, missing = self._score(obs)
-        intrinsic = focal - self._previous if self.delta else focal
-        if missing or (self.delta and self._stale):
-            intrinsic = 0.0  # no answer, or no valid baseline since the outage: no change to reward
-        self._stale = missing
-        if not missing:
-            self._previous = focal
+        env_ms = (time.perf_counter() - started) * 1000.0
+        score = self.scorer.score([self.focal.frames.frame(obs)], [0])
+        intrinsic = float(self.focal.state.step(score.rewards, score.missing)[0])
         info = {
             **info,
-            "focal_reward": focal,
+            "focal_reward": float(score.rewards[0]),
             "intrinsic_reward": intrinsic,
             "extrinsic_reward": float(reward),
-            "reward_missing": missing,
+            "reward_missing": score.missing,
+            "reward_missing_s": score.missing_s,
+            "synthetic": score.synthetic,
+            **self.focal.timed(score, env_ms, self.timings_in_info),
         }
         total = self.extrinsic_coef * float(reward) + self.coef * intrinsic
-        obs = with_map(obs, focal_map) if self.add_map_to_obs else obs
+        obs = with_map(obs, score.maps[0]) if self.add_map_to_obs else obs
         return obs, total, terminated, truncated, info
 
+    def close(self) -> None:
+        try:
+            super().close()
+        finally:
+            self.focal.close()
 
-class VectorFocalRewardWrapper(VectorWrapper):
+
+class VectorFocalRewardWrapper(VectorWrapper, FocalWrapperMixin):
     """Vector-env wrapper: ONE request per step for all sub-envs, each with its own task.
 
     Same arguments as :class:`FocalRewardWrapper`; ``instruction``/``target`` may be one string
-    for all sub-envs or a sequence with one per sub-env (multi-task training).
+    for all sub-envs or a sequence with one per sub-env (multi-task training), and
+    ``reset(options={"target": ...})`` sets the task of the sub-envs it resets (one string, or
+    one per sub-env). All three autoreset modes are supported; with ``DISABLED``,
+    ``reset(options={"reset_mask": mask})`` starts new delta baselines where ``mask`` is set.
     """
 
     def __init__(
         self,
         env: VectorEnv,
-        client: RewardClient,
+        client: ClientLike,
         *,
         instruction: str | Sequence[str] | None = None,
         target: str | Sequence[str] | None = None,
@@ -145,62 +194,81 @@ class VectorFocalRewardWrapper(VectorWrapper):
         delta: bool = False,
         add_map_to_obs: bool = True,
         frame_key: str | None = None,
+        float_frames: bool = False,
+        grayscale: bool = False,
+        stacked: bool = False,
         degrade: bool = False,
+        breaker_cooldown_s: float = 5.0,
+        grid: tuple[int, int] | None = None,
+        timings_in_info: bool = False,
+        close_client: bool = True,
         **options: Any,
     ) -> None:
-        super().__init__(env)
-        self.scorer = FocalScorer(
+        autoreset_mode = env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
+        if autoreset_mode not in SUPPORTED_AUTORESET:
+            raise ValueError(f"unsupported autoreset mode {autoreset_mode}")
+        self.focal = FocalParts(
             client,
             env.num_envs,
+            env.single_observation_space,
             instruction=instruction,
             target=target,
+            delta=delta,
+            frame_format=FrameFormat(frame_key, float_frames, grayscale, stacked),
+            grid=grid,
             options=options,
             degrade=degrade,
+            breaker_cooldown_s=breaker_cooldown_s,
+            close_client=close_client,
         )
-        self.coef, self.extrinsic_coef, self.delta = coef, extrinsic_coef, delta
-        self.add_map_to_obs, self.frame_key = add_map_to_obs, frame_key
-        self.autoreset_mode = env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
-        if self.autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
-            raise ValueError(f"unsupported autoreset mode {self.autoreset_mode}")
-        self._previous = np.zeros(env.num_envs, np.float32)
+        super().__init__(env)
+        self.scorer = self.focal.scorer
+        self.autoreset_mode = autoreset_mode
+        self.coef, self.extrinsic_coef = coef, extrinsic_coef
+        self.add_map_to_obs, self.timings_in_info = add_map_to_obs, timings_in_info
         self._resetting = np.zeros(env.num_envs, bool)
-        self._stale = False  # True after a degraded step: the delta baselines are unknown
         if add_map_to_obs:
-            self.single_observation_space = with_map_space(env.single_observation_space)
+            self.single_observation_space = with_map_space(
+                env.single_observation_space, self.focal.grid
+            )
             self.observation_space = batch_space(self.single_observation_space, env.num_envs)
 
-    def _frames(self, obs: Any) -> list[np.ndarray]:
-        return [extract_frame(_index(obs, i), self.frame_key) for i in range(self.num_envs)]
-
-    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        obs, info = self.env.reset(**kwargs)
-        score = self.scorer.score(self._frames(obs), range(self.num_envs))
-        self._previous = score.rewards.astype(np.float32).copy()
-        self._resetting[:] = False
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        mask = None if options is None else options.get("reset_mask")
+        indices = None if mask is None else np.flatnonzero(mask).tolist()
+        options = self.focal.take_task_options(options, indices)
+        obs, info = self.env.reset(seed=seed, options=options)
+        frames = self.focal.frames.frames(obs, self.num_envs)
+        score = self.scorer.score(frames, range(self.num_envs))
+        self.focal.state.start(score.rewards, score.missing, mask)
+        if mask is None:
+            self._resetting[:] = False
+        else:
+            self._resetting[np.asarray(mask, bool)] = False
         return (with_map(obs, score.maps) if self.add_map_to_obs else obs), info
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict]:
+        started = time.perf_counter()
         obs, reward, terminated, truncated, info = self.env.step(actions)
-        frames = self._frames(obs)
-        indices = list(range(self.num_envs))
-        final = np.zeros(self.num_envs, bool)
+        env_ms = (time.perf_counter() - started) * 1000.0
+        count = self.num_envs
+        frames = self.focal.frames.frames(obs, count)
+        indices = list(range(count))
+        final = np.zeros(count, bool)
         if self.autoreset_mode == AutoresetMode.SAME_STEP and "_final_obs" in info:
             final = np.asarray(info["_final_obs"], bool)
             for i in np.flatnonzero(final):  # the true last frames, scored in the same request
-                frames.append(extract_frame(info["final_obs"][i], self.frame_key))
+                frames.append(self.focal.frames.frame(info["final_obs"][i]))
                 indices.append(int(i))
         score = self.scorer.score(frames, indices)
-        current = score.rewards[: self.num_envs].astype(np.float32)  # the returned obs' frames
+        current = score.rewards[:count].astype(np.float32)  # the returned obs' frames
         focal = current.copy()
-        focal[final] = score.rewards[self.num_envs :]  # terminal steps: the true last frame
-        intrinsic = focal - self._previous if self.delta else focal.copy()
-        intrinsic[self._resetting] = 0.0  # NEXT_STEP reset step: no transition happened
-        if score.missing or (self.delta and self._stale):
-            intrinsic[:] = 0.0  # no answer, or no valid delta baseline since the outage
-        self._stale = score.missing
-        # A new episode's baseline is its first frame (reset obs); otherwise this frame.
-        if not score.missing:
-            self._previous = current
+        focal[final] = score.rewards[count:]  # terminal steps: the true last frame
+        intrinsic = self.focal.state.step(
+            focal, score.missing, next_baseline=current, no_transition=self._resetting
+        )
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             self._resetting = np.logical_or(terminated, truncated)
         info = {
@@ -208,12 +276,21 @@ class VectorFocalRewardWrapper(VectorWrapper):
             "focal_reward": focal,
             "intrinsic_reward": intrinsic,
             "extrinsic_reward": np.asarray(reward, np.float32),
-            "reward_missing": np.full(self.num_envs, score.missing),
+            "reward_missing": np.full(count, score.missing),
+            "reward_missing_s": np.full(count, score.missing_s),
+            "synthetic": np.full(count, score.synthetic),
+            **self.focal.timed(score, env_ms, self.timings_in_info),
         }
         total = self.extrinsic_coef * np.asarray(reward, np.float64) + self.coef * intrinsic
-        maps = score.maps[: self.num_envs]
+        maps = score.maps[:count]
         obs = with_map(obs, maps) if self.add_map_to_obs else obs
         return obs, total, terminated, truncated, info
+
+    def close(self, **kwargs: Any) -> None:
+        try:
+            super().close(**kwargs)
+        finally:
+            self.focal.close()
 
 
 class MineCLIPRewardWrapper(gym.Wrapper):
@@ -237,12 +314,14 @@ class MineCLIPRewardWrapper(gym.Wrapper):
     ) -> None:
         super().__init__(env)
         self.client, self.prompt, self.negative_prompts = client, prompt, negative_prompts
-        self.coef, self.extrinsic_coef, self.frame_key = coef, extrinsic_coef, frame_key
+        self.coef, self.extrinsic_coef = coef, extrinsic_coef
+        self.frames = FrameFormat(frame_key)
+        self.frames.check_space(env.observation_space)
         self.window: deque[np.ndarray] = deque(maxlen=window)
         self._pad: np.ndarray | None = None
 
     def _embedding(self, obs: Any) -> np.ndarray:
-        return self._frame_embedding(extract_frame(obs, self.frame_key))
+        return self._frame_embedding(self.frames.frame(obs))
 
     def _frame_embedding(self, frame: np.ndarray) -> np.ndarray:
         # The map is discarded: CLS embeddings do not depend on the target word.
@@ -282,9 +361,3 @@ class MineCLIPRewardWrapper(gym.Wrapper):
             truncated,
             info,
         )
-
-
-def _index(obs: Any, i: int) -> Any:
-    if isinstance(obs, dict):
-        return {key: value[i] for key, value in obs.items()}
-    return obs[i]

@@ -98,6 +98,7 @@ class Rollout:
 
 def roll(envs: VectorFocalRewardWrapper, transport: CountingTransport, steps: int) -> Rollout:
     count = envs.num_envs
+    sent_at_start = envs.scorer.client.requests_sent  # after construction's GET /v1/model
     obs, _ = envs.reset(seed=0)
     frames, maps, in_space = [obs["observation"].copy()], [obs["confidence_map"].copy()], []
     in_space.append(envs.observation_space.contains(obs))
@@ -134,7 +135,7 @@ def roll(envs: VectorFocalRewardWrapper, transport: CountingTransport, steps: in
         missing,
         final,
         requests,
-        envs.scorer.client.requests_sent,
+        envs.scorer.client.requests_sent - sent_at_start,
         in_space,
     )
 
@@ -264,10 +265,12 @@ def test_vector_wrapper_delta_is_change_within_episode(rollouts, mode):
 
 
 @pytest.mark.parametrize("mode", MODES, ids=lambda m: m.name)
-def test_vector_wrapper_adds_confidence_map_matching_engine(rollouts, replay_frames, mode):
+def test_vector_wrapper_adds_confidence_map_matching_engine(
+    rollouts, replay_frames, mode, server_url
+):
     run = rollouts(mode)
     envs = VectorFocalRewardWrapper(
-        make_vector(replay_frames, mode), RewardClient("http://127.0.0.1:9"), target="pig"
+        make_vector(replay_frames, mode), RewardClient(server_url), target="pig"
     )
     try:
         single = envs.single_observation_space
@@ -507,7 +510,10 @@ def test_sb3_vec_env_rewards_source_state(server_url, replay_frames, reference_e
     )
     transport = CountingTransport()
     client = RewardClient(server_url, transport=transport)
-    env = FocalRewardVecEnv(venv, client, target=targets, coef=2.0, extrinsic_coef=1.0, delta=delta)
+    env = FocalRewardVecEnv(
+        venv, client, target=targets, coef=2.0, extrinsic_coef=1.0, delta=delta,
+        add_map_to_obs=False,
+    )  # fmt: skip
     steps = 30
     sources, actions, totals, dones, infos = [], [], [], [], []
     try:
@@ -552,7 +558,7 @@ def test_single_wrapper_delta_restarts_its_baseline_after_an_outage(
     with RewardClient(server.url, retry=short) as client:
         env = FocalRewardWrapper(
             ReplayEnv(replay_frames, episode_length=50), client, target="cow", delta=True,
-            degrade=True,
+            degrade=True, breaker_cooldown_s=0.0,  # probe at once: the restarted server answers
         )  # fmt: skip
         env.reset(seed=0)
         _, _, _, _, live = env.step(0)
