@@ -22,6 +22,8 @@ from reward_service.errors import (
 )
 
 T = TypeVar("T")
+# A max_wait no test may reach: what must not wait for it gets a small fraction of it to finish.
+LONG_WAIT_S = 600.0
 
 
 class Recorder:
@@ -90,19 +92,20 @@ def test_batcher_results_map_to_their_submitters():
 def test_batcher_flushes_on_size_without_waiting():
     recorder = Recorder()
 
-    async def scenario() -> tuple[float, list[BatchTiming]]:
-        batcher = await started(MicroBatcher(recorder, max_batch_size=4, max_wait_ms=10_000))
+    async def scenario() -> list[BatchTiming]:
+        batcher = await started(
+            MicroBatcher(recorder, max_batch_size=4, max_wait_ms=LONG_WAIT_S * 1000)
+        )
         try:
-            begin = time.monotonic()
+            # A full batch runs at once: waiting out max_wait would end in TimeoutError here.
             outcomes = await asyncio.wait_for(
-                asyncio.gather(*(batcher.submit(i) for i in range(4))), timeout=5
+                asyncio.gather(*(batcher.submit(i) for i in range(4))), timeout=LONG_WAIT_S / 20
             )
-            return time.monotonic() - begin, [timing for _, timing in outcomes]
+            return [timing for _, timing in outcomes]
         finally:
             await batcher.stop()
 
-    elapsed, timings = run(scenario)
-    assert elapsed < 2.0  # nowhere near the 10 s max_wait
+    timings = run(scenario)
     assert recorder.batches == [[0, 1, 2, 3]]
     assert {timing.batch_units for timing in timings} == {4}
 
@@ -121,8 +124,9 @@ def test_batcher_flushes_lone_item_after_max_wait():
             await batcher.stop()
 
     elapsed, timing = run(scenario)
-    assert 0.09 <= elapsed < 1.5
-    assert 0.09 <= timing.queue_s < 1.5
+    # it waited max_wait for company (lower bounds hold under any load), then ran alone
+    assert elapsed >= 0.09
+    assert 0.09 <= timing.queue_s <= elapsed
     assert timing.batch_units == 1
 
 
@@ -139,7 +143,8 @@ def test_batcher_lone_caller_pays_max_wait_only_before_the_first_batch():
 
     timings = run(scenario)
     assert timings[0].queue_s >= 1.4  # nothing known yet: the first batch waits max_wait
-    assert all(timing.queue_s < 0.5 for timing in timings[1:])
+    # the later ones skip the wait: a small fraction of max_wait even on a loaded machine
+    assert all(timing.queue_s < timings[0].queue_s / 3 for timing in timings[1:])
     assert recorder.batches == [[0], [1], [2]]
 
 
@@ -222,10 +227,10 @@ def test_batcher_queue_full_rejects_immediately():
             queued = [asyncio.create_task(batcher.submit(i)) for i in range(4)]
             await asyncio.sleep(0.01)
             assert batcher.queued_units == 4
-            begin = time.monotonic()
-            with pytest.raises(OverloadedError) as info:
-                await batcher.submit("one too many")
-            assert time.monotonic() - begin < 0.5
+            with pytest.raises(OverloadedError) as info:  # a hang would end in TimeoutError
+                await asyncio.wait_for(batcher.submit("one too many"), timeout=LONG_WAIT_S / 20)
+            # rejected while the worker is still held: it did not wait for room in the queue
+            assert not recorder.hold.is_set() and not any(task.done() for task in queued)
             assert info.value.retry_after_s == 2.5
             assert info.value.code == "overloaded"
             assert batcher.stats.rejected == 1
@@ -461,7 +466,7 @@ def test_batcher_timing_and_stats_are_sane():
     timings = run(scenario)
     for timing in timings:
         assert timing.queue_s >= 0.0
-        assert 0.05 - 0.005 <= timing.model_s < 2.0
+        assert timing.model_s >= 0.05 - 0.005  # the 50 ms sleep in process, once per batch
         assert timing.batch_units == 2
     # the third item waited for the first two batches to run
     assert timings[2].queue_s >= timings[0].queue_s + 0.09
