@@ -81,9 +81,10 @@ class FrameFormat:
             array = array[:, :, None]
         if array.ndim != 3:
             raise ValueError(self._shape_error(shape))
-        if not self._channels_ok(array.shape[-1]):
-            if not self._channels_ok(array.shape[0]):
-                raise ValueError(self._shape_error(shape))
+        first, last = self._channels_ok(array.shape[0]), self._channels_ok(array.shape[-1])
+        if not (first or last):
+            raise ValueError(self._shape_error(shape))
+        if first and (not last or array.shape[0] < array.shape[-1]):  # channels: the short axis
             array = array.transpose(1, 2, 0)  # channel-first, as MineDojo's ``rgb``
         channels = array.shape[-1]
         if channels > RGB or channels % RGB:  # a stack: keep the newest frame's channels

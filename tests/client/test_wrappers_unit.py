@@ -1,0 +1,439 @@
+"""Unit tests of the focal wrappers over ``httpx.MockTransport``: frame formats, the circuit
+breaker (on a fake clock), tasks, the synthetic flag, Gymnasium conventions and timings.
+
+The mock service scores a frame by its brightness and its target's length
+(``mean / 255 + len(target) / 100``) and answers maps of a 2×3 grid, so every reward differs
+between the cases a test compares and nothing here can pass on a hard-coded 10×16.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import httpx
+import msgpack
+import numpy as np
+import pytest
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+from reward_client import NotObjectCentricError, RetryPolicy, RewardClient
+from reward_client._focal import FocalScorer, IntrinsicReward
+from reward_client._tasks import TaskList
+from reward_client.gym import FocalRewardWrapper, VectorFocalRewardWrapper
+
+MSGPACK = "application/msgpack"
+URL = "http://reward.test"
+GRID = (2, 3)
+SHAPE = (8, 10, 3)
+TARGETS = {"hunt a cow": "cow", "shear a sheep": "sheep"}
+BUDGET = RetryPolicy(max_attempts=3, backoff_s=0.0, max_backoff_s=0.0, jitter=0.0)
+
+
+def focal_of(frame: np.ndarray, target: str) -> float:
+    """The mock service's reward: brightness plus a per-target offset."""
+    return float(frame.mean()) / 255.0 + len(target) / 100.0
+
+
+def block(array: np.ndarray) -> dict[str, Any]:
+    array = np.ascontiguousarray(array, dtype="<f4")
+    return {"data": array.tobytes(), "shape": list(array.shape), "dtype": "<f4"}
+
+
+class FakeService:
+    """Plays /v1/model, /v1/targets and /v1/rewards; ``down`` refuses connections."""
+
+    def __init__(self, synthetic: bool = False) -> None:
+        self.synthetic = synthetic
+        self.down = False
+        self.paths: list[str] = []
+        self.sent_targets: list[list[str]] = []
+        self.sent_frames: list[np.ndarray] = []
+
+    def __call__(self, request: httpx.Request) -> httpx.Response:
+        self.paths.append(request.url.path)
+        if self.down:
+            raise httpx.ConnectError("connection refused")
+        if request.url.path == "/v1/model":
+            return httpx.Response(200, json={"grid": list(GRID), "synthetic": self.synthetic})
+        if request.url.path == "/v1/targets":
+            target = TARGETS.get(json.loads(request.content)["instruction"])
+            body = {"target": target, "object_centric": target is not None, "source": "rules"}
+            return httpx.Response(200, json=body)
+        payload = msgpack.unpackb(request.content)
+        shape = payload["frames"]["shape"]
+        frames = np.frombuffer(payload["frames"]["data"], np.uint8).reshape(shape)
+        targets = payload["targets"]
+        self.sent_frames.append(frames.copy())
+        self.sent_targets.append(list(targets))
+        rewards = np.array([focal_of(f, t) for f, t in zip(frames, targets, strict=True)])
+        maps = np.broadcast_to(rewards[:, None, None], (len(frames), *GRID))
+        fingerprint = "synthetic:0" if self.synthetic else "official"
+        answer = {
+            "rewards": block(rewards),
+            "maps": block(maps) if payload["options"].get("return_maps", True) else None,
+            "embeddings": None,
+            "targets": targets,
+            "model": {"name": "m", "fingerprint": fingerprint, "synthetic": self.synthetic},
+            "timings_ms": {"total": 2.5, "model": 2.0},
+        }
+        return httpx.Response(200, content=msgpack.packb(answer), headers={"Content-Type": MSGPACK})
+
+    def rewards_requests(self) -> int:
+        return self.paths.count("/v1/rewards")
+
+
+def client_for(service: FakeService, retry: RetryPolicy = BUDGET) -> RewardClient:
+    return RewardClient(URL, transport=httpx.MockTransport(service), retry=retry)
+
+
+class FrameEnv(gym.Env):
+    """Step ``k`` of an episode shows a frame of brightness ``10·(k + 1) + 60·episode``;
+    episodes last ``length`` steps. ``make(frame)`` converts the uint8 frame to the env's format.
+    """
+
+    metadata = {"render_modes": []}  # noqa: RUF012 (gymnasium's convention)
+
+    def __init__(
+        self,
+        length: int = 3,
+        space: spaces.Space | None = None,
+        make: Callable[[np.ndarray], Any] = lambda frame: frame,
+    ) -> None:
+        self.length, self.make = length, make
+        self.observation_space = space or spaces.Box(0, 255, SHAPE, np.uint8)
+        self.action_space = spaces.Discrete(2)
+        self.episode, self.t = -1, 0
+
+    def frame(self) -> np.ndarray:
+        return np.full(SHAPE, 10 * (self.t + 1) + 60 * self.episode, np.uint8)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        self.episode = 0 if seed is not None else self.episode + 1
+        self.t = 0
+        return self.make(self.frame()), {"options": options}
+
+    def step(self, action: Any):
+        self.t += 1
+        done = self.t >= self.length
+        return self.make(self.frame()), float(action), done, False, {}
+
+
+FRAME_ENV_ID = "FocalWrapperUnitFrameEnv-v0"
+gym.register(FRAME_ENV_ID, entry_point=FrameEnv)
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+# --------------------------------------------------------------------------- frame formats
+
+
+def test_wrapper_refuses_float_frames_at_construction_naming_the_option():
+    space = spaces.Box(0.0, 1.0, SHAPE, np.float32)
+    service = FakeService()
+    with pytest.raises(TypeError, match="float_frames=True"):
+        FocalRewardWrapper(FrameEnv(space=space), client_for(service), target="cow")
+    assert service.paths == []  # refused before any request
+
+
+def test_wrapper_float_frames_option_scales_unit_floats_by_255():
+    space = spaces.Box(0.0, 1.0, SHAPE, np.float32)
+    service = FakeService()
+    env = FrameEnv(space=space, make=lambda frame: frame.astype(np.float32) / 255.0)
+    wrapped = FocalRewardWrapper(env, client_for(service), target="cow", float_frames=True)
+    wrapped.reset(seed=0)
+    _, _, _, _, info = wrapped.step(0)
+    wrapped.close()
+    # Step 1 shows brightness 20: sent as 20 (not {0, 1} as a silent cast would make it).
+    assert service.sent_frames[-1].max() == 20 and service.sent_frames[-1].min() == 20
+    assert info["focal_reward"] == pytest.approx(20 / 255 + 0.03, abs=1e-6)
+
+
+def test_wrapper_float_frames_outside_unit_range_are_refused_at_step():
+    space = spaces.Box(0.0, 255.0, SHAPE, np.float32)
+    env = FrameEnv(space=space, make=lambda frame: frame.astype(np.float32))
+    wrapped = FocalRewardWrapper(env, client_for(FakeService()), target="cow", float_frames=True)
+    with pytest.raises(ValueError, match=r"needs frames in \[0, 1\], got \[10.0, 10.0\]"):
+        wrapped.reset(seed=0)
+    wrapped.close()
+
+
+@pytest.mark.parametrize(
+    ("shape", "make"),
+    [
+        ((8, 10, 1), lambda frame: frame[:, :, :1]),
+        ((1, 8, 10), lambda frame: frame[:, :, :1].transpose(2, 0, 1)),
+        ((8, 10), lambda frame: frame[:, :, 0]),
+    ],
+    ids=["HW1", "1HW", "HW"],
+)
+def test_wrapper_grayscale_is_refused_unless_asked_then_repeated(shape, make):
+    space = spaces.Box(0, 255, shape, np.uint8)
+    with pytest.raises(ValueError, match="grayscale=True"):
+        FocalRewardWrapper(FrameEnv(space=space, make=make), client_for(FakeService()), target="a")
+    service = FakeService()
+    wrapped = FocalRewardWrapper(
+        FrameEnv(space=space, make=make), client_for(service), target="a", grayscale=True
+    )
+    wrapped.reset(seed=0)
+    wrapped.close()
+    assert service.sent_frames[-1].shape == (1, *SHAPE)
+    assert (service.sent_frames[-1] == 10).all()
+
+
+def stack_of(frame: np.ndarray) -> np.ndarray:
+    """Four frames, oldest first, the last one the current frame (the others darker)."""
+    return np.stack([frame // 4, frame // 3, frame // 2, frame])
+
+
+@pytest.mark.parametrize(
+    ("shape", "make"),
+    [
+        ((4, *SHAPE), stack_of),
+        ((8, 10, 12), lambda frame: np.concatenate(list(stack_of(frame)), axis=-1)),
+        ((12, 8, 10), lambda frame: np.concatenate(list(stack_of(frame)), -1).transpose(2, 0, 1)),
+    ],
+    ids=["kHW3", "HW3k", "3kHW"],
+)
+def test_wrapper_stacked_frames_score_the_newest_frame(shape, make):
+    space = spaces.Box(0, 255, shape, np.uint8)
+    with pytest.raises(ValueError, match="stacked=True"):
+        FocalRewardWrapper(FrameEnv(space=space, make=make), client_for(FakeService()), target="a")
+    service = FakeService()
+    wrapped = FocalRewardWrapper(
+        FrameEnv(space=space, make=make), client_for(service), target="a", stacked=True
+    )
+    wrapped.reset(seed=0)
+    wrapped.step(0)
+    wrapped.close()
+    sent = service.sent_frames
+    assert [f.shape for f in sent] == [(1, *SHAPE)] * 2
+    assert [(int(f.min()), int(f.max())) for f in sent] == [(10, 10), (20, 20)]  # the newest
+
+
+def test_wrapper_dict_observation_without_or_with_wrong_frame_key_names_the_keys():
+    space = spaces.Dict({"rgb": spaces.Box(0, 255, SHAPE, np.uint8), "pos": spaces.Discrete(3)})
+    env = FrameEnv(space=space, make=lambda frame: {"rgb": frame, "pos": 0})
+    with pytest.raises(ValueError, match=r"keys \['pos', 'rgb'\]: pass frame_key="):
+        FocalRewardWrapper(env, client_for(FakeService()), target="cow")
+    with pytest.raises(ValueError, match=r"frame_key 'screen' is not in .* \['pos', 'rgb'\]"):
+        FocalRewardWrapper(env, client_for(FakeService()), target="cow", frame_key="screen")
+    wrapped = FocalRewardWrapper(env, client_for(FakeService()), target="cow", frame_key="rgb")
+    obs, _ = wrapped.reset(seed=0)
+    wrapped.close()
+    assert set(obs) == {"rgb", "pos", "confidence_map"}
+
+
+def test_wrapper_map_space_is_the_server_grid():
+    wrapped = FocalRewardWrapper(FrameEnv(), client_for(FakeService()), target="cow")
+    obs, _ = wrapped.reset(seed=0)
+    wrapped.close()
+    assert wrapped.observation_space["confidence_map"] == spaces.Box(0, 1, GRID, np.float32)
+    assert obs["confidence_map"].shape == GRID and wrapped.observation_space.contains(obs)
+
+
+# --------------------------------------------------------------------------- circuit breaker
+
+
+def test_scorer_breaker_fails_fast_after_one_budget_then_probes_once(caplog):
+    service, clock = FakeService(), FakeClock()
+    client = client_for(service)
+    tasks = TaskList(client, 2, target="cow")
+    scorer = FocalScorer(client, tasks, GRID, degrade=True, breaker_cooldown_s=30.0, clock=clock)
+    frames = [np.full(SHAPE, 50, np.uint8)] * 2
+    assert not scorer.score(frames, [0, 1]).missing
+    service.down = True
+    with caplog.at_level(logging.INFO, logger="reward_client"):
+        first = scorer.score(frames, [0, 1])
+        attempts = len(service.paths)
+        clock.now += 10.0
+        fast = [scorer.score(frames, [0, 1]) for _ in range(50)]
+        assert len(service.paths) == attempts  # cooling down: no request at all
+        clock.now += 25.0  # cooldown over: one probe, one attempt, fails
+        probe = scorer.score(frames, [0, 1])
+        assert len(service.paths) == attempts + 1
+        assert scorer.score(frames, [0, 1]).missing  # cooling down again
+        assert len(service.paths) == attempts + 1
+        service.down = False
+        clock.now += 30.0
+        back = scorer.score(frames, [0, 1])
+    assert first.missing and all(s.missing for s in fast) and probe.missing
+    assert attempts == 1 + BUDGET.max_attempts  # the live call, then one whole budget
+    assert not back.missing and back.rewards[0] == pytest.approx(50 / 255 + 0.03, abs=1e-6)
+    assert first.missing_s == 0.0 and fast[-1].missing_s == 10.0 and probe.missing_s == 35.0
+    assert back.missing_s == 0.0 and scorer.missing_steps == 53
+    warnings = [r for r in caplog.records if r.levelno >= logging.WARNING]
+    assert len(warnings) == 2, [r.getMessage() for r in warnings]  # outage start, and its end
+    assert "back after 65.0 s: 53 steps had no intrinsic reward (2 probes)" in warnings[1].message
+
+
+def test_scorer_without_degrade_raises_every_time_with_a_full_budget():
+    service = FakeService()
+    service.down = True
+    client = client_for(service)
+    scorer = FocalScorer(client, TaskList(client, 1, target="cow"), GRID)
+    for _ in range(2):
+        with pytest.raises(Exception, match="failed after 3 attempts"):
+            scorer.score([np.zeros(SHAPE, np.uint8)], [0])
+    assert len(service.paths) == 2 * BUDGET.max_attempts
+
+
+def test_intrinsic_reward_missing_episode_start_gives_no_full_focal_value():
+    state = IntrinsicReward(2, delta=True)
+    state.start(np.zeros(2, np.float32), missing=True)  # a degraded reset
+    first = state.step(np.array([0.4, 0.5], np.float32), missing=False)
+    second = state.step(np.array([0.6, 0.45], np.float32), missing=False)
+    assert first.tolist() == [0.0, 0.0]  # not 0.4 / 0.5: the baseline was unknown
+    assert second == pytest.approx([0.2, -0.05])
+
+
+def test_wrapper_degraded_reset_then_delta_step_earns_zero_then_the_change():
+    service = FakeService()
+    wrapped = FocalRewardWrapper(
+        FrameEnv(length=10), client_for(service), target="cow", delta=True, degrade=True,
+        breaker_cooldown_s=0.0,
+    )  # fmt: skip
+    service.down = True
+    _, _ = wrapped.reset(seed=0)
+    service.down = False
+    _, reward1, _, _, info1 = wrapped.step(0)
+    _, _, _, _, info2 = wrapped.step(0)
+    wrapped.close()
+    assert info1["focal_reward"] > 0.05 and info1["intrinsic_reward"] == 0.0 and reward1 == 0.0
+    assert info2["intrinsic_reward"] == pytest.approx(10 / 255, abs=1e-6)  # 30 - 20 brightness
+
+
+# --------------------------------------------------------------------------- synthetic weights
+
+
+@pytest.mark.parametrize("synthetic", [True, False])
+def test_wrapper_info_says_synthetic_and_client_warns_once(caplog, synthetic):
+    service = FakeService(synthetic=synthetic)
+    wrapped = FocalRewardWrapper(FrameEnv(length=10), client_for(service), target="cow")
+    with caplog.at_level(logging.WARNING, logger="reward_client"):
+        wrapped.reset(seed=0)
+        infos = [wrapped.step(0)[-1] for _ in range(3)]
+    wrapped.close()
+    assert [info["synthetic"] for info in infos] == [synthetic] * 3
+    warned = [r for r in caplog.records if "SYNTHETIC" in r.getMessage()]
+    assert len(warned) == (1 if synthetic else 0)
+
+
+# --------------------------------------------------------------------------- tasks
+
+
+def test_wrapper_instruction_naming_no_object_fails_at_construction():
+    service = FakeService()
+    with pytest.raises(NotObjectCentricError, match="craft a sword"):
+        FocalRewardWrapper(FrameEnv(), client_for(service), instruction="craft a sword")
+    assert "/v1/rewards" not in service.paths
+
+
+def test_vector_wrapper_set_task_and_reset_options_change_the_sent_targets():
+    service = FakeService()
+    envs = SyncVectorEnv([lambda: FrameEnv(length=10)] * 3)
+    wrapped = VectorFocalRewardWrapper(envs, client_for(service), instruction="hunt a cow")
+    wrapped.reset(seed=0)
+    wrapped.set_task(1, instruction="shear a sheep")
+    _, _, _, _, info = wrapped.step(np.zeros(3, np.int64))
+    wrapped.set_task(2, target="zombie")
+    wrapped.step(np.zeros(3, np.int64))
+    with pytest.raises(NotObjectCentricError):
+        wrapped.set_task(0, instruction="dig a hole")
+    with pytest.raises(IndexError):
+        wrapped.set_task(3, target="pig")
+    wrapped.reset(options={"target": ["pig", "cow", "tree"]})
+    wrapped.close()
+    assert service.sent_targets == [
+        ["cow"] * 3,
+        ["cow", "sheep", "cow"],
+        ["cow", "sheep", "zombie"],
+        ["pig", "cow", "tree"],
+    ]
+    assert info["focal_reward"][1] - info["focal_reward"][0] == pytest.approx(0.02, abs=1e-6)
+
+
+def test_wrapper_reset_options_target_is_checked_and_not_passed_to_the_env():
+    service = FakeService()
+    wrapped = FocalRewardWrapper(FrameEnv(), client_for(service), target="cow")
+    _, info = wrapped.reset(seed=0, options={"target": "sheep", "level": 2})
+    with pytest.raises(ValueError, match="non-empty string"):
+        wrapped.reset(options={"target": ""})
+    wrapped.close()
+    assert info["options"] == {"level": 2}
+    assert service.sent_targets == [["sheep"]]
+
+
+# --------------------------------------------------------------------------- Gymnasium conventions
+
+
+def test_wrapper_spec_records_the_client_config_and_deep_copies():
+    env = gym.make(FRAME_ENV_ID)
+    service = FakeService()
+    wrapped = FocalRewardWrapper(env, client_for(service), target="cow", delta=True)
+    spec = wrapped.spec
+    wrapped.close()
+    assert spec is not None
+    kwargs = spec.additional_wrappers[-1].kwargs
+    assert kwargs["client"]["base_url"] == [URL] and kwargs["client"]["retry"] == BUDGET
+    assert kwargs["target"] == "cow" and kwargs["delta"] is True and kwargs["grid"] == GRID
+    assert copy.deepcopy(spec).additional_wrappers[-1].kwargs == kwargs
+
+
+def test_wrapper_close_closes_the_client_unless_asked_not_to():
+    clients = [client_for(FakeService()) for _ in range(2)]
+    FocalRewardWrapper(FrameEnv(), clients[0], target="cow").close()
+    FocalRewardWrapper(FrameEnv(), clients[1], target="cow", close_client=False).close()
+    assert clients[0]._http.is_closed and not clients[1]._http.is_closed
+    clients[1].close()
+
+
+def test_vector_wrapper_autoreset_disabled_reset_mask_starts_new_baselines():
+    service = FakeService()
+    envs = SyncVectorEnv([lambda: FrameEnv(length=2), lambda: FrameEnv(length=5)],
+                         autoreset_mode=AutoresetMode.DISABLED)  # fmt: skip
+    wrapped = VectorFocalRewardWrapper(envs, client_for(service), target="cow", delta=True)
+    wrapped.reset(seed=0)
+    steps = [wrapped.step(np.zeros(2, np.int64)) for _ in range(2)]
+    assert steps[-1][2].tolist() == [True, False]  # sub-env 0 ended, nobody reset it
+    wrapped.reset(options={"reset_mask": np.array([True, False])})
+    _, _, _, _, info = wrapped.step(np.zeros(2, np.int64))
+    wrapped.close()
+    step = 10 / 255
+    np.testing.assert_allclose([s[-1]["intrinsic_reward"] for s in steps], step, atol=1e-6)
+    # Sub-env 0: new episode (brightness 70 → 80), sub-env 1: its 4th frame (30 → 40).
+    assert info["intrinsic_reward"] == pytest.approx([step, step], abs=1e-6)
+    assert info["focal_reward"][0] == pytest.approx(80 / 255 + 0.03, abs=1e-6)
+
+
+# --------------------------------------------------------------------------- timings
+
+
+def test_wrapper_timings_in_info_and_rolling_summary():
+    service = FakeService()
+    wrapped = FocalRewardWrapper(FrameEnv(length=10), client_for(service), target="cow",
+                                 timings_in_info=True)  # fmt: skip
+    wrapped.reset(seed=0)
+    infos = [wrapped.step(0)[-1] for _ in range(4)]
+    summary = wrapped.timings()
+    wrapped.close()
+    assert set(infos[0]["timings_ms"]) == {"env_step", "request", "server_total", "server_model"}
+    assert infos[0]["timings_ms"]["server_total"] == 2.5
+    assert summary["server_model"]["mean"] == 2.0
+    assert summary["env_step"]["count"] == 4 and summary["request"]["count"] == 5  # + reset
+    plain = FocalRewardWrapper(FrameEnv(), client_for(FakeService()), target="cow")
+    plain.reset(seed=0)
+    assert "timings_ms" not in plain.step(0)[-1]
+    plain.close()
