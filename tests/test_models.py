@@ -410,29 +410,27 @@ def test_encode_frames_batch_invariant(which: str, request: pytest.FixtureReques
 
 
 @torch.no_grad()
-def test_encode_frames_bfloat16_autocast_close_to_fp32(model: MineCLIP) -> None:
+def test_served_bf16_image_towers_close_to_fp32(model: MineCLIP) -> None:
+    """The precision the service runs: weights converted once (never autocast), float32 out."""
     x = pixels(2, seed=9)
-    reference = model.encode_frames(x)
-    ref_features = model.patch_features(reference.patch_embeddings)
-    with torch.autocast("cpu", dtype=torch.bfloat16):
-        low = model.encode_frames(x)
-        low_features = model.patch_features(low.patch_embeddings)
-    assert low.patch_embeddings.shape == reference.patch_embeddings.shape
-    assert torch.isfinite(low.patch_embeddings.float()).all()
-    patch_cos = F.cosine_similarity(
-        low.patch_embeddings.float(), reference.patch_embeddings, dim=-1
-    )
-    cls_cos = F.cosine_similarity(low.cls_embeddings.float(), reference.cls_embeddings, dim=-1)
-    assert patch_cos.min() > 0.99
-    assert cls_cos.min() > 0.99
-    assert low_features.dtype == torch.float32  # patch_features always returns float32
-    assert (low_features * ref_features).sum(dim=-1).min() > 0.99
+    ref_cls, ref_features = model.image_towers(torch.float32)(x)
+    towers = model.image_towers(torch.bfloat16)
+    assert towers.dtype == torch.bfloat16
+    low_cls, low_features = towers(x)
+    assert low_cls.dtype == low_features.dtype == torch.float32
+    assert low_features.shape == ref_features.shape == (2, ROWS, COLS, E)
+    assert F.cosine_similarity(low_cls, ref_cls, dim=-1).min() > 0.99
+    assert (low_features * ref_features).sum(dim=-1).min() > 0.99  # unit vectors
+    assert (low_features - ref_features).abs().max() > 0  # it really ran in bf16
 
 
 @torch.no_grad()
-def test_encode_text_bfloat16_autocast_close_to_fp32(model: MineCLIP) -> None:
+def test_served_bf16_leaves_the_text_tower_in_float32(model: MineCLIP) -> None:
+    """Text features (cached on disk) must not depend on the image precision: building the bf16
+    image towers converts a copy and leaves the text tower, and its output, untouched."""
     ids = token_batch([3, 8, 16])
-    reference = model.encode_text(ids)
-    with torch.autocast("cpu", dtype=torch.bfloat16):
-        low = model.encode_text(ids)
-    assert F.cosine_similarity(low.float(), reference, dim=-1).min() > 0.99
+    before = model.encode_text(ids)
+    model.image_towers(torch.bfloat16)
+    assert all(p.dtype == torch.float32 for p in model.text.parameters())
+    assert all(p.dtype == torch.float32 for p in model.vision.parameters())
+    assert torch.equal(model.encode_text(ids), before)
