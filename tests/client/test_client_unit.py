@@ -149,15 +149,15 @@ def test_rewards_retries_503_and_honours_retry_after():
     assert all(gap >= 0.029 for gap in handler.gaps()), handler.gaps()
 
 
-def test_rewards_caps_retry_after_at_max_backoff():
+def test_rewards_caps_retry_after_at_max_backoff(monkeypatch: pytest.MonkeyPatch):
     busy = error_response(503, "overloaded", headers={"Retry-After": "5"})
     handler = Recorder(busy, busy, ok_response())
-    started = time.monotonic()
-    with make_client(handler) as client:  # max_backoff_s=0.01
+    slept: list[float] = []  # a fake clock: the client's sleeps are recorded, not slept
+    monkeypatch.setattr("reward_client._client.time.sleep", slept.append)
+    with make_client(handler) as client:  # max_backoff_s=0.01, no jitter
         client.rewards(frames(), target="cow")
     assert len(handler.requests) == 3
-    assert time.monotonic() - started < 2.0  # not 2 x 5 s
-    assert all(gap >= 0.0099 for gap in handler.gaps()), handler.gaps()
+    assert slept == [FAST.max_backoff_s] * 2  # not 2 x 5 s, and not the 1-2 ms backoff
 
 
 def test_rewards_retries_connection_errors():
