@@ -176,7 +176,7 @@ paths:
         required: true
       responses:
         '200':
-          description: overlay image, 2x the frame size
+          description: overlay image, 2x the model's view of the frame (320x512 for MineCLIP)
           content:
             image/png: {}
         '413':
@@ -303,6 +303,7 @@ components:
           - items:
               type: integer
             type: array
+            maxItems: 4
           - type: 'null'
           title: Shape
           description: '[H, W, 3] for raw frames'
@@ -655,6 +656,7 @@ components:
           - items:
               maxLength: 1000
               type: string
+            maxItems: 4096
             type: array
           - type: 'null'
           default: null
@@ -673,6 +675,7 @@ components:
           - items:
               maxLength: 64
               type: string
+            maxItems: 4096
             type: array
           - type: 'null'
           default: null
@@ -683,6 +686,7 @@ components:
           description: frames, in order
           items:
             $ref: '#/components/schemas/FrameModel'
+          maxItems: 4096
           minItems: 1
           title: Frames
           type: array
@@ -720,7 +724,9 @@ components:
             items:
               items:
                 type: number
+              maxItems: 2048
               type: array
+            maxItems: 64
             type: array
           maxItems: 256
           minItems: 1

@@ -43,16 +43,66 @@ class BatchingSettings(BaseModel):
     )
 
 
+# Ceilings of the list limits: the wire schemas' ``max_length`` (so no configuration parses an
+# unbounded list, and msgpack refuses longer arrays from their headers); the configured limits
+# below them are checked once the bounded lists are parsed.
+MAX_FRAMES_CEILING = 4096
+MAX_VOCABULARY_WORDS = 512
+MAX_EXTRA_WORDS = 64
+MAX_NEGATIVE_PROMPTS = 255
+MAX_VIDEO_WINDOWS = 256
+MAX_WINDOW_FRAMES = 64  # every backend; the model's own bound (MineCLIP: 32) is the engine's check
+MAX_EMBED_DIM = 2048
+# MineCLIP's input is 160×256; a frame is resized to it right after decoding, so a larger one
+# only costs decoding time. 8× each side (64× the pixels) fits common screen captures.
+MODEL_INPUT_PIXELS = 160 * 256
+
+
 class LimitSettings(BaseModel):
     """Per-request bounds, so no request can exhaust memory or time."""
 
     model_config = ConfigDict(extra="forbid")
 
     max_body_bytes: int = Field(64 * 1024 * 1024, ge=1024, description="largest request body")
-    max_frames_per_request: int = Field(256, ge=1, description="frames in one request")
-    max_image_pixels: int = Field(
-        4096 * 4096, ge=1, description="largest decoded frame (H×W), checked before decoding"
+    max_frames_per_request: int = Field(
+        256, ge=1, le=MAX_FRAMES_CEILING, description="frames in one request"
     )
+    max_image_pixels: int = Field(
+        64 * MODEL_INPUT_PIXELS,
+        ge=1,
+        description="largest frame (H×W), checked from its header before decoding",
+    )
+    max_request_pixels: int = Field(
+        256 * MODEL_INPUT_PIXELS,
+        ge=1,
+        description="decoded pixels of all of one request's frames together, checked from "
+        "their headers before decoding",
+    )
+    max_new_words_per_request: int = Field(
+        16,
+        ge=0,
+        le=MAX_VOCABULARY_WORDS + MAX_EXTRA_WORDS + MAX_FRAMES_CEILING,
+        description="vocabulary words, extra words and targets one request may add to the text "
+        "cache (each costs a prompt ensemble on the model thread)",
+    )
+    max_new_prompts_per_request: int = Field(
+        64,
+        ge=0,
+        le=MAX_NEGATIVE_PROMPTS + 1,
+        description="video-reward prompts one request may add to the text cache",
+    )
+    max_text_cache_bytes: int = Field(
+        64 * 1024 * 1024,
+        ge=64 * 1024,
+        description="disk size of each text-feature cache (words, prompts); the least recently "
+        "used files go first",
+    )
+
+    @model_validator(mode="after")
+    def _check_pixels(self) -> LimitSettings:
+        if self.max_request_pixels < self.max_image_pixels:
+            raise ValueError("limits.max_request_pixels must be >= limits.max_image_pixels")
+        return self
 
 
 class LLMSettings(BaseModel):

@@ -28,11 +28,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .config import MAX_EXTRA_WORDS
 from .errors import InvalidInputError, NotObjectCentricError, UnknownOptionError
 from .hardware import auto_dtype
 from .models.checkpoint import LoadedModel, WeightsKind, load_model
 from .models.config import MINECLIP_ATTN, MineCLIPConfig
-from .models.preprocess import frames_to_tensor, preprocess
+from .models.preprocess import frames_to_tensor, preprocess, resize_uint8
 from .models.tokenizer import get_tokenizer
 from .rewards.confidence import score_vocabulary
 from .rewards.focal import focal_kernel, focal_rewards
@@ -54,7 +55,6 @@ DTYPES: dict[str, torch.dtype] = {
     "bfloat16": torch.bfloat16,
     "float16": torch.float16,
 }
-MAX_EXTRA_WORDS = 64
 
 
 @dataclass(frozen=True)
@@ -303,6 +303,11 @@ class RewardEngine:
         return torch.from_numpy(self.word_features.features(words))
 
     # ------------------------------------------------------------------ image side
+
+    def fit_frame(self, frame: np.ndarray) -> np.ndarray:
+        """One uint8 RGB [H, W, 3] frame → [160, 256, 3], the resize :meth:`encode_frames`
+        would apply (the same result), done early so a large decoded frame is dropped at once."""
+        return resize_uint8(frame)
 
     @torch.inference_mode()
     def encode_frames(self, frames: Any) -> FrameFeatures:

@@ -9,6 +9,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+MAX_OVERLAY_SIDE = 1024
+
 
 def render_overlay(
     frame_rgb: np.ndarray,
@@ -18,15 +20,20 @@ def render_overlay(
     reward: float,
     synthetic: bool,
     scale: int = 2,
+    max_side: int = MAX_OVERLAY_SIDE,
 ) -> np.ndarray:
     """Blend a [H, W] probability map (0–1) over a uint8 RGB frame; returns uint8 RGB.
+
+    The output is ``scale`` times the frame, but its longer side at most ``max_side`` pixels:
+    a caller-chosen frame size must not buy an arbitrarily large image.
 
     The map is upsampled with nearest-neighbour so each patch stays a visible square, coloured
     with a perceptual colormap scaled to [0, 1] (not to the map's max: a pale map *is* low
     confidence). Synthetic weights get a red banner.
     """
     height, width = frame_rgb.shape[:2]
-    out_h, out_w = height * scale, width * scale
+    factor = min(float(scale), max_side / max(height, width))
+    out_h, out_w = max(1, round(height * factor)), max(1, round(width * factor))
     base = cv2.resize(frame_rgb, (out_w, out_h), interpolation=cv2.INTER_NEAREST)
     heat = np.clip(prob_map, 0.0, 1.0)
     heat = cv2.resize(

@@ -134,6 +134,16 @@ class RewardService:
                     outcomes[index] = exc
         return [outcome for outcome in outcomes if outcome is not None]
 
+    def fit_frame(self, frame: np.ndarray) -> np.ndarray:
+        """Decoding threads: resize one decoded frame to the model input at once.
+
+        The resize is a torch op off the model thread, so it runs with one intra-op thread (a
+        per-thread setting): it never starts a second OpenMP team beside the model thread's.
+        """
+        if torch.get_num_threads() != 1:
+            torch.set_num_threads(1)
+        return self.engine.fit_frame(frame)
+
     async def rewards(
         self,
         frames: np.ndarray | Sequence[np.ndarray],

@@ -41,7 +41,11 @@ def test_settings_defaults():
     assert settings.batching.request_timeout_s == 60.0
     assert settings.limits.max_frames_per_request == 256
     assert settings.limits.max_body_bytes == 64 * 1024 * 1024
-    assert settings.limits.max_image_pixels == 4096 * 4096
+    assert settings.limits.max_image_pixels == 64 * 160 * 256  # 8× MineCLIP's input each side
+    assert settings.limits.max_request_pixels == 256 * 160 * 256
+    assert settings.limits.max_new_words_per_request == 16
+    assert settings.limits.max_new_prompts_per_request == 64
+    assert settings.limits.max_text_cache_bytes == 64 * 1024 * 1024
     assert settings.llm.base_url is None
     assert settings.llm.api_key is None
     assert settings.weights_path() == settings.cache_dir / "weights" / OFFICIAL_ATTN_FILENAME

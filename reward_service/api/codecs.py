@@ -8,7 +8,15 @@
   Python work.
 
 Image headers are read *before* decoding, so a tiny PNG that claims 100 000×100 000 pixels (a
-decompression bomb) is refused without allocating anything.
+decompression bomb) is refused without allocating anything; the sizes of *all* of a request's
+frames are summed against a per-request pixel budget before the first one is decoded (a 600-byte
+JPEG may declare 4096×4096, and the decoder fills in the missing scan). Each decoded frame is
+handed to ``fit`` (the model's resize) at once, so a request holds at most one full-size frame
+at a time, never a stack of them.
+
+msgpack is unpacked with limits on every array, map, string and byte string, so a body of two
+million one-byte items is refused from the first length header instead of becoming two million
+Python objects.
 """
 
 from __future__ import annotations
@@ -17,6 +25,8 @@ import base64
 import binascii
 import math
 import struct
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -97,16 +107,7 @@ def decode_image(data: bytes, kind: str, max_pixels: int, field: str) -> np.ndar
 
 def decode_raw(data: bytes, shape: Any, max_pixels: int, field: str) -> np.ndarray:
     """Raw RGB bytes + [H, W, 3] (or [N, H, W, 3]) → a uint8 array viewing the bytes."""
-    if (
-        not isinstance(shape, list | tuple)
-        or len(shape) not in (3, 4)
-        or not all(isinstance(s, int) and not isinstance(s, bool) for s in shape)
-    ):
-        raise InvalidInputError(f"{field}: shape must be [H, W, 3] or [N, H, W, 3] integers")
-    if shape[-1] != 3:
-        raise InvalidInputError(f"{field}: frames must have 3 channels (RGB), got shape {shape}")
-    if any(s < 1 for s in shape):
-        raise InvalidInputError(f"{field}: shape {shape} has an empty dimension")
+    check_raw_shape(shape, field)
     check_pixels(shape[-3], shape[-2], max_pixels, field)
     expected = math.prod(shape)  # exact: np.prod wraps around at 2**63 (a huge N fooled it)
     if len(data) != expected:
@@ -117,8 +118,35 @@ def decode_raw(data: bytes, shape: Any, max_pixels: int, field: str) -> np.ndarr
     return np.frombuffer(data, dtype=np.uint8).reshape(shape)
 
 
-def decode_frame(frame: dict[str, Any], max_pixels: int, field: str) -> np.ndarray:
-    """One frame dict with bytes (msgpack) or base64 text (JSON) values → uint8 [H, W, 3]."""
+def check_raw_shape(shape: Any, field: str) -> None:
+    """[H, W, 3] or [N, H, W, 3] positive integers."""
+    if (
+        not isinstance(shape, list | tuple)
+        or len(shape) not in (3, 4)
+        or not all(isinstance(s, int) and not isinstance(s, bool) for s in shape)
+    ):
+        raise InvalidInputError(f"{field}: shape must be [H, W, 3] or [N, H, W, 3] integers")
+    if shape[-1] != 3:
+        raise InvalidInputError(f"{field}: frames must have 3 channels (RGB), got shape {shape}")
+    if any(s < 1 for s in shape):
+        raise InvalidInputError(f"{field}: shape {shape} has an empty dimension")
+
+
+@dataclass(frozen=True)
+class EncodedFrame:
+    """One frame's bytes and its size from the header (nothing decoded yet)."""
+
+    kind: str  # "png", "jpeg" or "raw"
+    data: bytes
+    height: int
+    width: int
+    shape: Any
+    field: str
+
+
+def read_frame(frame: dict[str, Any], max_pixels: int, field: str) -> EncodedFrame:
+    """A frame dict (bytes from msgpack, base64 text from JSON) → its bytes and header size,
+    refusing a frame over ``max_pixels`` before anything is decoded."""
     kinds = [kind for kind in ("png", "jpeg", "raw") if frame.get(kind) is not None]
     if len(kinds) != 1:
         raise InvalidInputError(f"{field} needs exactly one of png, jpeg or raw")
@@ -127,12 +155,42 @@ def decode_frame(frame: dict[str, Any], max_pixels: int, field: str) -> np.ndarr
     data = b64decode(value, f"{field}.{kind}") if isinstance(value, str) else value
     if not isinstance(data, bytes | bytearray | memoryview):
         raise InvalidInputError(f"{field}.{kind} must be bytes or base64 text")
+    data = bytes(data)
+    shape: Any = frame.get("shape")
     if kind == "raw":
-        array = decode_raw(bytes(data), frame.get("shape"), max_pixels, field)
-        if array.ndim != 3:
+        check_raw_shape(shape, field)
+        if len(shape) != 3:
             raise InvalidInputError(f"{field}: a single raw frame needs shape [H, W, 3]")
-        return array
-    return decode_image(bytes(data), kind, max_pixels, field)
+        height, width = shape[0], shape[1]
+    else:
+        height, width = image_size(data, kind, field)
+    check_pixels(height, width, max_pixels, field)
+    return EncodedFrame(kind, data, height, width, shape, field)
+
+
+def decode_encoded(frame: EncodedFrame, max_pixels: int) -> np.ndarray:
+    if frame.kind == "raw":
+        return decode_raw(frame.data, frame.shape, max_pixels, frame.field)
+    return decode_image(frame.data, frame.kind, max_pixels, frame.field)
+
+
+def decode_frame(frame: dict[str, Any], max_pixels: int, field: str) -> np.ndarray:
+    """One frame dict with bytes (msgpack) or base64 text (JSON) values → uint8 [H, W, 3]."""
+    return decode_encoded(read_frame(frame, max_pixels, field), max_pixels)
+
+
+def check_request_pixels(total: int, max_request_pixels: int | None) -> None:
+    """All frames of one request together, from their headers: decoding costs time and memory
+    by the decoded size, not by the bytes sent."""
+    if max_request_pixels is not None and total > max_request_pixels:
+        raise PayloadTooLargeError(
+            f"the request's frames hold {total} pixels in all; at most {max_request_pixels} are "
+            "allowed per request (limits.max_request_pixels)",
+            details={"pixels": total, "max": max_request_pixels},
+        )
+
+
+EMPTY_FRAME = EncodedFrame("raw", b"", 0, 0, None, "")
 
 
 def is_raw_block(frames: Any) -> bool:
@@ -140,8 +198,21 @@ def is_raw_block(frames: Any) -> bool:
     return isinstance(frames, dict)
 
 
-def decode_frames(frames: Any, max_pixels: int, max_frames: int) -> np.ndarray | list[np.ndarray]:
-    """A msgpack ``frames`` value (block or list) or JSON frame dicts → uint8 frames."""
+def decode_frames(
+    frames: Any,
+    max_pixels: int,
+    max_frames: int,
+    *,
+    max_request_pixels: int | None = None,
+    fit: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> np.ndarray | list[np.ndarray]:
+    """A msgpack ``frames`` value (block or list) or JSON frame dicts → uint8 frames.
+
+    Every frame's size is read from its header and the request's total checked against
+    ``max_request_pixels`` before any pixel is decoded; ``fit`` (e.g. the model's resize) is
+    applied to each frame as soon as it is decoded, so full-size frames are never stacked.
+    A raw block stays a zero-copy view of the body (its size is bounded by the body's).
+    """
     if is_raw_block(frames):
         data = frames.get("data")
         if not isinstance(data, bytes):
@@ -150,15 +221,23 @@ def decode_frames(frames: Any, max_pixels: int, max_frames: int) -> np.ndarray |
         if not isinstance(shape, list) or len(shape) != 4:
             raise InvalidInputError("frames.shape must be [N, H, W, 3]")
         check_frame_count(shape[0] if isinstance(shape[0], int) else 0, max_frames)
-        return decode_raw(data, shape, max_pixels, "frames")
+        block = decode_raw(data, shape, max_pixels, "frames")
+        check_request_pixels(shape[0] * shape[1] * shape[2], max_request_pixels)
+        return block
     if not isinstance(frames, list) or not frames:
         raise InvalidInputError("frames must be a non-empty list (or a raw block in msgpack)")
     check_frame_count(len(frames), max_frames)
-    decoded = []
+    encoded = []
     for index, frame in enumerate(frames):
         if not isinstance(frame, dict):
             raise InvalidInputError(f"frames[{index}] must be an object")
-        decoded.append(decode_frame(frame, max_pixels, f"frames[{index}]"))
+        encoded.append(read_frame(frame, max_pixels, f"frames[{index}]"))
+    check_request_pixels(sum(f.height * f.width for f in encoded), max_request_pixels)
+    decoded = []
+    for index, item in enumerate(encoded):
+        array = decode_encoded(item, max_pixels)
+        decoded.append(fit(array) if fit is not None else array)
+        encoded[index] = EMPTY_FRAME  # drop the encoded bytes as soon as they are decoded
     return decoded
 
 
@@ -172,15 +251,62 @@ def check_frame_count(count: int, max_frames: int) -> None:
         )
 
 
-def unpack_msgpack(body: bytes) -> dict[str, Any]:
+@dataclass(frozen=True)
+class MsgpackLimits:
+    """Largest array, map, string and byte string a msgpack body may hold (each, not in all).
+
+    The unpacker refuses a container from its length header, before building any of its items.
+    """
+
+    max_array_len: int = 4096
+    max_map_len: int = 64
+    max_str_len: int = 1024 * 1024
+    max_bin_len: int = 64 * 1024 * 1024
+
+
+def unpack_msgpack(body: bytes, limits: MsgpackLimits | None = None) -> dict[str, Any]:
     """Parse a msgpack body into a dict (raw bytes stay bytes, strings become str)."""
+    limits = limits or MsgpackLimits()
     try:
-        value = msgpack.unpackb(body, raw=False, strict_map_key=True)
-    except (msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, ValueError) as exc:
+        value = msgpack.unpackb(
+            body,
+            raw=False,
+            strict_map_key=True,
+            max_array_len=limits.max_array_len,
+            max_map_len=limits.max_map_len,
+            max_str_len=limits.max_str_len,
+            max_bin_len=limits.max_bin_len,
+            max_ext_len=0,
+        )
+    except ValueError as exc:
+        if "exceeds max_" in str(exc):  # msgpack names the limit: "5000 exceeds max_array_len"
+            raise PayloadTooLargeError(
+                f"msgpack body holds a container over the limit: {exc}",
+                details={"max_array_len": limits.max_array_len, "max_map_len": limits.max_map_len},
+            ) from exc
+        raise InvalidInputError(f"body is not valid msgpack: {exc}") from exc
+    except (msgpack.ExtraData, msgpack.FormatError, msgpack.StackError) as exc:
         raise InvalidInputError(f"body is not valid msgpack: {exc}") from exc
     if not isinstance(value, dict):
         raise InvalidInputError("msgpack body must be a map")
     return value
+
+
+def check_json_values(body: bytes, max_values: int) -> None:
+    """Refuse a JSON body with more than about ``max_values`` values, before parsing it.
+
+    Parsing builds every value of a body before the schema's list lengths are checked, so two
+    million ``{}`` in 6 MB cost hundreds of MB and seconds. Every value after the first in an
+    array or object follows a comma, so the comma count bounds the values (commas inside
+    strings only make it stricter); counting them is a memchr-speed scan.
+    """
+    commas = body.count(b",")
+    if commas > max_values:
+        raise PayloadTooLargeError(
+            f"the JSON body holds more than {commas} values; at most {max_values} are allowed "
+            "here (send fewer list items, or the binary msgpack form)",
+            details={"values": commas, "max": max_values},
+        )
 
 
 def float32_block(array: np.ndarray) -> bytes:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, Request
@@ -10,8 +11,14 @@ from pydantic import BaseModel, ValidationError
 from ..config import Settings
 from ..errors import InvalidInputError, NotReadyError
 from ..service import RewardService
+from .codecs import MsgpackLimits, check_json_values, unpack_msgpack
+from .errors import MAX_REPORTED_ERRORS, errors_note, first_errors
 
 ModelT = TypeVar("ModelT", bound=BaseModel)
+
+# Bodies up to this size are parsed on the event loop (a thread hop costs more); larger ones in a
+# thread, so one big body cannot hold up every other request while it is parsed.
+INLINE_PARSE_BYTES = 256 * 1024
 
 
 async def get_service(request: Request) -> RewardService:
@@ -30,14 +37,16 @@ ServiceDep = Annotated[RewardService, Depends(get_service)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
-def validation_message(exc: ValidationError) -> tuple[str, list[dict[str, Any]]]:
+def validation_message(exc: ValidationError) -> tuple[str, dict[str, Any]]:
+    """The message (naming the first error's field) and the details of a validation failure."""
     errors: list[dict[str, Any]] = [
         {"loc": [str(p) for p in err["loc"]], "msg": err["msg"], "type": err["type"]}
-        for err in exc.errors(include_url=False, include_input=False)
+        for err in exc.errors(include_url=False, include_input=False)[: MAX_REPORTED_ERRORS + 1]
     ]
     first = errors[0]
     where = ".".join(first["loc"])
-    return (f"invalid request: {where}: {first['msg']}" if where else first["msg"]), errors
+    message = f"invalid request: {where}: {first['msg']}" if where else first["msg"]
+    return message + errors_note(exc.error_count()), first_errors(errors, exc.error_count())
 
 
 def validate(model: type[ModelT], data: Any, *, json: bool = False) -> ModelT:
@@ -45,5 +54,20 @@ def validate(model: type[ModelT], data: Any, *, json: bool = False) -> ModelT:
     try:
         return model.model_validate_json(data) if json else model.model_validate(data)
     except ValidationError as exc:
-        message, errors = validation_message(exc)
-        raise InvalidInputError(message, details={"errors": errors}) from exc
+        message, details = validation_message(exc)
+        raise InvalidInputError(message, details=details) from exc
+
+
+async def parse_json(model: type[ModelT], body: bytes, *, max_values: int) -> ModelT:
+    """A JSON body validated against ``model``: bounded before parsing, big ones in a thread."""
+    check_json_values(body, max_values)
+    if len(body) <= INLINE_PARSE_BYTES:
+        return validate(model, body, json=True)
+    return await asyncio.to_thread(validate, model, body, json=True)
+
+
+async def parse_msgpack(body: bytes, limits: MsgpackLimits) -> dict[str, Any]:
+    """A msgpack body unpacked within ``limits``, big ones in a thread."""
+    if len(body) <= INLINE_PARSE_BYTES:
+        return unpack_msgpack(body, limits)
+    return await asyncio.to_thread(unpack_msgpack, body, limits)

@@ -62,6 +62,26 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
+# Only the first few validation errors are returned: a list of 300 000 bad items must not become
+# a 24 MB error body.
+MAX_REPORTED_ERRORS = 10
+
+
+def first_errors(errors: list[dict[str, Any]], total: int) -> dict[str, Any]:
+    """The ``details`` of a validation failure: the first few of ``total`` errors."""
+    details: dict[str, Any] = {"errors": errors[:MAX_REPORTED_ERRORS]}
+    if total > MAX_REPORTED_ERRORS:
+        details["more_errors"] = total - MAX_REPORTED_ERRORS
+    return details
+
+
+def errors_note(total: int) -> str:
+    """Appended to the message when the details do not list every error."""
+    if total <= MAX_REPORTED_ERRORS:
+        return ""
+    return f" ({total} errors; details list the first {MAX_REPORTED_ERRORS})"
+
+
 def request_id(request: Request) -> str | None:
     return getattr(request.state, "request_id", None)
 
@@ -113,14 +133,17 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        all_errors = exc.errors()
         errors: list[dict[str, Any]] = [
             {"loc": list(err.get("loc", ())), "msg": err.get("msg", ""), "type": err.get("type")}
-            for err in exc.errors()
+            for err in all_errors[:MAX_REPORTED_ERRORS]
         ]
         first: dict[str, Any] = errors[0] if errors else {"loc": [], "msg": "invalid request"}
         where = ".".join(str(part) for part in first["loc"])
         message = f"invalid request: {where}: {first['msg']}" if where else first["msg"]
-        return envelope(request, 422, "invalid_input", message, {"errors": _json_safe(errors)})
+        message += errors_note(len(all_errors))
+        details = _json_safe(first_errors(errors, len(all_errors)))
+        return envelope(request, 422, "invalid_input", message, details)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:

@@ -1,7 +1,9 @@
 """Wire schemas of the v1 contract (JSON; the msgpack form carries the same fields).
 
 Names follow ``<Operation>Request`` / ``<Operation>Response``. Fields are only ever added, never
-renamed: clients in other languages rely on them.
+renamed: clients in other languages rely on them. Every list has a ``max_length`` (the ceilings in
+:mod:`reward_service.config`), so validation stops at the first item past it; the configured,
+lower limits are checked once the bounded list is parsed.
 """
 
 from __future__ import annotations
@@ -9,6 +11,16 @@ from __future__ import annotations
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from ..config import (
+    MAX_EMBED_DIM,
+    MAX_EXTRA_WORDS,
+    MAX_FRAMES_CEILING,
+    MAX_NEGATIVE_PROMPTS,
+    MAX_VIDEO_WINDOWS,
+    MAX_VOCABULARY_WORDS,
+    MAX_WINDOW_FRAMES,
+)
 
 SYNTHETIC_WARNING = (
     "SYNTHETIC WEIGHTS: this model is untrained; its maps and rewards are meaningless noise"
@@ -24,7 +36,7 @@ class FrameModel(BaseModel):
     jpeg: str | None = Field(None, description="base64 JPEG file")
     raw: str | None = Field(None, description="base64 of H×W×3 uint8 RGB bytes, row-major")
     shape: list[int] | None = Field(
-        None, description="[H, W, 3] for raw frames", examples=[[160, 256, 3]]
+        None, description="[H, W, 3] for raw frames", examples=[[160, 256, 3]], max_length=4
     )
 
     @model_validator(mode="after")
@@ -53,9 +65,11 @@ class RewardOptionsModel(BaseModel):
         None, description="prompt-denoising threshold (COPL default 0.5); null = off"
     )
     vocabulary: list[str] | None = Field(
-        None, description="replaces the 66 default words the target competes with", max_length=512
+        None,
+        description="replaces the 66 default words the target competes with",
+        max_length=MAX_VOCABULARY_WORDS,
     )
-    extra_words: list[str] = Field(default_factory=list, max_length=64)
+    extra_words: list[str] = Field(default_factory=list, max_length=MAX_EXTRA_WORDS)
     return_maps: bool = Field(True, description="include the 10×16 confidence maps")
     return_embeddings: bool = Field(False, description="include 512-d CLS image embeddings")
 
@@ -69,9 +83,13 @@ class RewardsTask(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     instruction: str | None = Field(None, max_length=1000, examples=["hunt a cow"])
-    instructions: list[Annotated[str, Field(max_length=1000)]] | None = None
+    instructions: list[Annotated[str, Field(max_length=1000)]] | None = Field(
+        None, max_length=MAX_FRAMES_CEILING
+    )
     target: str | None = Field(None, max_length=64, examples=["cow"])
-    targets: list[Annotated[str, Field(max_length=64)]] | None = None
+    targets: list[Annotated[str, Field(max_length=64)]] | None = Field(
+        None, max_length=MAX_FRAMES_CEILING
+    )
     options: RewardOptionsModel = Field(default_factory=RewardOptionsModel)
 
     @model_validator(mode="after")
@@ -105,7 +123,9 @@ class RewardsRequest(RewardsTask):
         },
     )
 
-    frames: list[FrameModel] = Field(..., min_length=1, description="frames, in order")
+    frames: list[FrameModel] = Field(
+        ..., min_length=1, max_length=MAX_FRAMES_CEILING, description="frames, in order"
+    )
 
 
 class ModelSummary(BaseModel):
@@ -151,19 +171,25 @@ class MineclipRewardsTask(BaseModel):
 
     prompt: str = Field(..., min_length=1, max_length=1000, examples=["hunt a cow"])
     negative_prompts: list[Annotated[str, Field(min_length=1, max_length=1000)]] | None = Field(
-        None, min_length=1, max_length=255, description="default: COPL's 31 negatives"
+        None,
+        min_length=1,
+        max_length=MAX_NEGATIVE_PROMPTS,
+        description="default: COPL's 31 negatives",
     )
 
 
-MAX_WINDOWS = 256
+MAX_WINDOWS = MAX_VIDEO_WINDOWS
 
 
 class MineclipRewardsRequest(MineclipRewardsTask):
     """Windows of CLS embeddings (from ``return_embeddings``), oldest first (JSON form)."""
 
-    embeddings: list[list[list[float]]] = Field(
-        ..., min_length=1, max_length=MAX_WINDOWS, description="[B][T ≤ 32][512]"
-    )
+    embeddings: list[
+        Annotated[
+            list[Annotated[list[float], Field(max_length=MAX_EMBED_DIM)]],
+            Field(max_length=MAX_WINDOW_FRAMES),
+        ]
+    ] = Field(..., min_length=1, max_length=MAX_WINDOWS, description="[B][T ≤ 32][512]")
 
 
 class MineclipRewardsResponse(BaseModel):

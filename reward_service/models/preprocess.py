@@ -5,11 +5,14 @@ Frames of another size are resized to 160×256 first, with bilinear interpolatio
 (``torch.nn.functional.interpolate(..., antialias=True)`` on the 0–255 values, rounded back to
 uint8), because the ViT's position embedding only exists for the 10×16 grid. Resizing happens in
 :func:`frames_to_tensor` for every input form, so a frame gets the same map alone, in a batch or
-in a mixed-size list. Rewards on resized frames are only as
-meaningful as the model's view of such frames: MineDojo renders 160×256 natively.
+in a mixed-size list; the service applies the same :func:`resize_uint8` to each decoded image at
+once (so large frames are never stacked), which changes no result. Rewards on resized frames
+are only as meaningful as the model's view of such frames: MineDojo renders 160×256 natively.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import torch
@@ -84,11 +87,23 @@ def _check_frame(frame: np.ndarray, field: str) -> None:
         raise InvalidInputError(f"{field} has an empty side: shape {list(frame.shape)}")
 
 
+RESIZE_CHUNK_VALUES = 16 * 1024 * 1024  # float32 values converted at once (64 MiB)
+
+
 def _resize_batch(frames_uint8: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    """uint8 [N, H, W, 3] → uint8 [N, *size, 3] (bilinear + antialias, rounded)."""
-    x = frames_uint8.permute(0, 3, 1, 2).float()
-    x = F.interpolate(x, size=size, mode="bilinear", antialias=True, align_corners=False)
-    return x.permute(0, 2, 3, 1).round().clamp(0, 255).to(torch.uint8).contiguous()
+    """uint8 [N, H, W, 3] → uint8 [N, *size, 3] (bilinear + antialias, rounded).
+
+    Converted to float a few frames at a time, so a batch of large frames never exists in
+    float32 at once (the interpolation treats every frame on its own: the result is the same).
+    """
+    per_frame = max(1, math.prod(frames_uint8.shape[1:]))
+    step = max(1, RESIZE_CHUNK_VALUES // per_frame)
+    chunks = []
+    for start in range(0, frames_uint8.shape[0], step):
+        x = frames_uint8[start : start + step].permute(0, 3, 1, 2).float()
+        x = F.interpolate(x, size=size, mode="bilinear", antialias=True, align_corners=False)
+        chunks.append(x.permute(0, 2, 3, 1).round().clamp(0, 255).to(torch.uint8))
+    return torch.cat(chunks).contiguous()
 
 
 def _as_tensor(frames: np.ndarray) -> torch.Tensor:
@@ -101,8 +116,11 @@ def _as_tensor(frames: np.ndarray) -> torch.Tensor:
 
 
 def resize_uint8(frame: np.ndarray, size: tuple[int, int] = MINECLIP_SIZE) -> np.ndarray:
-    """Resize one uint8 [H, W, 3] frame to ``size`` (used to stack mixed-size lists)."""
+    """Resize one uint8 [H, W, 3] frame to ``size`` (used to stack mixed-size lists, and on each
+    frame right after decoding). A frame already of ``size`` is returned as it is."""
     _check_frame(frame, "each frame")
+    if tuple(frame.shape[:2]) == tuple(size):
+        return frame
     return _resize_batch(_as_tensor(frame)[None], size)[0].numpy()
 
 

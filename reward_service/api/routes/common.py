@@ -6,8 +6,15 @@ from typing import Any
 
 from fastapi import Request
 
+from ...config import (
+    MAX_EXTRA_WORDS,
+    MAX_NEGATIVE_PROMPTS,
+    MAX_VOCABULARY_WORDS,
+    MAX_WINDOW_FRAMES,
+    LimitSettings,
+)
 from ...engine import RewardEngine
-from ..codecs import MEDIA_JSON, MSGPACK_ALIASES, media_type
+from ..codecs import MEDIA_JSON, MSGPACK_ALIASES, MsgpackLimits, media_type
 from ..schemas import SYNTHETIC_WARNING
 
 
@@ -49,3 +56,26 @@ def json_request_body(schema_name: str, msgpack_note: str) -> dict[str, Any]:
             },
         }
     }
+
+
+def msgpack_limits(limits: LimitSettings) -> MsgpackLimits:
+    """The longest list any request may hold (frames, targets or a vocabulary), the widest map
+    (a request's fields) and the largest string or byte block (the body itself)."""
+    return MsgpackLimits(
+        max_array_len=max(limits.max_frames_per_request, MAX_VOCABULARY_WORDS),
+        max_map_len=32,
+        max_str_len=limits.max_body_bytes,
+        max_bin_len=limits.max_body_bytes,
+    )
+
+
+def rewards_json_values(limits: LimitSettings) -> int:
+    """Values a JSON rewards body may hold: a few per frame (a raw frame's shape has three),
+    one target or instruction per frame, the vocabulary, extra words and options."""
+    per_frame = 8
+    return per_frame * limits.max_frames_per_request + MAX_VOCABULARY_WORDS + MAX_EXTRA_WORDS + 64
+
+
+def mineclip_json_values(embed_dim: int, max_windows: int) -> int:
+    """Values a JSON video-reward body may hold: full windows of embeddings and the prompts."""
+    return max_windows * MAX_WINDOW_FRAMES * embed_dim + MAX_NEGATIVE_PROMPTS + 16

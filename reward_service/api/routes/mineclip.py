@@ -14,10 +14,9 @@ from ..codecs import (
     MEDIA_MSGPACK,
     float32_block,
     pack_msgpack,
-    unpack_msgpack,
     wants_msgpack,
 )
-from ..deps import ServiceDep, validate
+from ..deps import ServiceDep, SettingsDep, parse_json, parse_msgpack, validate
 from ..errors import ERROR_RESPONSES
 from ..schemas import (
     MAX_WINDOWS,
@@ -25,7 +24,15 @@ from ..schemas import (
     MineclipRewardsResponse,
     MineclipRewardsTask,
 )
-from .common import body_format, json_request_body, model_headers, model_summary, synthetic_warning
+from .common import (
+    body_format,
+    json_request_body,
+    mineclip_json_values,
+    model_headers,
+    model_summary,
+    msgpack_limits,
+    synthetic_warning,
+)
 
 router = APIRouter(tags=["rewards"])
 
@@ -68,15 +75,18 @@ def _embeddings_block(value: Any) -> np.ndarray:
     responses=ERROR_RESPONSES,
     openapi_extra=json_request_body("MineclipRewardsRequest", MSGPACK_NOTE),
 )
-async def mineclip_rewards(request: Request, service: ServiceDep) -> Response:
+async def mineclip_rewards(
+    request: Request, service: ServiceDep, settings: SettingsDep
+) -> Response:
     fmt = body_format(request)
     body = await request.body()  # size and media type already checked by the RequestGuard
     if fmt == "msgpack":
-        payload = unpack_msgpack(body)
+        payload = await parse_msgpack(body, msgpack_limits(settings.limits))
         embeddings = _embeddings_block(payload.pop("embeddings", None))
         parsed: MineclipRewardsTask = validate(MineclipRewardsTask, payload)
     else:
-        request_json = validate(MineclipRewardsRequest, body, json=True)
+        values = mineclip_json_values(service.engine.info.embed_dim, MAX_WINDOWS)
+        request_json = await parse_json(MineclipRewardsRequest, body, max_values=values)
         lengths = {len(window) for window in request_json.embeddings}
         widths = {len(row) for window in request_json.embeddings for row in window}
         if len(lengths) != 1 or len(widths) != 1:

@@ -18,13 +18,20 @@ from ..codecs import (
     float32_block,
     is_raw_block,
     pack_msgpack,
-    unpack_msgpack,
     wants_msgpack,
 )
-from ..deps import ServiceDep, SettingsDep, validate
+from ..deps import ServiceDep, SettingsDep, parse_json, parse_msgpack, validate
 from ..errors import ERROR_RESPONSES
 from ..schemas import RewardOptionsModel, RewardsRequest, RewardsResponse, RewardsTask
-from .common import body_format, json_request_body, model_headers, model_summary, synthetic_warning
+from .common import (
+    body_format,
+    json_request_body,
+    model_headers,
+    model_summary,
+    msgpack_limits,
+    rewards_json_values,
+    synthetic_warning,
+)
 
 router = APIRouter(tags=["rewards"])
 
@@ -63,15 +70,21 @@ async def rewards(request: Request, service: ServiceDep, settings: SettingsDep) 
     body = await request.body()  # size and media type already checked by the RequestGuard
     limits = settings.limits
     if fmt == "msgpack":
-        payload = unpack_msgpack(body)
+        payload = await parse_msgpack(body, msgpack_limits(limits))
         raw_frames = payload.pop("frames", None)
         task: RewardsTask = validate(RewardsTask, payload)
     else:
-        parsed = validate(RewardsRequest, body, json=True)
+        values = rewards_json_values(limits)
+        parsed = await parse_json(RewardsRequest, body, max_values=values)
         raw_frames = [frame.model_dump() for frame in parsed.frames]
         task = parsed
     decode = partial(
-        decode_frames, raw_frames, limits.max_image_pixels, limits.max_frames_per_request
+        decode_frames,
+        raw_frames,
+        limits.max_image_pixels,
+        limits.max_frames_per_request,
+        max_request_pixels=limits.max_request_pixels,
+        fit=service.fit_frame,
     )
     # A raw msgpack block decodes to a view of the body: inline is cheaper than a thread hop.
     # Images (PNG/JPEG, base64) decode in a thread so the event loop keeps serving meanwhile.

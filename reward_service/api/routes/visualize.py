@@ -23,14 +23,24 @@ router = APIRouter(tags=["rewards"])
     summary="The frame with its confidence map overlaid and the reward written on it (PNG)",
     response_class=Response,
     responses={
-        200: {"content": {"image/png": {}}, "description": "overlay image, 2x the frame size"},
+        200: {
+            "content": {"image/png": {}},
+            "description": "overlay image, 2x the model's view of the frame (320x512 for MineCLIP)",
+        },
         **ERROR_RESPONSES,
     },
 )
 async def visualize(body: VisualizeRequest, service: ServiceDep, settings: SettingsDep) -> Response:
     limits = settings.limits
+    # The frame is resized to the model input as it is decoded, so the overlay is drawn on what
+    # the model saw and its size is bounded whatever size the request declares.
     frames = await asyncio.to_thread(
-        decode_frames, [body.frame.model_dump()], limits.max_image_pixels, 1
+        decode_frames,
+        [body.frame.model_dump()],
+        limits.max_image_pixels,
+        1,
+        max_request_pixels=limits.max_request_pixels,
+        fit=service.fit_frame,
     )
     outcome = await service.rewards(
         frames,
