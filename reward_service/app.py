@@ -23,7 +23,7 @@ from . import __version__
 from .api import schemas
 from .api.auth import ApiKeyAuth
 from .api.errors import install_error_handlers
-from .api.guard import RequestGuard
+from .api.guard import BodyBudget, RequestGuard
 from .api.metrics import Metrics
 from .api.observe import RequestObserver
 from .api.routes import ROUTERS
@@ -64,7 +64,15 @@ def build_engine(settings: Settings) -> RewardEngine:
     llm = None
     if settings.llm.base_url:
         key = settings.llm.api_key.get_secret_value() if settings.llm.api_key else None
-        llm = LLMResolver(settings.llm.base_url, settings.llm.model, key, settings.llm.timeout_s)
+        llm = LLMResolver(
+            settings.llm.base_url,
+            settings.llm.model,
+            key,
+            settings.llm.timeout_s,
+            max_concurrent_calls=settings.llm.max_concurrent_calls,
+            circuit_failures=settings.llm.circuit_failures,
+            circuit_open_s=settings.llm.circuit_open_s,
+        )
     return RewardEngine.from_checkpoint(
         resolve_checkpoint(settings),
         config=PRESETS[settings.model_preset],
@@ -162,12 +170,20 @@ def create_app(
             "say whether the weights are official, unverified or synthetic (untrained)."
         ),
         lifespan=lifespan,
+        # Starlette's trailing-slash redirect builds its Location from the request's Host
+        # header (an open redirect behind a proxy that passes Host on): answer 404 instead.
+        redirect_slashes=False,
     )
     app.state.settings = settings
     app.state.metrics = metrics
     app.state.service = None
     install_error_handlers(app)
-    app.add_middleware(RequestGuard, max_body_bytes=settings.limits.max_body_bytes)
+    app.add_middleware(
+        RequestGuard,
+        max_body_bytes=settings.limits.max_body_bytes,
+        body_timeout_s=settings.connections.body_timeout_s,
+        budget=BodyBudget(settings.connections.max_buffered_body_bytes),
+    )
     keys = settings.auth.keys()
     if keys:
         app.add_middleware(ApiKeyAuth, keys=keys)  # outside the guard: no body read without a key

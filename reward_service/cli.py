@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 import types
@@ -57,6 +58,14 @@ def env_name(path: tuple[str, ...]) -> str:
     return "REWARD_SERVICE_" + "__".join(path).upper()
 
 
+def is_secret(field: FieldInfo) -> bool:
+    """A field holding secrets (``SecretStr``, alone or in a list)."""
+    return "SecretStr" in str(field.annotation)
+
+
+SECRET_FLAG_NOTE = "; a flag's value is visible to every local user in `ps`: prefer the env var"
+
+
 def add_settings_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("settings (flag > environment variable > default)")
     for flag, path, field in settings_flags():
@@ -64,7 +73,8 @@ def add_settings_arguments(parser: argparse.ArgumentParser) -> None:
         default = field.get_default(call_default_factory=True)
         shown = "(secret)" if "key" in path[-1] else default
         description = field.description or ""
-        help_text = f"{description} [env {env_name(path)}; default {shown}]"
+        note = SECRET_FLAG_NOTE if is_secret(field) else ""
+        help_text = f"{description} [env {env_name(path)}; default {shown}{note}]"
         group.add_argument(flag, dest="__".join(path), default=None, help=help_text, **kwargs)
 
 
@@ -79,6 +89,22 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
             target = target.setdefault(part, {})
         target[path[-1]] = value
     return Settings(**overrides)
+
+
+def warn_secret_flags(args: argparse.Namespace) -> None:
+    """Secrets given as flags sit in the process's command line, which any local user can read
+    (``ps``, ``/proc/PID/cmdline``): say so, and where to put them instead."""
+    for flag, path, field in settings_flags():
+        if is_secret(field) and getattr(args, "__".join(path), None) is not None:
+            alternative = f"the environment variable {env_name(path)}"
+            if path == ("auth", "api_keys"):
+                alternative += " or --auth-api-keys-file"
+            log.warning(
+                "%s was given on the command line, where every local user can read it (ps); "
+                "use %s instead",
+                flag,
+                alternative,
+            )
 
 
 def configure_logging(level: str) -> None:
@@ -186,6 +212,7 @@ def cmd_serve(settings: Settings) -> int:
     import uvicorn
 
     from .app import create_app, resolve_checkpoint
+    from .connections import ACCEPT_BACKLOG, bounded_protocol, install_repeated_log_filter
 
     resolve_checkpoint(settings)  # fail now, with instructions, rather than inside uvicorn
     DrainingServer = draining_server_class()
@@ -201,7 +228,11 @@ def cmd_serve(settings: Settings) -> int:
         log_level=settings.log_level,
         timeout_graceful_shutdown=int(settings.shutdown_grace_s),
         access_log=settings.log_level == "debug",
+        http=bounded_protocol(settings.connections),
+        backlog=ACCEPT_BACKLOG,
+        timeout_keep_alive=math.ceil(settings.connections.keep_alive_timeout_s),
     )
+    install_repeated_log_filter()  # after uvicorn.Config: it (re)configures its loggers
     DrainingServer(config).run()
     return 0
 
@@ -347,6 +378,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"invalid settings:\n{exc}", file=sys.stderr)
         return 2
     configure_logging(settings.log_level if settings else "info")
+    if settings is not None:
+        warn_secret_flags(args)
     try:
         if args.command == "serve":
             assert settings is not None

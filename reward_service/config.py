@@ -105,6 +105,45 @@ class LimitSettings(BaseModel):
         return self
 
 
+class ConnectionSettings(BaseModel):
+    """Bounds on what slow or idle clients can hold: sockets, time and buffered body bytes.
+
+    uvicorn alone closes only idle keep-alive connections: a connection that never finishes its
+    headers, or trickles its body, is held for ever, and enough of them exhaust the file
+    descriptors. These bounds make every such client cost a bounded slot for a bounded time.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    max_connections: int = Field(
+        1024,
+        ge=1,
+        description="open connections; more are answered 503 and closed at once (the cap is "
+        "also kept below the process's file-descriptor limit)",
+    )
+    header_timeout_s: float = Field(
+        10.0,
+        gt=0.0,
+        description="time a connection has to send complete request headers (from connecting "
+        "or from the previous response); past it: 408 and close",
+    )
+    body_timeout_s: float = Field(
+        60.0,
+        gt=0.0,
+        description="time a request has to send its whole body once the headers are in; past "
+        "it: 408 and close",
+    )
+    keep_alive_timeout_s: float = Field(
+        5.0, gt=0.0, description="idle keep-alive connections are closed after this long"
+    )
+    max_buffered_body_bytes: int = Field(
+        256 * 1024 * 1024,
+        ge=1024,
+        description="request-body bytes held at once across all in-flight requests; a body "
+        "that would pass it is answered 503 overloaded",
+    )
+
+
 class LLMSettings(BaseModel):
     """Optional OpenAI-compatible endpoint for target resolution (rules are the fallback)."""
 
@@ -113,7 +152,18 @@ class LLMSettings(BaseModel):
     base_url: str | None = Field(None, description="e.g. http://127.0.0.1:8001/v1; unset = off")
     model: str = Field("gpt-4o-mini", description="chat model name")
     api_key: SecretStr | None = Field(None, description="sent as a bearer token, never logged")
-    timeout_s: float = Field(10.0, gt=0.0, description="per-call timeout")
+    timeout_s: float = Field(
+        10.0, gt=0.0, description="deadline of one call, and of a request's wait for the LLM"
+    )
+    max_concurrent_calls: int = Field(
+        4, ge=1, le=64, description="LLM calls in flight at once (their own threads)"
+    )
+    circuit_failures: int = Field(
+        3, ge=1, description="consecutive LLM failures that open the circuit (rules answer)"
+    )
+    circuit_open_s: float = Field(
+        30.0, ge=0.0, description="how long an open circuit sends every instruction to the rules"
+    )
 
 
 class AuthSettings(BaseModel):
@@ -178,10 +228,14 @@ class Settings(BaseSettings):
         30.0, ge=0.0, description="on SIGTERM, how long in-flight requests may take to finish"
     )
     torch_threads: int | None = Field(None, ge=1, description="intra-op threads; unset = torch")
+    decode_threads: int = Field(
+        2, ge=1, le=64, description="threads decoding PNG/JPEG frames (their own pool)"
+    )
     batching: BatchingSettings = Field(default_factory=BatchingSettings)
     limits: LimitSettings = Field(default_factory=LimitSettings)
     llm: LLMSettings = Field(default_factory=LLMSettings)
     auth: AuthSettings = Field(default_factory=AuthSettings)
+    connections: ConnectionSettings = Field(default_factory=ConnectionSettings)
 
     @field_validator("cache_dir")
     @classmethod

@@ -29,6 +29,7 @@ from .config import Settings
 from .engine import RewardEngine, RewardOptions, RewardResult
 from .errors import NotReadyError, RewardServiceError
 from .models.preprocess import count_frames, frames_to_tensor
+from .targets import Resolution
 
 log = logging.getLogger(__name__)
 
@@ -76,6 +77,14 @@ class RewardService:
             on_batch=self._observe_batch,
             executor=self.executor,
         )
+        # Decoding and target resolution get their own bounded pools, not asyncio's shared
+        # default executor: a hanging LLM then cannot stall other requests' frame decoding, nor
+        # a flood of image decoding the target resolution. The resolution pool has more threads
+        # than the LLM has call slots, so while every slot waits, the rules still answer at once.
+        self.decode_pool = ThreadPoolExecutor(settings.decode_threads, thread_name_prefix="decode")
+        self.resolve_pool = ThreadPoolExecutor(
+            settings.llm.max_concurrent_calls + 2, thread_name_prefix="resolve"
+        )
         self.batch_observers: list[Any] = []
         self.draining = False
         self._warm_task: asyncio.Task[None] | None = None
@@ -89,11 +98,23 @@ class RewardService:
         self.draining = True
         await self.batcher.stop(drain_timeout_s=drain_timeout_s)
         self.executor.shutdown(wait=True, cancel_futures=True)
+        for pool in (self.decode_pool, self.resolve_pool):
+            pool.shutdown(wait=False, cancel_futures=True)
 
     async def on_model_thread(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
         """Run torch work on the model thread (serialised with the batches)."""
         loop = asyncio.get_running_loop()
         return await loop.run_in_executor(self.executor, functools.partial(fn, *args, **kwargs))
+
+    async def in_decode_pool(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+        """Run a request's CPU work (image decoding) on the decoding threads."""
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self.decode_pool, functools.partial(fn, *args, **kwargs))
+
+    async def resolve(self, instruction: str | None) -> Resolution:
+        """Resolve one instruction (rules, or the LLM within its deadline) off the event loop."""
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self.resolve_pool, self.engine.resolve, instruction)
 
     @property
     def ready(self) -> bool:
@@ -164,7 +185,11 @@ class RewardService:
         )
         # Explicit targets are only normalised (microseconds: no thread hop); instructions may
         # go to an LLM resolver, so they resolve in a thread.
-        resolved = resolve() if instructions is None else await asyncio.to_thread(resolve)
+        resolved = (
+            resolve()
+            if instructions is None
+            else await asyncio.get_running_loop().run_in_executor(self.resolve_pool, resolve)
+        )
         resolved_at = time.perf_counter()
         job = RewardJob(frames, count, resolved, options, return_embeddings)
         outcome, timing = await self.batcher.submit(

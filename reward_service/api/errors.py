@@ -39,6 +39,7 @@ STATUS_BY_CODE: dict[str, int] = {
     PayloadTooLargeError.code: 413,
     "unsupported_media_type": 415,
     "not_acceptable": 406,
+    "request_timeout": 408,
     "unauthorized": 401,
     "not_found": 404,
     "method_not_allowed": 405,
@@ -54,6 +55,7 @@ STATUS_BY_CODE: dict[str, int] = {
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
     status: {"model": ErrorResponse, "description": description}
     for status, description in (
+        (408, "the request body did not arrive in time (connection closed)"),
         (413, "payload too large (frames, pixels or bytes over a limit)"),
         (415, "unsupported Content-Type"),
         (422, "invalid input; the message names the problem"),

@@ -8,6 +8,7 @@ single-frame request's server time, paid by every RL step.
 from __future__ import annotations
 
 import logging
+import re
 import time
 import uuid
 
@@ -16,11 +17,25 @@ from .metrics import Metrics
 
 log = logging.getLogger("reward_service")
 
-MAX_REQUEST_ID = 64
+REQUEST_ID = re.compile(r"[A-Za-z0-9._-]{1,64}")
+"""Accepted caller request ids; anything else (control characters, quotes, overlong) is
+replaced by a fresh id, since ids are echoed in headers and bodies and written to logs."""
+
+METHODS = frozenset(
+    {"GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS", "TRACE", "CONNECT"}
+)
+"""Method label values; any other method name counts as ``other`` (one series per odd name
+would let a client grow the metrics without bound)."""
+
+CLIENT_CLOSED = 499
+"""Recorded (never sent) when the client went away before the answer: not the server's fault."""
+
+MAX_LOGGED_PATH = 200
 
 
 class RequestObserver:
-    """Give each HTTP request an id (the caller's ``X-Request-ID`` or a new one) and measure it.
+    """Give each HTTP request an id (the caller's ``X-Request-ID`` if it is a plain token, else a
+    new one) and measure it.
 
     The id is stored in ``scope["state"]["request_id"]`` (what ``request.state.request_id``
     reads: error bodies and logs quote it) and echoed in the ``X-Request-ID`` response header.
@@ -37,7 +52,15 @@ class RequestObserver:
         rid = _caller_request_id(scope) or uuid.uuid4().hex
         scope.setdefault("state", {})["request_id"] = rid
         header = (b"x-request-id", rid.encode("latin-1"))
-        status = 500  # what the client gets if the app raises before answering
+        status: int | None = None  # set when the answer starts
+        disconnected = False
+
+        async def receive_watching() -> Message:
+            nonlocal disconnected
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                disconnected = True
+            return message
 
         async def send_with_id(message: Message) -> None:
             nonlocal status
@@ -50,22 +73,40 @@ class RequestObserver:
         started = time.perf_counter()
         self.metrics.in_flight.inc()
         try:
-            await self.app(scope, receive, send_with_id)
+            await self.app(scope, receive_watching, send_with_id)
         finally:
             self.metrics.in_flight.dec()
-            self._record(scope, status, time.perf_counter() - started, rid)
+            # No answer: the client left first (499), or the app raised before answering (500).
+            recorded = status if status is not None else CLIENT_CLOSED if disconnected else 500
+            self._record(scope, recorded, time.perf_counter() - started, rid)
 
     def _record(self, scope: Scope, status: int, seconds: float, rid: str) -> None:
         route = scope.get("route")
         path = getattr(route, "path", "unmatched")
-        self.metrics.requests.labels(path, scope["method"], str(status)).inc()
+        method = scope["method"] if scope["method"] in METHODS else "other"
+        self.metrics.requests.labels(path, method, str(status)).inc()
         self.metrics.latency.labels(path).observe(seconds)
         if status >= 400:
-            log.info("request %s %s %s -> %d", rid, scope["method"], scope["path"], status)
+            log.info(
+                "request %s %s %s -> %d",
+                rid,
+                escaped(scope["method"], 32),
+                escaped(scope["path"], MAX_LOGGED_PATH),
+                status,
+            )
+
+
+def escaped(text: str, limit: int) -> str:
+    """``text`` for a log line: at most ``limit`` characters, control characters, backslashes
+    and non-ASCII as escapes (a ``%0a`` in a path is a newline once decoded: it must not start
+    a forged log line)."""
+    shown = text[:limit].encode("unicode_escape").decode("ascii")
+    return shown + ("..." if len(text) > limit else "")
 
 
 def _caller_request_id(scope: Scope) -> str | None:
     for key, value in scope.get("headers", []):
         if key.lower() == b"x-request-id" and value:
-            return value.decode("latin-1")[:MAX_REQUEST_ID]
+            rid = value.decode("latin-1")
+            return rid if REQUEST_ID.fullmatch(rid) else None
     return None

@@ -4,7 +4,8 @@ Why an LLM at all: the rules cover MineDojo's templates and common paraphrases, 
 instructions ("the thing that drops ender pearls lives in the end, go get one") need language
 understanding. The LLM is only ever an *upgrade*: every failure mode (network, HTTP status,
 timeouts, unparsable or inconsistent answers) returns ``None`` so the caller falls back to the
-rules, and a reward service keeps working when the model server is down.
+rules, and a reward service keeps working when the model server is down. A hanging one costs a
+request at most the timeout, and a failing one nothing once its circuit opens.
 
 The API key is sent as ``Authorization: Bearer <key>`` and is never logged or put in errors.
 """
@@ -14,6 +15,10 @@ from __future__ import annotations
 import json
 import logging
 import re
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,6 +55,9 @@ Examples:
 "find material and smelt to obtain cooked beef" -> {"target": null, "object_centric": false}
 "Explore the world to find village." -> {"target": "village", "object_centric": true}
 """
+
+MAX_RESPONSE_BYTES = 256 * 1024
+"""A chat answer is a few dozen tokens; a longer body is a broken or hostile server."""
 
 _FENCE = re.compile(r"```(?:json)?\s*(.*?)```", re.DOTALL | re.IGNORECASE)
 
@@ -102,16 +110,59 @@ def _validate(obj: Any) -> LLMAnswer | None:
     return LLMAnswer(name, True) if name else None  # object-centric needs a target
 
 
+class CircuitBreaker:
+    """Consecutive-failure circuit: after ``failures`` in a row, stay open for ``open_s``.
+
+    While open, no call is made (the rules answer at once): a dead or hanging LLM costs each
+    request nothing instead of a full timeout. After ``open_s`` one failure reopens it (half
+    open); a success closes it. Thread-safe: resolutions run on several threads.
+    """
+
+    def __init__(self, failures: int, open_s: float) -> None:
+        self.failures = failures
+        self.open_s = open_s
+        self._streak = 0
+        self._open_until = 0.0
+        self._lock = threading.Lock()
+
+    def allows(self) -> bool:
+        with self._lock:
+            return time.monotonic() >= self._open_until
+
+    def record(self, ok: bool) -> bool:
+        """Count an outcome; ``True`` if this failure opened the circuit."""
+        with self._lock:
+            if ok:
+                self._streak = 0
+                return False
+            self._streak += 1
+            if self._streak < self.failures:
+                return False
+            self._open_until = time.monotonic() + self.open_s
+            self._streak = self.failures - 1  # half open afterwards: one failure reopens
+            return True
+
+
 class LLMResolver:
     """Ask an OpenAI-compatible chat model for the target; ``None`` on any failure.
+
+    A slow or dead LLM must not hold the service's threads: each call runs on this resolver's
+    own pool of ``max_concurrent_calls`` threads and the caller waits at most ``timeout_s`` for
+    it (httpx's timeout bounds each read, not the whole call, so a server trickling bytes would
+    otherwise hold a call for ever). When every slot is taken, the call is skipped (rules
+    answer) instead of queued, and after ``circuit_failures`` failures in a row calls stop for
+    ``circuit_open_s`` (:class:`CircuitBreaker`).
 
     Args:
         base_url: API root including the version, e.g. ``http://127.0.0.1:8000/v1``; the
             request goes to ``{base_url}/chat/completions``.
         model: model name sent in the request body.
         api_key: bearer token, or ``None`` for servers without auth.
-        timeout_s: total per-request timeout; short, because the caller falls back to rules.
+        timeout_s: the most a caller waits for one answer; short, because rules are the
+            fallback.
         transport: optional httpx transport (tests, proxies, custom TLS).
+        max_concurrent_calls: calls in flight at once.
+        circuit_failures, circuit_open_s: the circuit breaker (see above).
     """
 
     def __init__(
@@ -121,18 +172,62 @@ class LLMResolver:
         api_key: str | None,
         timeout_s: float = 10.0,
         transport: httpx.BaseTransport | None = None,
+        *,
+        max_concurrent_calls: int = 4,
+        circuit_failures: int = 3,
+        circuit_open_s: float = 30.0,
     ) -> None:
         self.url = base_url.rstrip("/") + "/chat/completions"
         self.model = model
         self.timeout_s = timeout_s
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
-        self._client = httpx.Client(timeout=timeout_s, headers=headers, transport=transport)
+        limits = httpx.Limits(max_connections=max_concurrent_calls)
+        # httpx's own timeout a little later than the caller's deadline: the caller gives up
+        # first (and says so); the call's thread then ends soon after.
+        self._client = httpx.Client(
+            timeout=timeout_s + 1.0, headers=headers, transport=transport, limits=limits
+        )
+        self.max_concurrent_calls = max_concurrent_calls
+        self._calls = ThreadPoolExecutor(max_concurrent_calls, thread_name_prefix="llm")
+        self._slots = threading.BoundedSemaphore(max_concurrent_calls)
+        self.breaker = CircuitBreaker(circuit_failures, circuit_open_s)
 
     def __repr__(self) -> str:  # never show the key
         return f"LLMResolver(url={self.url!r}, model={self.model!r}, timeout_s={self.timeout_s})"
 
     def resolve(self, instruction: str) -> LLMAnswer | None:
-        """One chat completion; a validated answer, or ``None`` (logged) when anything fails."""
+        """One chat completion within ``timeout_s``; a validated answer, or ``None`` (logged)
+        when anything fails, every call slot is busy or the circuit is open."""
+        if not self.breaker.allows():
+            return None  # logged once, when it opened
+        if not self._slots.acquire(blocking=False):
+            logger.debug("LLM target resolver: %d calls busy; rules", self.max_concurrent_calls)
+            return None
+        try:
+            future = self._calls.submit(self._call, instruction)
+        except RuntimeError:  # closed
+            self._slots.release()
+            return None
+        try:
+            answer = future.result(timeout=self.timeout_s)
+        except FutureTimeout:
+            logger.warning("LLM target resolver timed out after %.1fs; using rules", self.timeout_s)
+            answer = None
+        if self.breaker.record(answer is not None):
+            logger.warning(
+                "LLM target resolver failed %d times in a row: rules only for %.0f s",
+                self.breaker.failures,
+                self.breaker.open_s,
+            )
+        return answer
+
+    def _call(self, instruction: str) -> LLMAnswer | None:
+        try:
+            return self._request(instruction)
+        finally:
+            self._slots.release()
+
+    def _request(self, instruction: str) -> LLMAnswer | None:
         body = {
             "model": self.model,
             "temperature": 0,
@@ -143,11 +238,16 @@ class LLMResolver:
             ],
         }
         try:
-            response = self._client.post(self.url, json=body)
-            response.raise_for_status()
-            content = response.json()["choices"][0]["message"]["content"]
+            with self._client.stream("POST", self.url, json=body) as response:
+                response.raise_for_status()
+                data = bytearray()
+                for chunk in response.iter_bytes():
+                    data += chunk
+                    if len(data) > MAX_RESPONSE_BYTES:
+                        raise ValueError(f"answer longer than {MAX_RESPONSE_BYTES} bytes")
+            content = json.loads(data)["choices"][0]["message"]["content"]
         except httpx.TimeoutException:
-            logger.warning("LLM target resolver timed out after %.1fs; using rules", self.timeout_s)
+            logger.debug("LLM call timed out (its caller has already used the rules)")
             return None
         except httpx.HTTPStatusError as exc:
             logger.warning("LLM target resolver got HTTP %d; using rules", exc.response.status_code)
@@ -161,5 +261,6 @@ class LLMResolver:
         return answer
 
     def close(self) -> None:
-        """Release the HTTP connection pool."""
+        """Release the threads and the HTTP connection pool (calls in flight are abandoned)."""
+        self._calls.shutdown(wait=False, cancel_futures=True)
         self._client.close()

@@ -367,10 +367,11 @@ def test_vector_wrapper_degrades_or_raises_when_server_is_down(
             assert info["extrinsic_reward"].any()
             assert not obs["confidence_map"].any()
         assert degraded.scorer.missing_steps == 5
-        started = time.monotonic()
+        sent = clients[1].requests_sent
         with pytest.raises(UnavailableError):
             strict.step(actions_at(4))
-        assert time.monotonic() - started < 5.0
+        # it gave up after the policy's attempts (no clock: a count that holds under any load)
+        assert clients[1].requests_sent - sent == short.max_attempts
     finally:
         for envs in (degraded, strict):
             envs.close()

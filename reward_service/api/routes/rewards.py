@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import time
 from functools import partial
 from typing import Any
@@ -87,8 +86,8 @@ async def rewards(request: Request, service: ServiceDep, settings: SettingsDep) 
         fit=service.fit_frame,
     )
     # A raw msgpack block decodes to a view of the body: inline is cheaper than a thread hop.
-    # Images (PNG/JPEG, base64) decode in a thread so the event loop keeps serving meanwhile.
-    frames = decode() if is_raw_block(raw_frames) else await asyncio.to_thread(decode)
+    # Images (PNG/JPEG, base64) decode on the decoding threads; the event loop keeps serving.
+    frames = decode() if is_raw_block(raw_frames) else await service.in_decode_pool(decode)
     decoded_at = time.perf_counter()
     outcome = await service.rewards(
         frames,

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
-
 from fastapi import APIRouter
 
 from ..deps import ServiceDep
@@ -21,7 +19,7 @@ router = APIRouter(tags=["targets"])
     responses=ERROR_RESPONSES,
 )
 async def targets(body: TargetsRequest, service: ServiceDep) -> TargetsResponse:
-    resolution = await asyncio.to_thread(service.engine.resolve, body.instruction)
+    resolution = await service.resolve(body.instruction)
     return TargetsResponse(
         target=resolution.target,
         object_centric=resolution.object_centric,

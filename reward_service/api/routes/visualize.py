@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
-
 from fastapi import APIRouter, Response
 
 from ...overlay import encode_png, render_overlay
@@ -34,7 +32,7 @@ async def visualize(body: VisualizeRequest, service: ServiceDep, settings: Setti
     limits = settings.limits
     # The frame is resized to the model input as it is decoded, so the overlay is drawn on what
     # the model saw and its size is bounded whatever size the request declares.
-    frames = await asyncio.to_thread(
+    frames = await service.in_decode_pool(
         decode_frames,
         [body.frame.model_dump()],
         limits.max_image_pixels,
@@ -49,7 +47,7 @@ async def visualize(body: VisualizeRequest, service: ServiceDep, settings: Setti
         options=engine_options(body.options),
     )
     result = outcome.result
-    image = await asyncio.to_thread(
+    image = await service.in_decode_pool(
         render_overlay,
         frames[0],
         result.maps[0],
