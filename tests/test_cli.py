@@ -11,6 +11,7 @@ from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 import yaml
 from pydantic import BaseModel
@@ -181,25 +182,51 @@ def test_cli_openapi_writes_parseable_yaml(tmp_path):
 
 
 def test_cli_score_prints_table_and_writes_overlays(tmp_path, text_cache, capsys):
-    frames = [FRAMES_DIR / "pig_hunt" / "000.png", FRAMES_DIR / "cow_hunt" / "040.png"]
+    """Each row and overlay is its own frame's: the engine's reward, max and picture, in order."""
+    from reward_service.engine import RewardEngine
+    from reward_service.models.config import TINY
+    from reward_service.overlay import render_overlay
+    from tests.conftest import read_frame
+
+    names = ["pig_hunt/000.png", "cow_hunt/040.png", "cow_hunt/100.png"]
+    frames = [FRAMES_DIR / name for name in names]
     out = tmp_path / "overlays"
-    argv = ["score", *map(str, frames), "--target", "cow", "--out", str(out)]
+    argv = ["score", *map(str, frames), "--target", "cow", "--out", str(out), "--dtype", "float32"]
     assert main([*argv, *TINY_FLAGS, "--cache-dir", str(text_cache)]) == 0
     captured = capsys.readouterr()
     lines = captured.out.strip().splitlines()
     assert lines[0].split("\t") == ["frame", "target", "reward", "max_prob"]
-    assert len(lines) == 3
-    for line, frame in zip(lines[1:], frames, strict=True):
+    assert len(lines) == 1 + len(frames)
+    engine = RewardEngine.from_checkpoint(
+        "synthetic:0", config=TINY, dtype="float32", cache_dir=text_cache / "text"
+    )
+    rgb = [read_frame(name) for name in names]
+    expected = engine.rewards(rgb, targets="cow")
+    assert len(set(np.round(expected.rewards, 6))) == len(frames)  # a swapped row would show
+    for index, (line, frame) in enumerate(zip(lines[1:], frames, strict=True)):
         path, target, reward, max_prob = line.split("\t")
         assert (path, target) == (str(frame), "cow")
-        assert 0.0 <= float(reward) <= 1.0
-        assert 0.0 < float(max_prob) <= 1.0
+        assert float(reward) == pytest.approx(expected.rewards[index], abs=1e-6)
+        assert float(max_prob) == pytest.approx(expected.maps[index].max(), abs=1e-4)
     assert "synthetic" in captured.err.lower()
-    for frame in frames:
-        image = cv2.imread(str(out / f"{frame.stem}_overlay.png"), cv2.IMREAD_COLOR)
-        assert image is not None, frame
+    for index, frame in enumerate(frames):
+        written = cv2.imread(str(out / f"{frame.stem}_overlay.png"), cv2.IMREAD_COLOR)
+        assert written is not None, frame
+        image = cv2.cvtColor(written, cv2.COLOR_BGR2RGB)
+        drawn = render_overlay(
+            rgb[index],
+            expected.maps[index],
+            target="cow",
+            reward=float(expected.rewards[index]),
+            synthetic=True,
+        )
         assert image.shape == (320, 512, 3)
-    assert sorted(p.name for p in out.iterdir()) == ["000_overlay.png", "040_overlay.png"]
+        assert (image != drawn).any(axis=-1).mean() < 0.001, frame  # PNG is lossless
+    assert sorted(p.name for p in out.iterdir()) == [
+        "000_overlay.png",
+        "040_overlay.png",
+        "100_overlay.png",
+    ]
 
 
 def test_cli_score_instruction_and_errors(tmp_path, text_cache, capsys):
