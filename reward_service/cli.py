@@ -149,7 +149,13 @@ def build_parser() -> argparse.ArgumentParser:
     weights_commands = weights.add_subparsers(dest="weights_command", required=True)
     fetch = weights_commands.add_parser("fetch", help="download attn.pth into the cache")
     add_weights_destination_arguments(fetch)
-    fetch.add_argument("--url", default=None, help="download URL (a mirror); default: official")
+    fetch.add_argument(
+        "--url",
+        action="append",
+        default=None,
+        help="a source (a mirror, an artifact store); repeat it to try several in order "
+        "[default: REWARD_SERVICE_WEIGHTS_URLS, else the official Google Drive link]",
+    )
     fetch.add_argument("--md5", default=None, help="expected md5; default: the official one")
     fetch.add_argument("--no-progress", action="store_true")
     imp = weights_commands.add_parser(
@@ -329,7 +335,7 @@ def settings_table() -> str:
 
 
 def cmd_weights_fetch(args: argparse.Namespace) -> int:
-    from .weights_fetch import OFFICIAL_ATTN_MD5, OFFICIAL_ATTN_URL, fetch_weights
+    from .weights_fetch import OFFICIAL_ATTN_MD5, fetch_weights
 
     try:
         settings = Settings()
@@ -342,7 +348,7 @@ def cmd_weights_fetch(args: argparse.Namespace) -> int:
         return 0
     path = fetch_weights(
         destination.parent,
-        url=args.url or OFFICIAL_ATTN_URL,
+        urls=args.url or settings.weights_urls,
         md5=args.md5 or OFFICIAL_ATTN_MD5,
         filename=destination.name,
         progress=not args.no_progress,

@@ -15,7 +15,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-from .weights_fetch import default_weights_path
+from .weights_fetch import OFFICIAL_ATTN_URL, default_weights_path
 
 DEFAULT_CACHE_DIR = Path("~/.cache/reward-service")
 
@@ -213,6 +213,12 @@ class Settings(BaseSettings):
         "(synthetic weights only)",
     )
     allow_unknown_weights: bool = Field(False, description="load a checkpoint of unknown md5")
+    weights_urls: Annotated[list[str], NoDecode] = Field(
+        default_factory=lambda: [OFFICIAL_ATTN_URL],
+        min_length=1,
+        description="where `reward-service weights fetch` gets attn.pth, tried in order until "
+        "one gives the official md5 (comma-separated in the environment)",
+    )
     device: Literal["cpu", "cuda"] = Field("cpu", description="where the model runs")
     dtype: Literal["auto", "float32", "bfloat16", "float16"] = Field(
         "auto",
@@ -241,6 +247,13 @@ class Settings(BaseSettings):
     @classmethod
     def _expand_cache_dir(cls, value: Path) -> Path:
         return value.expanduser()
+
+    @field_validator("weights_urls", mode="before")
+    @classmethod
+    def _split_url_commas(cls, value: object) -> object:
+        if isinstance(value, str):
+            return [part.strip() for part in value.split(",") if part.strip()]
+        return value
 
     @model_validator(mode="after")
     def _check_consistency(self) -> Settings:

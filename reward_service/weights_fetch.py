@@ -11,15 +11,18 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import itertools
 import logging
 import os
 import sys
 import time
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import httpx
 from tqdm import tqdm
 
+from reward_service.drive_page import HostPage, looks_like_html, read_host_page
 from reward_service.errors import WeightsFetchError
 
 logger = logging.getLogger(__name__)
@@ -38,6 +41,8 @@ _CHUNK_BYTES = 1 << 16
 _BAR = {"unit": "B", "unit_scale": True, "unit_divisor": 1024, "file": sys.stderr, "leave": False}
 # Failures that retrying cannot fix: the URL itself is unusable.
 _FATAL_HTTPX = (httpx.InvalidURL, httpx.UnsupportedProtocol, httpx.TooManyRedirects)
+_MAX_PAGES = 3  # HTML pages followed per download before giving up (Drive needs one)
+_MAX_PAGE_BYTES = 1 << 20  # an interstitial is a few kB; never buffer a whole mis-typed body
 
 
 class _TransientError(Exception):
@@ -69,8 +74,9 @@ def _md5_of(path: Path, chunk_bytes: int = 1 << 20) -> hashlib._Hash:
 
 def _error(what: str, dest: Path) -> WeightsFetchError:
     return WeightsFetchError(
-        f"{what}. To get the checkpoint by hand: download {dest.name} from the MineCLIP README "
-        f"({MINECLIP_README}) and put it at {dest}, or pass --checkpoint /path/to/{dest.name}.",
+        f"{what}. To get the checkpoint by hand: download {dest.name} in a browser from the link "
+        f"in the MineCLIP README ({MINECLIP_README}), then run `reward-service weights import "
+        f"/path/to/{dest.name}` (it lands at {dest}), or pass --checkpoint /path/to/{dest.name}.",
         details={"dest": str(dest)},
     )
 
@@ -78,7 +84,7 @@ def _error(what: str, dest: Path) -> WeightsFetchError:
 def fetch_weights(
     dest_dir: Path,
     *,
-    url: str = OFFICIAL_ATTN_URL,
+    urls: Sequence[str] = (OFFICIAL_ATTN_URL,),
     md5: str | None = OFFICIAL_ATTN_MD5,
     filename: str = OFFICIAL_ATTN_FILENAME,
     progress: bool = True,
@@ -90,19 +96,22 @@ def fetch_weights(
     """Make sure ``dest_dir / filename`` holds the verified checkpoint, downloading if needed.
 
     Idempotent, so callers can run it at every start: a present file with the right md5 is
-    returned without touching the network. Otherwise the body is streamed into
-    ``<dest>.part`` (resumed from its current size if a previous run was interrupted), hashed
-    on the fly, fsynced and atomically renamed, so the final name only ever holds a complete,
-    verified file.
+    returned without touching the network. Otherwise the sources are tried in order (the first
+    that delivers a file with the right md5 wins; each failure is logged in one line). The body
+    is streamed into ``<dest>.part`` (resumed from its current size if a previous run was
+    interrupted), hashed on the fly, fsynced and atomically renamed, so the final name only ever
+    holds a complete, verified file. A host's HTML answer is read, not saved: Google Drive's
+    "can't scan this file for viruses" form is submitted (cookies kept), its quota page is an
+    error that says so (see :mod:`reward_service.drive_page`), and any other page is refused.
 
     Args:
         dest_dir: Directory to store the file in; created if missing.
-        url: Where to download from; defaults to the official Google Drive link.
+        urls: Where to download from, in order; defaults to the official Google Drive link.
         md5: Expected hex md5; ``None`` skips verification (with a warning), for custom files.
         filename: Name of the file inside ``dest_dir``.
         progress: Show a tqdm progress bar on stderr.
         timeout_s: Connect/read timeout per request, so a stalled server triggers a retry.
-        max_retries: Extra attempts after connection errors, timeouts and 5xx responses.
+        max_retries: Extra attempts per source after connection errors, timeouts and 5xx.
         backoff_s: Base delay; attempt ``n`` waits ``backoff_s * 2 ** (n - 1)`` seconds.
         transport: Optional httpx transport (proxies, tests).
 
@@ -110,9 +119,9 @@ def fetch_weights(
         The path of the verified file.
 
     Raises:
-        WeightsFetchError: The download failed, the server sent an HTML page or an error
-            status, retries ran out, the disk failed, or the md5 did not match. The message
-            says how to get the file by hand.
+        WeightsFetchError: Every source failed (an error status, an HTML page, Drive's quota,
+            retries ran out, or the md5 did not match), or the disk failed. The message names
+            each source's failure and says how to get the file by hand.
 
     Example:
         >>> from pathlib import Path
@@ -121,6 +130,9 @@ def fetch_weights(
         >>> path.name  # doctest: +SKIP
         'attn.pth'
     """
+    sources = [urls] if isinstance(urls, str) else list(urls)  # a lone string is a common slip
+    if not sources:
+        raise ValueError("fetch_weights needs at least one URL")
     dest = Path(dest_dir) / filename
     part = dest.with_name(dest.name + ".part")
     expected = md5.lower() if md5 else None
@@ -136,28 +148,19 @@ def fetch_weights(
                 return dest
             logger.warning("%s has md5 %s, expected %s; downloading again", dest, actual, expected)
         dest.parent.mkdir(parents=True, exist_ok=True)
-        last: Exception | None = None
+        failures: list[str] = []
         with httpx.Client(transport=transport, follow_redirects=True, timeout=timeout_s) as client:
-            for attempt in range(max(max_retries, 0) + 1):  # each retry resumes from the .part
-                if attempt:
-                    delay = backoff_s * 2 ** (attempt - 1)
-                    logger.warning("attempt %d failed (%s); retry in %.2fs", attempt, last, delay)
-                    time.sleep(delay)
+            for number, url in enumerate(sources, 1):
                 try:
-                    actual = _download_once(client, url, part, dest, progress)
+                    actual = _fetch_from(client, url, part, dest, progress, max_retries, backoff_s)
+                    _check_md5(actual, expected, part, url)
                     break
-                except _FATAL_HTTPX as exc:
-                    raise _error(f"cannot download {url}: {exc}", dest) from exc
-                except (httpx.TransportError, _TransientError) as exc:
-                    last = exc
+                except _SourceFailed as exc:
+                    failures.append(str(exc))
+                    if len(sources) > 1:
+                        logger.warning("weights source %d/%d failed: %s", number, len(sources), exc)
             else:
-                raise _error(f"download of {url} failed after {attempt + 1} attempts: {last}", dest)
-        if expected is None:
-            logger.warning("md5 verification disabled for %s (got %s)", dest, actual)
-        elif actual != expected:
-            part.unlink(missing_ok=True)
-            what = f"md5 mismatch for {filename} from {url}: expected {expected}, got {actual}"
-            raise _error(what + " (the partial file was deleted)", dest)
+                raise _error(_summary(failures), dest)
         _fsync(part)
         os.replace(part, dest)
         fsync_dir(dest.parent)
@@ -167,54 +170,153 @@ def fetch_weights(
     return dest
 
 
+class _SourceFailed(Exception):
+    """This source cannot deliver the file (its message is one line); the next one may."""
+
+
+def _summary(failures: list[str]) -> str:
+    if len(failures) == 1:
+        return failures[0]
+    lines = "".join(f"\n  {number}. {failure}" for number, failure in enumerate(failures, 1))
+    return f"all {len(failures)} weight sources failed:{lines}\n"
+
+
+def _check_md5(actual: str, expected: str | None, part: Path, url: str) -> None:
+    if expected is None:
+        logger.warning("md5 verification disabled for %s (got %s)", part.name, actual)
+    elif actual != expected:
+        part.unlink(missing_ok=True)
+        raise _SourceFailed(
+            f"md5 mismatch for {part.name.removesuffix('.part')} from {url}: expected "
+            f"{expected}, got {actual} (the partial file was deleted)"
+        )
+
+
+def _fetch_from(
+    client: httpx.Client,
+    url: str,
+    part: Path,
+    dest: Path,
+    progress: bool,
+    max_retries: int,
+    backoff_s: float,
+) -> str:
+    """Download from one source with retries (each resumes from the .part); returns the md5."""
+    last: Exception | None = None
+    attempts = max(max_retries, 0) + 1
+    for attempt in range(attempts):
+        if attempt:
+            delay = backoff_s * 2 ** (attempt - 1)
+            logger.warning("attempt %d failed (%s); retry in %.2fs", attempt, last, delay)
+            time.sleep(delay)
+        try:
+            return _download_once(client, url, part, dest, progress)
+        except _FATAL_HTTPX as exc:
+            raise _SourceFailed(f"cannot download {url}: {exc}") from exc
+        except (httpx.TransportError, _TransientError) as exc:
+            last = exc
+    raise _SourceFailed(f"download of {url} failed after {attempts} attempts: {last}")
+
+
 def _download_once(client: httpx.Client, url: str, part: Path, dest: Path, progress: bool) -> str:
-    """One request, appending to or restarting ``part``; returns the md5 of the whole file."""
+    """One download, appending to or restarting ``part``; returns the md5 of the whole file.
+
+    An HTML answer is read instead of saved: a confirmation form is submitted (with the cookies
+    the page set, which the client keeps) and the file requested again from its action, up to
+    ``_MAX_PAGES`` times.
+    """
     offset = part.stat().st_size if part.exists() else 0
     # identity: byte ranges must refer to the file itself, not to a gzip stream of it.
     headers = {"Accept-Encoding": "identity"}
     if offset:
         headers["Range"] = f"bytes={offset}-"
-    with client.stream("GET", url, headers=headers) as resp:
-        status = resp.status_code
-        if status == 416 and offset:
-            total = _content_range(resp.headers.get("content-range"))[1]
-            if total == offset:
-                logger.info("%s is already complete (%d bytes)", part, offset)
-                return _md5_of(part).hexdigest()
-            logger.warning("server rejected resume at %d (total %s); restarting", offset, total)
-            part.unlink()
-            return _download_once(client, url, part, dest, progress)  # offset 0: no recursion
-        if status >= 500:
-            raise _TransientError(f"HTTP {status} from {url}")
-        if status not in (200, 206):
-            raise _error(f"HTTP {status} {resp.reason_phrase} while downloading {url}", dest)
-        if resp.headers.get("content-type", "").lower().startswith("text/html"):
-            raise _error(
-                f"{url} returned an HTML page (Content-Type text/html) instead of the "
-                "checkpoint; Google Drive serves a virus-scan/quota confirmation page to scripts "
-                "for large files, so pass a direct link or a mirror as the URL",
-                dest,
-            )
-        if status == 206:
-            start, total = _content_range(resp.headers.get("content-range"))
-            if start != offset:
-                part.unlink(missing_ok=True)
-                raise _TransientError(f"server resumed at byte {start}, expected {offset}")
-            hasher = _md5_of(part) if offset else hashlib.md5(usedforsecurity=False)
-            mode = "ab"
-        else:
-            if offset:
-                logger.info("server ignored the Range header; restarting from zero")
-            offset, mode = 0, "wb"
-            hasher = hashlib.md5(usedforsecurity=False)
-            length = resp.headers.get("content-length")
-            total = int(length) if length and length.isdigit() else None
-        bar = progress_bar(total, dest.name, initial=offset, enabled=progress)
-        with open(part, mode) as f, bar:
-            for chunk in resp.iter_bytes(_CHUNK_BYTES):
-                f.write(chunk)
-                hasher.update(chunk)
-                bar.update(len(chunk))
+    target = url
+    for _ in range(_MAX_PAGES + 1):
+        with client.stream("GET", target, headers=headers) as resp:
+            status = resp.status_code
+            if status == 416 and offset:
+                total = _content_range(resp.headers.get("content-range"))[1]
+                if total == offset:
+                    logger.info("%s is already complete (%d bytes)", part, offset)
+                    return _md5_of(part).hexdigest()
+                logger.warning("server rejected resume at %d (total %s); restarting", offset, total)
+                part.unlink()
+                return _download_once(client, url, part, dest, progress)  # offset 0: no recursion
+            if status >= 500:
+                raise _TransientError(f"HTTP {status} from {target}")
+            chunks = resp.iter_bytes(_CHUNK_BYTES)
+            html_type = resp.headers.get("content-type", "").lower().startswith("text/html")
+            # Sniff only a whole body: the middle of a checkpoint can hold any bytes.
+            head = next(chunks, b"") if status == 200 and not html_type else b""
+            if not (html_type or looks_like_html(head)):
+                if status not in (200, 206):
+                    what = f"HTTP {status} {resp.reason_phrase} while downloading {target}"
+                    raise _SourceFailed(what)
+                return _save_body(resp, head, chunks, part, offset, dest, progress)
+            page = read_host_page(_read_page(resp, head, chunks), str(resp.url))
+        target = _confirmation_url(page, status, url)
+        logger.info("%s answered a confirmation page; submitting its download form", url)
+    raise _SourceFailed(f"{url} still answered an HTML page after {_MAX_PAGES} confirmations")
+
+
+def _read_page(resp: httpx.Response, head: bytes, chunks: Iterator[bytes]) -> str:
+    """The first ``_MAX_PAGE_BYTES`` of an HTML answer, as text (the rest is not needed)."""
+    body = bytearray(head)
+    for chunk in chunks:
+        body += chunk
+        if len(body) >= _MAX_PAGE_BYTES:
+            break
+    return bytes(body[:_MAX_PAGE_BYTES]).decode(resp.encoding or "utf-8", errors="replace")
+
+
+def _confirmation_url(page: HostPage, status: int, url: str) -> str:
+    """Where the page's download form leads, or the one-line reason this source failed."""
+    if page.quota_exceeded:
+        raise _SourceFailed(
+            f"{url} answered Google Drive's quota page: too many users have viewed or "
+            "downloaded this file recently, so Drive refuses it for now (for up to 24 hours); "
+            "a browser signed in to Google usually still gets it"
+        )
+    form = page.download_form
+    if form is not None and status in (200, 206):
+        return str(httpx.URL(form.action).copy_merge_params(form.fields))
+    title = f" ({page.title!r})" if page.title else ""
+    raise _SourceFailed(
+        f"{url} returned an HTML page{title} with HTTP {status} instead of the checkpoint and no "
+        "download form to follow; pass a direct link or a mirror as the URL"
+    )
+
+
+def _save_body(
+    resp: httpx.Response,
+    head: bytes,
+    chunks: Iterator[bytes],
+    part: Path,
+    offset: int,
+    dest: Path,
+    progress: bool,
+) -> str:
+    """Stream a file answer (200, or 206 for a resume) into ``part``; returns the file's md5."""
+    if resp.status_code == 206:
+        start, total = _content_range(resp.headers.get("content-range"))
+        if start != offset:
+            part.unlink(missing_ok=True)
+            raise _TransientError(f"server resumed at byte {start}, expected {offset}")
+        hasher = _md5_of(part) if offset else hashlib.md5(usedforsecurity=False)
+        mode = "ab"
+    else:
+        if offset:
+            logger.info("server ignored the Range header; restarting from zero")
+        offset, mode = 0, "wb"
+        hasher = hashlib.md5(usedforsecurity=False)
+        length = resp.headers.get("content-length")
+        total = int(length) if length and length.isdigit() else None
+    bar = progress_bar(total, dest.name, initial=offset, enabled=progress)
+    with open(part, mode) as f, bar:
+        for chunk in itertools.chain((head,), chunks):
+            f.write(chunk)
+            hasher.update(chunk)
+            bar.update(len(chunk))
     size = part.stat().st_size
     if total is not None and size != total:
         if size > total:

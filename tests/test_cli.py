@@ -311,3 +311,28 @@ def test_cli_weights_fetch_synthetic_checkpoint_is_a_no_op(monkeypatch, tmp_path
     assert main(["weights", "fetch", "--url", "http://127.0.0.1:9/none", "--no-progress"]) == 0
     assert "no weights to fetch" in capsys.readouterr().out
     assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_weights_fetch_tries_each_url_in_order(served_weights, tmp_path, capsys):
+    url, payload = served_weights
+    missing = url.replace("attn.pth", "missing.pth")
+    md5 = hashlib.md5(payload).hexdigest()
+    cache = tmp_path / "cache"
+    argv = ["weights", "fetch", "--md5", md5, "--cache-dir", str(cache), "--no-progress"]
+    assert main([*argv, "--url", missing, "--url", url]) == 0
+    assert (cache / "weights" / "attn.pth").read_bytes() == payload
+    assert main([*argv, "--dest", str(tmp_path / "b.pth"), "--url", missing, "--url", missing]) == 2
+    err = capsys.readouterr().err
+    assert "all 2 weight sources failed:" in err
+    assert err.count("HTTP 404") == 2
+
+
+def test_cli_weights_fetch_urls_from_the_environment(served_weights, monkeypatch, tmp_path):
+    url, payload = served_weights
+    missing = url.replace("attn.pth", "missing.pth")
+    monkeypatch.setenv("REWARD_SERVICE_WEIGHTS_URLS", f"{missing}, {url}")
+    monkeypatch.setenv("REWARD_SERVICE_CACHE_DIR", str(tmp_path))
+    md5 = hashlib.md5(payload).hexdigest()
+    assert main(["weights", "fetch", "--md5", md5, "--no-progress"]) == 0
+    assert (tmp_path / "weights" / "attn.pth").read_bytes() == payload
+    assert Settings().weights_urls == [missing, url]

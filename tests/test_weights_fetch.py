@@ -2,7 +2,10 @@
 
 The server serves a random ~2.5 MB file with Range support and can be switched to misbehave in
 the ways real hosts do: ignore ranges, fail with 500, drop the connection mid-body, serve an
-HTML interstitial (Google Drive) or 404.
+HTML page or 404. Under ``/uc`` it behaves as Google Drive does for a large file today: a redirect
+to ``/download``, which answers the "can't scan this file for viruses" page (setting a cookie) and
+serves the file only when the page's form comes back with every hidden input AND the cookie;
+``/quota`` answers Drive's quota page.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
+from urllib.parse import parse_qsl, urlsplit
 
 import pytest
 
@@ -24,6 +28,40 @@ from reward_service.weights_fetch import (
     fetch_weights,
     file_md5,
 )
+
+DRIVE_ID = "1uaZM1ZLBz2dZWcn85rZmjP7LV6Sg5PZW"
+DRIVE_UUID = "4f1c2e9a-0b7d-4c5e-9a31-5d8e6f7a2b10"
+DRIVE_AT = "AN8xHoq3kYV0bJr6y2wT:1765779600000"  # a hidden input beyond id/export/confirm/uuid
+DRIVE_COOKIE = "download_warning_13058876669334088843"
+
+
+def virus_scan_page(action: str) -> bytes:
+    """Drive's interstitial for a file too large to scan, as served by drive.usercontent."""
+    return f"""<!DOCTYPE html><html><head><title>Google Drive - Virus scan warning</title>
+<meta http-equiv="content-type" content="text/html; charset=utf-8"/><style nonce="x">
+.goog-inline-block{{position:relative;display:inline-block}}</style>
+<link rel="icon" href="//ssl.gstatic.com/docs/doclist/images/drive_2022q3_32dp.png"/></head>
+<body><div class="uc-main"><div id="uc-text"><p class="uc-warning-caption">Google Drive can&#39;t
+scan this file for viruses.</p><p class="uc-warning-subcaption"><span class="uc-name-size"><a
+href="/open?id={DRIVE_ID}">attn.pth</a> (634M)</span> is too large for Google to scan for
+viruses. Would you still like to download this file?</p>
+<form id="download-form" action="{action}" method="get"><input type="submit"
+id="uc-download-link" class="goog-inline-block jfk-button jfk-button-action"
+value="Download anyway"/><input type="hidden" name="id" value="{DRIVE_ID}"><input type="hidden"
+name="export" value="download"><input type="hidden" name="confirm" value="t"><input
+type="hidden" name="uuid" value="{DRIVE_UUID}"><input type="hidden" name="at"
+value="{DRIVE_AT}"></form></div></div><div class="uc-footer"><hr class="uc-footer-divider">
+</div></body></html>""".encode()
+
+
+QUOTA_PAGE = b"""<!DOCTYPE html><html><head><title>Google Drive - Quota exceeded</title>
+<meta http-equiv="content-type" content="text/html; charset=utf-8"/></head><body>
+<div class="uc-main"><div id="uc-text"><p class="uc-error-caption">Sorry, you can&#39;t view or
+download this file at this time.</p><p class="uc-error-subcaption">Too many users have viewed or
+downloaded this file recently. Please try accessing the file again later. If the file you are
+trying to access is particularly large or is shared with many people, it may take up to 24 hours
+to be able to view or download the file. If you still can't access a file after 24 hours, contact
+your domain administrator.</p></div></div></body></html>"""
 
 
 @dataclass
@@ -36,8 +74,18 @@ class FileServer:
     fail_first: int = 0  # answer this many requests with 500
     drop_once: bool = False  # send half the body of the next response, then close
     html: bool = False
+    html_as_binary: bool = False  # an HTML page labelled application/octet-stream
     not_found: bool = False
     requests: list[dict[str, str]] = field(default_factory=list)
+    paths: list[str] = field(default_factory=list)
+
+    @property
+    def base(self) -> str:
+        return self.url.removesuffix("/attn.pth")
+
+    @property
+    def drive_url(self) -> str:
+        return f"{self.base}/uc?export=download&id={DRIVE_ID}"
 
     @property
     def md5(self) -> str:
@@ -60,15 +108,32 @@ def _handler(state: FileServer) -> type[BaseHTTPRequestHandler]:
 
         def do_GET(self) -> None:
             state.requests.append(dict(self.headers.items()))
+            state.paths.append(self.path)
             data, size = state.payload, len(state.payload)
+            url = urlsplit(self.path)
+            if url.path == "/uc":  # drive.google.com/uc hands over to drive.usercontent
+                return self._reply(303, b"", {"Location": f"/download?{url.query}"})
+            if url.path == "/quota":
+                return self._reply(200, QUOTA_PAGE, {"Content-Type": "text/html; charset=utf-8"})
+            if url.path == "/download" and not self._drive_confirmed(dict(parse_qsl(url.query))):
+                page = virus_scan_page(f"{state.base}/download")
+                return self._reply(
+                    200,
+                    page,
+                    {
+                        "Content-Type": "text/html; charset=utf-8",
+                        "Set-Cookie": f"{DRIVE_COOKIE}=t; Path=/; HttpOnly",
+                    },
+                )
             if state.fail_first > 0:
                 state.fail_first -= 1
                 return self._reply(500, b"boom", {"Content-Type": "text/plain"})
             if state.not_found:
                 return self._reply(404, b"not found", {"Content-Type": "text/plain"})
-            if state.html:
+            if state.html or state.html_as_binary:
                 page = b"<html><body>Google Drive can't scan this file for viruses.</body></html>"
-                return self._reply(200, page, {"Content-Type": "text/html; charset=utf-8"})
+                kind = "application/octet-stream" if state.html_as_binary else "text/html"
+                return self._reply(200, page, {"Content-Type": kind})
             status, start = 200, 0
             headers = {"Content-Type": "application/octet-stream", "Accept-Ranges": "bytes"}
             rng = self.headers.get("Range")
@@ -91,6 +156,11 @@ def _handler(state: FileServer) -> type[BaseHTTPRequestHandler]:
                 return None
             self.wfile.write(body)
             return None
+
+        def _drive_confirmed(self, query: dict[str, str]) -> bool:
+            form = {"id": DRIVE_ID, "export": "download", "confirm": "t", "uuid": DRIVE_UUID}
+            cookie = f"{DRIVE_COOKIE}=t" in self.headers.get("Cookie", "")
+            return cookie and query == {**form, "at": DRIVE_AT}
 
     return Handler
 
@@ -125,7 +195,7 @@ def dest_dir(tmp_path: Path) -> Path:
 
 def _fetch(server: FileServer, dest_dir: Path, **kwargs: object) -> Path:
     opts: dict[str, object] = {
-        "url": server.url,
+        "urls": [server.url],
         "md5": server.md5,
         "progress": False,
         "timeout_s": 5.0,
@@ -256,11 +326,11 @@ def test_weights_fetch_gives_up_after_max_retries(server: FileServer, dest_dir: 
 def test_weights_fetch_unreachable_and_bad_urls_are_errors(tmp_path: Path) -> None:
     with pytest.raises(WeightsFetchError, match="failed after 2 attempts"):
         fetch_weights(
-            tmp_path, url="http://127.0.0.1:9/attn.pth", progress=False, max_retries=1,
+            tmp_path, urls=["http://127.0.0.1:9/attn.pth"], progress=False, max_retries=1,
             backoff_s=0.01, timeout_s=1.0,
         )  # fmt: skip
     with pytest.raises(WeightsFetchError, match="cannot download"):
-        fetch_weights(tmp_path, url="ftp://example.invalid/attn.pth", progress=False)
+        fetch_weights(tmp_path, urls=["ftp://example.invalid/attn.pth"], progress=False)
 
 
 def test_weights_fetch_disk_error_is_an_error(server: FileServer, dest_dir: Path) -> None:
@@ -277,3 +347,85 @@ def test_weights_fetch_default_path_and_md5_helper(tmp_path: Path) -> None:
     blob = tmp_path / "blob"
     blob.write_bytes(b"abc" * 1000)
     assert file_md5(blob, chunk_bytes=7) == hashlib.md5(b"abc" * 1000).hexdigest()
+
+
+# ------------------------------------------------------------------- Google Drive's pages
+
+
+def test_weights_fetch_follows_drive_confirmation_page(server: FileServer, dest_dir: Path) -> None:
+    path = _fetch(server, dest_dir, urls=[server.drive_url])
+    assert path.read_bytes() == server.payload
+    assert _leftovers(dest_dir) == [OFFICIAL_ATTN_FILENAME]
+    # /uc -> /download (the page, which sets the cookie) -> the form, with the cookie
+    assert [urlsplit(p).path for p in server.paths] == ["/uc", "/download", "/download"]
+    submitted = dict(parse_qsl(urlsplit(server.paths[2]).query))
+    assert submitted == {
+        "id": DRIVE_ID, "export": "download", "confirm": "t", "uuid": DRIVE_UUID, "at": DRIVE_AT
+    }  # fmt: skip
+    assert "Cookie" not in server.requests[1]
+    assert f"{DRIVE_COOKIE}=t" in server.requests[2]["Cookie"]
+
+
+def test_weights_fetch_drive_download_resumes_through_the_page(
+    server: FileServer, dest_dir: Path
+) -> None:
+    server.drop_once = True  # the file's first answer breaks off half-way
+    path = _fetch(server, dest_dir, urls=[server.drive_url])
+    assert path.read_bytes() == server.payload
+    # the retry starts at /uc again, is shown the page again, and resumes through the form
+    assert [urlsplit(p).path for p in server.paths] == ["/uc", "/download", "/download"] * 2
+    resumed = server.requests[5]
+    assert 0 < int(resumed["Range"].removeprefix("bytes=").rstrip("-")) < len(server.payload)
+    assert f"{DRIVE_COOKIE}=t" in resumed["Cookie"]
+
+
+def test_weights_fetch_drive_wrong_md5_is_refused(server: FileServer, dest_dir: Path) -> None:
+    with pytest.raises(WeightsFetchError) as info:
+        _fetch(server, dest_dir, urls=[server.drive_url], md5="0" * 32)
+    message = info.value.message
+    assert "md5 mismatch" in message and "0" * 32 in message and server.md5 in message
+    assert _leftovers(dest_dir) == []
+
+
+def test_weights_fetch_drive_quota_page_says_so(server: FileServer, dest_dir: Path) -> None:
+    with pytest.raises(WeightsFetchError) as info:
+        _fetch(server, dest_dir, urls=[f"{server.base}/quota?id={DRIVE_ID}"])
+    message = info.value.message
+    assert "too many users have viewed or downloaded this file recently" in message
+    assert "in a browser" in message and "reward-service weights import" in message
+    assert len(server.requests) == 1  # a quota refusal is not retried
+    assert _leftovers(dest_dir) == []
+
+
+def test_weights_fetch_html_body_without_html_type_is_not_saved(
+    server: FileServer, dest_dir: Path
+) -> None:
+    server.html_as_binary = True
+    with pytest.raises(WeightsFetchError, match="HTML page"):
+        _fetch(server, dest_dir, md5=None)  # even with verification off
+    assert _leftovers(dest_dir) == []
+    assert len(server.requests) == 1
+
+
+# --------------------------------------------------------------------- several sources
+
+
+def test_weights_fetch_tries_sources_in_order(server: FileServer, dest_dir: Path) -> None:
+    quota = f"{server.base}/quota?id={DRIVE_ID}"
+    missing = f"{server.base}/missing.pth"
+    path = _fetch(server, dest_dir, urls=[quota, server.drive_url, missing])
+    assert path.read_bytes() == server.payload
+    assert urlsplit(server.paths[0]).path == "/quota"
+    assert "/missing.pth" not in server.paths  # the first success wins
+
+
+def test_weights_fetch_every_source_failing_is_reported(server: FileServer, dest_dir: Path) -> None:
+    quota = f"{server.base}/quota?id={DRIVE_ID}"
+    with pytest.raises(WeightsFetchError) as info:
+        _fetch(server, dest_dir, urls=[quota, server.url], md5="0" * 32)
+    lines = info.value.message.splitlines()
+    assert lines[0] == "all 2 weight sources failed:"
+    assert lines[1].startswith(f"  1. {quota} answered Google Drive's quota page")
+    assert lines[2].startswith(f"  2. md5 mismatch for attn.pth from {server.url}")
+    assert "weights import" in lines[3]
+    assert _leftovers(dest_dir) == []
