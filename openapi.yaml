@@ -33,6 +33,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/RewardsResponse'
+        '408':
+          description: the request body did not arrive in time (connection closed)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
         '413':
           description: payload too large (frames, pixels or bytes over a limit)
           content:
@@ -76,6 +82,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/TargetsResponse'
+        '408':
+          description: the request body did not arrive in time (connection closed)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
         '413':
           description: payload too large (frames, pixels or bytes over a limit)
           content:
@@ -125,6 +137,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/MineclipRewardsResponse'
+        '408':
+          description: the request body did not arrive in time (connection closed)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
         '413':
           description: payload too large (frames, pixels or bytes over a limit)
           content:
@@ -179,6 +197,12 @@ paths:
           description: overlay image, 2x the model's view of the frame (320x512 for MineCLIP)
           content:
             image/png: {}
+        '408':
+          description: the request body did not arrive in time (connection closed)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
         '413':
           description: payload too large (frames, pixels or bytes over a limit)
           content:
