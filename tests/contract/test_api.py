@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from reward_service.engine import RewardEngine, RewardResult
+from reward_service.overlay import render_overlay
 
 from .conftest import Api, ServerApi
 from .helpers import (
@@ -29,7 +30,6 @@ from .helpers import (
     decode_rgb,
     frames,
     jpeg_bytes,
-    jpeg_frame,
     packb,
     png_bytes,
     png_claiming,
@@ -46,6 +46,7 @@ TINY_EMBED_DIM = 32
 SMALL = np.full((8, 8, 3), 127, dtype=np.uint8)
 SYNTHETIC_HEADER = ("X-Reward-Weights", "synthetic")
 PIPELINE_PROMPT = "a cow in the grass"
+LABEL_ROWS = 22  # the overlay's top band: target, reward and max printed in text
 
 
 def assert_same(got: dict[str, Any], expected: RewardResult, *, maps: bool = True) -> None:
@@ -528,23 +529,48 @@ def test_metrics_count_requests_and_batches(api: Api) -> None:
     assert _metric(text, "reward_frames_total") >= 2
 
 
-def test_visualize_returns_png_overlay(api: Api) -> None:
-    response = api.post("/v1/visualize", json={"frame": png_frame(frames(1)[0]), "target": "cow"})
+def expected_overlay(engine: RewardEngine, frame: np.ndarray, target: str) -> np.ndarray:
+    """The overlay of the engine's own map and reward for ``frame`` (what the route must draw)."""
+    result = engine.rewards([frame], targets=target)
+    return render_overlay(
+        frame, result.maps[0], target=target, reward=float(result.rewards[0]), synthetic=True
+    )
+
+
+def differing_share(a: np.ndarray, b: np.ndarray) -> float:
+    """Share of pixels that differ below the label band (its printed digits may round apart)."""
+    return float((a[LABEL_ROWS:] != b[LABEL_ROWS:]).any(axis=-1).mean())
+
+
+def test_visualize_returns_png_overlay(api: Api, engine: RewardEngine) -> None:
+    frame = frames(1)[0]
+    response = api.post("/v1/visualize", json={"frame": png_frame(frame), "target": "cow"})
     assert response.status_code == 200, response.text
     assert response.headers["content-type"] == "image/png"
     assert response.headers.get(SYNTHETIC_HEADER[0]) == SYNTHETIC_HEADER[1]
     image = cv2.imdecode(np.frombuffer(response.content, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     assert image is not None and image.shape[:2] == (320, 512)
+    cow = decode_rgb(response.content)
+    # the frame's own map is drawn: (nearly) every pixel as the engine's overlay, and a map of
+    # another target changes far more of the picture than float noise could
+    assert differing_share(cow, expected_overlay(engine, frame, "cow")) < 0.001
+    pig = api.post("/v1/visualize", json={"frame": png_frame(frame), "target": "pig"})
+    assert pig.status_code == 200, pig.text
+    assert differing_share(cow, decode_rgb(pig.content)) > 0.05
+    jpeg = jpeg_bytes(frames(2)[1])
     by_instruction = api.post(
         "/v1/visualize",
         json={
-            "frame": jpeg_frame(frames(2)[1]),
+            "frame": {"jpeg": b64(jpeg)},
             "instruction": "hunt a pig",
             "options": {"kernel": "linear"},
         },
     )
     assert by_instruction.status_code == 200, by_instruction.text
-    assert decode_rgb(by_instruction.content).shape == (320, 512, 3)
+    drawn = decode_rgb(by_instruction.content)
+    expected = expected_overlay(engine, decode_rgb(jpeg), "pig")
+    assert drawn.shape == (320, 512, 3)
+    assert differing_share(drawn, expected) < 0.001
 
 
 # ----------------------------------------------------------------------------- errors
