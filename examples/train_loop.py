@@ -144,6 +144,14 @@ def run(args: argparse.Namespace) -> int:
     count = args.steps * args.envs
     print(f"episodes finished: {episodes}")
     print(f"requests: {envs.scorer.requests} ({elapsed / args.steps * 1000:.1f} ms per step)")
+    timings = envs.timings()  # rolling per-step stats: where the step time goes
+    print(
+        "mean ms per step: env {:.1f}, reward request {:.1f} (server {:.1f})".format(
+            timings["env_step"]["mean"],
+            timings["request"]["mean"],
+            timings.get("server_total", {}).get("mean", float("nan")),
+        )
+    )
     print(f"mean focal reward: {focal_sum / count:.6f} over {count} sub-env steps")
     return 0
 
