@@ -70,3 +70,16 @@ def tiny_engine(tmp_path_factory):
     return RewardEngine.from_checkpoint(
         "synthetic:0", config=TINY, cache_dir=tmp_path_factory.mktemp("tiny-cache")
     )
+
+
+def assert_served_bf16(engine) -> None:
+    """``engine`` scores frames with the bf16 image towers the service runs: weights converted
+    once to bfloat16 and, where this CPU's oneDNN can, packed; not float32 under another name."""
+    from reward_service.models.packed import PackedLinear, packing_supported
+
+    towers = engine.image_towers
+    assert engine.info.dtype == "bfloat16"
+    assert towers.dtype == torch.bfloat16
+    assert all(p.dtype == torch.bfloat16 for p in towers.parameters())
+    if packing_supported(engine.device, torch.bfloat16):
+        assert any(isinstance(m, PackedLinear) for m in towers.modules())

@@ -18,7 +18,7 @@ from reward_service.errors import InvalidInputError, NotObjectCentricError, Unkn
 from reward_service.models.config import TINY
 from reward_service.rewards.focal import focal_kernel, focal_rewards
 from reward_service.vocabulary import default_vocabulary
-from tests.conftest import read_frame
+from tests.conftest import assert_served_bf16, read_frame
 
 GRID = (10, 16)
 EMBED = TINY.embed_dim
@@ -335,23 +335,36 @@ def test_engine_other_weights_do_not_share_text_cache(tmp_path):
 # ------------------------------------------------------------------ MineCLIP reward
 
 
+# "a pig" beats chance against the 31 default negatives on this window of the tiny model (by
+# different margins per window); "hunt a pig" scores exactly 0 there, which proves nothing.
+SCORING_PROMPT = "a pig"
+
+
 def test_engine_mineclip_rewards_shape(engine, window):
-    rewards = engine.mineclip_rewards(window, "hunt a pig")
+    rewards = engine.mineclip_rewards(window, SCORING_PROMPT)
     assert rewards.shape == (1,)
     assert rewards.dtype == np.float32
-    assert 0.0 <= rewards[0] <= 1 - 1 / 32
+    assert 0.01 < rewards[0] <= 1 - 1 / 32
     batch = np.concatenate([window, window[:, ::-1], window])
-    batched = engine.mineclip_rewards(batch, "hunt a pig")
+    batched = engine.mineclip_rewards(batch, SCORING_PROMPT)
     assert batched.shape == (3,)
     np.testing.assert_allclose(batched[0], batched[2], rtol=0, atol=1e-7)
     np.testing.assert_allclose(batched[0], rewards[0], rtol=0, atol=1e-6)
+    assert abs(batched[1] - batched[0]) > 1e-6  # frame order matters to the temporal encoder
 
 
 def test_engine_mineclip_rewards_full_window_and_pad(engine, window):
     pad = engine.pad_embedding()
     assert pad.shape == (EMBED,)
+    black = np.zeros((1, 160, 256, 3), dtype=np.uint8)
+    black_cls = engine.rewards(black, targets="pig", return_embeddings=True).embeddings
+    assert black_cls is not None
+    np.testing.assert_allclose(pad, black_cls[0], rtol=0, atol=1e-6)  # COPL pads with black
     padded = np.concatenate([np.broadcast_to(pad, (1, MAX_T - 3, EMBED)), window], axis=1)
-    assert engine.mineclip_rewards(padded, "hunt a pig").shape == (1,)
+    full = engine.mineclip_rewards(padded, SCORING_PROMPT)
+    assert full.shape == (1,) and full[0] > 0.01
+    # the 29 pad frames take part in the video embedding: the reward moves
+    assert abs(full[0] - engine.mineclip_rewards(window, SCORING_PROMPT)[0]) > 1e-3
 
 
 @pytest.mark.parametrize(
@@ -395,16 +408,20 @@ def test_engine_mineclip_rewards_custom_negative_prompts(engine, window):
 
 
 def test_engine_bfloat16_on_cpu_close_to_float32(engine, frames):
+    """The served bf16 towers run (and differ from float32) within about three times the
+    deviation measured on the tiny model (maps 2.1e-3, rewards 4.6e-5 on these frames)."""
     bf16 = RewardEngine(engine.loaded, dtype="bfloat16")
-    assert bf16.info.dtype == "bfloat16"
+    assert_served_bf16(bf16)
     targets = ["pig", "cow", "pig"]
     options = {"vocabulary": VOCAB, "return_embeddings": True}
     low = bf16.rewards(frames, targets=targets, **options)
     full = engine.rewards(frames, targets=targets, **options)
     assert low.maps.dtype == low.rewards.dtype == np.float32
     assert low.embeddings is not None and low.embeddings.dtype == np.float32
-    np.testing.assert_allclose(low.maps, full.maps, rtol=0, atol=0.02)
-    np.testing.assert_allclose(low.rewards, full.rewards, rtol=0, atol=0.02)
+    map_error = np.abs(low.maps - full.maps).max()
+    reward_error = np.abs(low.rewards - full.rewards).max()
+    assert 0 < map_error <= 6e-3  # > 0: it really ran in bf16
+    assert 0 < reward_error <= 1.5e-4
 
 
 def test_engine_auto_dtype_resolves_to_a_cpu_dtype(engine):
