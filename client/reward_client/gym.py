@@ -297,7 +297,8 @@ class MineCLIPRewardWrapper(gym.Wrapper):
     """The MineCLIP video reward baseline: the last 16 CLS embeddings are kept here (the
     server stays stateless), windows are left-padded with the black-frame embedding as COPL does.
 
-    Each step costs two requests: the frame's embedding, then the window's reward.
+    Each step costs two requests: the frame's embedding, then the window's reward. Closing the
+    wrapper closes the client unless ``close_client=False``.
     """
 
     def __init__(
@@ -311,9 +312,11 @@ class MineCLIPRewardWrapper(gym.Wrapper):
         window: int = 16,
         frame_key: str | None = None,
         negative_prompts: Sequence[str] | None = None,
+        close_client: bool = True,
     ) -> None:
         super().__init__(env)
         self.client, self.prompt, self.negative_prompts = client, prompt, negative_prompts
+        self.close_client = close_client
         self.coef, self.extrinsic_coef = coef, extrinsic_coef
         self.frames = FrameFormat(frame_key)
         self.frames.check_space(env.observation_space)
@@ -361,3 +364,10 @@ class MineCLIPRewardWrapper(gym.Wrapper):
             truncated,
             info,
         )
+
+    def close(self) -> None:
+        try:
+            super().close()
+        finally:
+            if self.close_client:
+                self.client.close()

@@ -25,7 +25,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from reward_client import NotObjectCentricError, RetryPolicy, RewardClient
 from reward_client._focal import FocalScorer, IntrinsicReward
 from reward_client._tasks import TaskList
-from reward_client.gym import FocalRewardWrapper, VectorFocalRewardWrapper
+from reward_client.gym import FocalRewardWrapper, MineCLIPRewardWrapper, VectorFocalRewardWrapper
 
 MSGPACK = "application/msgpack"
 URL = "http://reward.test"
@@ -393,11 +393,14 @@ def test_wrapper_spec_records_the_client_config_and_deep_copies():
 
 
 def test_wrapper_close_closes_the_client_unless_asked_not_to():
-    clients = [client_for(FakeService()) for _ in range(2)]
+    clients = [client_for(FakeService()) for _ in range(4)]
     FocalRewardWrapper(FrameEnv(), clients[0], target="cow").close()
     FocalRewardWrapper(FrameEnv(), clients[1], target="cow", close_client=False).close()
-    assert clients[0]._http.is_closed and not clients[1]._http.is_closed
+    MineCLIPRewardWrapper(FrameEnv(), clients[2], "hunt a cow").close()
+    MineCLIPRewardWrapper(FrameEnv(), clients[3], "hunt a cow", close_client=False).close()
+    assert [client._http.is_closed for client in clients] == [True, False, True, False]
     clients[1].close()
+    clients[3].close()
 
 
 def test_vector_wrapper_autoreset_disabled_reset_mask_starts_new_baselines():
