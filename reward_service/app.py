@@ -80,6 +80,7 @@ def build_engine(settings: Settings) -> RewardEngine:
         device=settings.device,
         dtype=settings.dtype,
         cache_dir=Path(settings.cache_dir) / "text",
+        text_cache_disk_bytes=settings.limits.max_text_cache_bytes,
         resolver=TargetResolver(llm=llm),
     )
 

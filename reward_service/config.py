@@ -93,7 +93,7 @@ class LimitSettings(BaseModel):
     )
     max_text_cache_bytes: int = Field(
         64 * 1024 * 1024,
-        ge=64 * 1024,
+        ge=4096,
         description="disk size of each text-feature cache (words, prompts); the least recently "
         "used files go first",
     )

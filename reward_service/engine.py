@@ -177,6 +177,7 @@ class RewardEngine:
         cache_dir: Path | None = None,
         resolver: TargetResolver | None = None,
         text_cache_size: int = 4096,
+        text_cache_disk_bytes: int | None = None,
         max_frames_per_forward: int = 32,
         max_concurrent_encodes: int = 2,
     ) -> None:
@@ -202,10 +203,18 @@ class RewardEngine:
         self.logit_scale = float(self.model.logit_scale.detach().float().exp().cpu())
         namespace = self._cache_namespace(loaded.fingerprint)
         self.word_features = TextFeatureCache(
-            self._encode_word, f"{namespace}/words", cache_dir, text_cache_size
+            self._encode_word,
+            f"{namespace}/words",
+            cache_dir,
+            text_cache_size,
+            max_disk_bytes=text_cache_disk_bytes,
         )
         self.prompt_embeddings = TextFeatureCache(
-            self._encode_prompt, f"{namespace}/prompts", cache_dir, text_cache_size
+            self._encode_prompt,
+            f"{namespace}/prompts",
+            cache_dir,
+            text_cache_size,
+            max_disk_bytes=text_cache_disk_bytes,
         )
         self._kernels: dict[str, np.ndarray] = {}
         self._pad_embedding: np.ndarray | None = None
@@ -297,6 +306,36 @@ class RewardEngine:
         """A raw (unnormalised) text embedding, as MineCLIP's reward head takes it."""
         ids = get_tokenizer().tokenize([prompt])
         return self.model.encode_text(ids.to(self.device)).float()[0].cpu().numpy()
+
+    def vocabulary_words(self, targets: Sequence[str], options: RewardOptions) -> list[str]:
+        """Every word :meth:`score` will need features of for these targets, once each."""
+        words: dict[str, None] = {}
+        for target in dict.fromkeys(targets):
+            words.update(
+                dict.fromkeys(build_vocabulary(target, options.vocabulary, options.extra_words))
+            )
+        return list(words)
+
+    def uncached_words(self, words: Sequence[str]) -> list[str]:
+        """The words whose features must still be computed (an 85-prompt ensemble each)."""
+        return [word for word in words if not self.word_features.cached(word)]
+
+    def cache_word(self, word: str) -> None:
+        """Compute (or read from disk) one word's feature into the cache."""
+        self.word_features.feature(word)
+
+    def cache_prompt(self, prompt: str) -> None:
+        """Compute (or read from disk) one prompt's embedding into the cache."""
+        self.prompt_embeddings.feature(prompt)
+
+    def video_prompts(self, prompt: str, negatives: Sequence[str] | None = None) -> list[str]:
+        """The normalised prompts of a video reward: the task's, then the negatives."""
+        negatives = negative_prompts() if negatives is None else negatives
+        return [normalize_prompt(prompt), *(normalize_prompt(p) for p in negatives)]
+
+    def uncached_prompts(self, prompts: Sequence[str]) -> list[str]:
+        """The prompts whose embeddings must still be computed (one text forward each)."""
+        return [p for p in dict.fromkeys(prompts) if not self.prompt_embeddings.cached(p)]
 
     def vocabulary_features(self, words: Sequence[str]) -> torch.Tensor:
         """Normalised ensemble features of ``words``: float32 [V, E]."""
@@ -482,9 +521,7 @@ class RewardEngine:
             )
         if not torch.isfinite(window).all():
             raise InvalidInputError("embeddings contain NaN or infinity")
-        prompt = normalize_prompt(prompt)
-        negatives = negative_prompts() if negative_prompts_ is None else negative_prompts_
-        prompts = [prompt, *(normalize_prompt(p) for p in negatives)]
+        prompts = self.video_prompts(prompt, negative_prompts_)
         text = torch.from_numpy(self.prompt_embeddings.features(prompts)).to(self.device)
         video = self.model.encode_video(window.to(self.device))
         return video_reward(self.model.video_logits(video, text)).cpu().numpy().astype(np.float32)

@@ -27,7 +27,7 @@ import torch
 from .batching import BatchTiming, MicroBatcher
 from .config import Settings
 from .engine import RewardEngine, RewardOptions, RewardResult
-from .errors import NotReadyError, RewardServiceError
+from .errors import InvalidInputError, NotReadyError, RewardServiceError
 from .models.preprocess import count_frames, frames_to_tensor
 from .targets import Resolution
 
@@ -190,6 +190,11 @@ class RewardService:
             if instructions is None
             else await asyncio.get_running_loop().run_in_executor(self.resolve_pool, resolve)
         )
+        limits = self.settings.limits
+        new_words = self.engine.uncached_words(self.engine.vocabulary_words(resolved, options))
+        await self._cache_texts(
+            new_words, limits.max_new_words_per_request, "words", self.engine.cache_word
+        )
         resolved_at = time.perf_counter()
         job = RewardJob(frames, count, resolved, options, return_embeddings)
         outcome, timing = await self.batcher.submit(
@@ -205,9 +210,35 @@ class RewardService:
     ) -> np.ndarray:
         if self.draining:
             raise NotReadyError("the service is shutting down")
+        prompts = self.engine.video_prompts(prompt, negative_prompts)
+        limit = self.settings.limits.max_new_prompts_per_request
+        await self._cache_texts(
+            self.engine.uncached_prompts(prompts), limit, "prompts", self.engine.cache_prompt
+        )
         return await self.on_model_thread(
             self.engine.mineclip_rewards, embeddings, prompt, negative_prompts
         )
+
+    async def _cache_texts(
+        self, new: list[str], limit: int, kind: str, cache: Callable[[str], None]
+    ) -> None:
+        """Compute the features of a request's texts that are new to the cache, one per turn of
+        the model thread, before its frames are queued.
+
+        Batches that arrive meanwhile run between two texts, so a request full of new words
+        delays other requests by one text's encoding, not by all of them; past the per-request
+        budget it is refused before any is computed.
+        """
+        if len(new) > limit:
+            setting = f"limits.max_new_{kind}_per_request"
+            raise InvalidInputError(
+                f"{len(new)} {kind} are not in the text cache yet; one request may add at most "
+                f"{limit} ({setting}, flag --{setting.replace('.', '-').replace('_', '-')}): "
+                f"send them over several requests",
+                details={"new": len(new), "max": limit, "setting": setting},
+            )
+        for text in new:
+            await self.on_model_thread(cache, text)
 
 
 def model_thread() -> ThreadPoolExecutor:

@@ -216,3 +216,27 @@ def test_text_cache_encode_error_reaches_all_waiters_then_retries():
     assert encoder.calls == ["cow", "cow"]
     np.testing.assert_allclose(value, word_vector("cow"), rtol=1e-6)
     assert cache.stats.computed == 1
+
+
+def test_text_cache_disk_bound_evicts_least_recently_used(tmp_path: Path) -> None:
+    encoder = CountingEncoder()
+    probe = TextFeatureCache(encoder, NAMESPACE, cache_dir=tmp_path)
+    probe.feature("probe")
+    file_bytes = probe.disk_bytes
+    assert file_bytes > 0
+    for path in (tmp_path / NAMESPACE).glob("*.npy"):
+        path.unlink()
+
+    cache = TextFeatureCache(encoder, NAMESPACE, cache_dir=tmp_path, max_disk_bytes=3 * file_bytes)
+    for word in ("cow", "pig", "sheep"):
+        cache.feature(word)
+    reader = TextFeatureCache(encoder, NAMESPACE, cache_dir=tmp_path, max_disk_bytes=3 * file_bytes)
+    reader.feature("cow")  # a disk hit: cow becomes the most recently used file
+    reader.feature("wolf")  # a fourth file: the least recently used one (pig) goes
+    files = sorted((tmp_path / NAMESPACE).glob("*.npy"))
+    assert len(files) == 3 and reader.disk_bytes == 3 * file_bytes
+    assert not reader.cached("pig") and reader.cached("cow") and reader.cached("sheep")
+    # a restart reads the order back from the files' times and keeps the bound
+    restarted = TextFeatureCache(encoder, NAMESPACE, cache_dir=tmp_path, max_disk_bytes=file_bytes)
+    assert restarted.disk_bytes == file_bytes
+    assert restarted.cached("wolf") and not restarted.cached("cow")
