@@ -303,10 +303,18 @@ def test_load_model_failed_load_leaves_no_partial_model(
     state: dict[str, torch.Tensor], tmp_path: Path
 ) -> None:
     """Validation runs before any copy: a broken file raises, it never yields a half-loaded net."""
+    from reward_service.models.checkpoint import load_state_dict_strict
+
     broken = dict(state)
     del broken[PREFIX + "reward_head.video_adapter.3.bias"]  # the last key in state_dict order
     with pytest.raises(CheckpointError):
         load_unknown(save(broken, tmp_path / "late.pth"))
+    target = synthetic_model(TINY, seed=4)  # every weight differs from ``state`` (seed 3)
+    before = {name: param.clone() for name, param in target.named_parameters()}
+    with pytest.raises(CheckpointError, match="video_adapter"):
+        load_state_dict_strict(target, broken)
+    for name, param in target.named_parameters():
+        assert torch.equal(param, before[name]), f"{name} was copied before validation failed"
 
 
 # --- aliases --------------------------------------------------------------------------------
