@@ -22,7 +22,7 @@ import pytest
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
-from reward_client import NotObjectCentricError, RetryPolicy, RewardClient
+from reward_client import NotObjectCentricError, PayloadTooLargeError, RetryPolicy, RewardClient
 from reward_client._focal import FocalScorer, IntrinsicReward
 from reward_client._tasks import TaskList
 from reward_client.gym import FocalRewardWrapper, MineCLIPRewardWrapper, VectorFocalRewardWrapper
@@ -48,8 +48,8 @@ def block(array: np.ndarray) -> dict[str, Any]:
 class FakeService:
     """Plays /v1/model, /v1/targets and /v1/rewards; ``down`` refuses connections."""
 
-    def __init__(self, synthetic: bool = False) -> None:
-        self.synthetic = synthetic
+    def __init__(self, synthetic: bool = False, max_frames: int | None = None) -> None:
+        self.synthetic, self.max_frames = synthetic, max_frames
         self.down = False
         self.paths: list[str] = []
         self.sent_targets: list[list[str]] = []
@@ -69,6 +69,9 @@ class FakeService:
         shape = payload["frames"]["shape"]
         frames = np.frombuffer(payload["frames"]["data"], np.uint8).reshape(shape)
         targets = payload["targets"]
+        if self.max_frames is not None and len(frames) > self.max_frames:
+            error = {"code": "payload_too_large", "message": f"over {self.max_frames} frames"}
+            return httpx.Response(413, json={"error": error})
         self.sent_frames.append(frames.copy())
         self.sent_targets.append(list(targets))
         rewards = np.array([focal_of(f, t) for f, t in zip(frames, targets, strict=True)])
@@ -313,6 +316,33 @@ def test_wrapper_degraded_reset_then_delta_step_earns_zero_then_the_change():
     wrapped.close()
     assert info1["focal_reward"] > 0.05 and info1["intrinsic_reward"] == 0.0 and reward1 == 0.0
     assert info2["intrinsic_reward"] == pytest.approx(10 / 255, abs=1e-6)  # 30 - 20 brightness
+
+
+# --------------------------------------------------------------------------- large requests
+
+
+def test_vector_wrapper_splits_a_request_the_service_refuses_as_too_large(caplog):
+    service = FakeService(max_frames=2)
+    envs = SyncVectorEnv([lambda: FrameEnv(length=10)] * 5)
+    wrapped = VectorFocalRewardWrapper(envs, client_for(service), target="cow")
+    with caplog.at_level(logging.WARNING, logger="reward_client"):
+        obs, _ = wrapped.reset(seed=0)
+        _, _, _, _, info = wrapped.step(np.zeros(5, np.int64))
+    wrapped.close()
+    # 5 refused → 2 + 3; 3 refused → 1 + 2: five attempts, three answers, per call.
+    assert [len(t) for t in service.sent_targets] == [2, 1, 2, 2, 1, 2]
+    assert service.rewards_requests() == 10 and wrapped.scorer.requests == 10
+    np.testing.assert_allclose(info["focal_reward"], 20 / 255 + 0.03, atol=1e-6)
+    assert obs["confidence_map"].shape == (5, *GRID)
+    split = [r for r in caplog.records if "splitting" in r.getMessage()]
+    assert len(split) == 1
+
+
+def test_wrapper_single_frame_too_large_says_what_to_do():
+    wrapped = FocalRewardWrapper(FrameEnv(), client_for(FakeService(max_frames=0)), target="cow")
+    with pytest.raises(PayloadTooLargeError, match=r"one 8×10 frame .* send smaller frames"):
+        wrapped.reset(seed=0)
+    wrapped.close()
 
 
 # --------------------------------------------------------------------------- synthetic weights

@@ -17,6 +17,7 @@ from gymnasium.utils.env_checker import check_env
 
 from reward_client import RetryPolicy, RewardClient
 from reward_client.gym import FocalRewardWrapper, VectorFocalRewardWrapper
+from tests.servers import ServerProcess
 
 from .conftest import CountingTransport, ServerFactory, free_port
 from .replay import ReplayEnv
@@ -200,3 +201,24 @@ def test_sb3_map_is_stacked_by_a_frame_stack_after_the_wrapper(server_url, repla
         envs.close()
     assert envs.observation_space["confidence_map"].shape == (10, 48)
     assert obs["confidence_map"].shape == (2, 10, 48) and obs["confidence_map"][:, :, -16:].any()
+
+
+def test_vector_wrapper_splits_requests_over_the_server_pixel_budget(
+    e2e_cache_dir, tmp_path, replay_frames, reference_engine
+):
+    two_frames = str(2 * 160 * 256)  # the server takes at most two 160×256 frames per request
+    limits = ("--limits-max-request-pixels", two_frames, "--limits-max-image-pixels", two_frames)
+    transport = CountingTransport()
+    with ServerProcess(e2e_cache_dir, args=limits, log_path=tmp_path / "server.log") as server:
+        client = RewardClient(server.url, transport=transport)
+        envs = VectorFocalRewardWrapper(make_vector(replay_frames), client, target=list(TARGETS))
+        try:
+            envs.reset(seed=0)
+            steps = [envs.step(actions_at(t)) for t in range(1, 4)]
+        finally:
+            envs.close()
+    assert transport.paths[REWARDS] == 4 * 3  # per call: 4 frames refused, then 2 + 2
+    frames = [frame for obs, *_ in steps for frame in obs["observation"]]
+    expected, _ = reference(reference_engine, frames, list(TARGETS) * 3)
+    focal = np.concatenate([info["focal_reward"] for *_, info in steps])
+    np.testing.assert_allclose(focal, expected, atol=ATOL)
