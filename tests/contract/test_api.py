@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import re
+import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -1223,14 +1224,20 @@ def test_server_concurrent_requests_match_sequential(server_api: ServerApi) -> N
     batch = frames(8)
     requests = [_concurrent_request(i, f) for i, f in enumerate(batch)]
     alone = [parse(server_api.post("/v1/rewards", **req)) for req, parse in requests]
+    ready = threading.Barrier(len(requests))  # connected first, then all post at once
 
     def one(item: tuple[dict[str, Any], Callable[..., Any]]) -> dict[str, Any]:
         request, parse = item
         with httpx.Client(base_url=server_api.base_url, timeout=30) as client:
+            assert client.get("/healthz").status_code == 200
+            ready.wait(timeout=30)
             return parse(client.post("/v1/rewards", **request))
 
+    batches_before = _metric(server_api.get("/metrics").text, "reward_batch_frames_count")
     with ThreadPoolExecutor(max_workers=len(requests)) as pool:
         together = list(pool.map(one, requests))
+    batches = _metric(server_api.get("/metrics").text, "reward_batch_frames_count") - batches_before
+    assert batches < len(requests), "no batch merged two requests"
     for single, merged in zip(alone, together, strict=True):
         assert merged["targets"] == single["targets"]
         np.testing.assert_allclose(merged["rewards"], single["rewards"], atol=ATOL, rtol=0)
