@@ -219,8 +219,11 @@ def cmd_serve(settings: Settings) -> int:
 
     from .app import create_app, resolve_checkpoint
     from .connections import ACCEPT_BACKLOG, bounded_protocol, install_repeated_log_filter
+    from .models.checkpoint import check_checkpoint
 
-    resolve_checkpoint(settings)  # fail now, with instructions, rather than inside uvicorn
+    # Fail now, in one line that names the fix, rather than as a lifespan traceback in uvicorn.
+    checkpoint = resolve_checkpoint(settings)
+    check_checkpoint(checkpoint, allow_unknown_weights=settings.allow_unknown_weights)
     DrainingServer = draining_server_class()
     if settings.torch_threads:
         torch.set_num_threads(settings.torch_threads)

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import hashlib
 import io
+import os
 import random
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -18,6 +20,8 @@ import torch
 from reward_service.errors import CheckpointError
 from reward_service.models.checkpoint import (
     LoadedModel,
+    check_checkpoint,
+    checkpoint_md5,
     load_model,
     official_state_dict,
     save_official_checkpoint,
@@ -434,7 +438,46 @@ def test_load_model_missing_file(tmp_path: Path) -> None:
 
 
 def test_load_model_directory_is_not_a_file(tmp_path: Path) -> None:
-    assert "not found" in checkpoint_error(tmp_path).message
+    message = checkpoint_error(tmp_path).message
+    assert "is a directory" in message and str(tmp_path / "attn.pth") in message
+
+
+def test_checkpoint_md5_is_remembered_per_version_of_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "weights.pth"
+    path.write_bytes(b"first version " * 1000)
+    time.sleep(0.3)  # settled (older than the file-time granularity): its md5 is remembered
+    first = checkpoint_md5(path)
+    assert first == md5_of(path)
+    assert checkpoint_md5(path) == first
+    # rewritten in place, same size: a new version, hashed again
+    path.write_bytes(b"other version " * 1000)
+    assert checkpoint_md5(path) == md5_of(path) != first
+    # replaced by another file under the same name (what fetch and import do)
+    other = tmp_path / "new.pth"
+    other.write_bytes(b"first version " * 1000)
+    os.replace(other, path)
+    assert checkpoint_md5(path) == first
+
+
+@pytest.mark.parametrize(
+    ("spec", "expected"),
+    [
+        ("synthetic:x", "non-negative integer seed"),
+        ("{tmp}/missing/attn.pth", "checkpoint file not found"),
+        ("{tmp}", "is a directory"),
+        ("{tmp}/unknown.pth", "--allow-unknown-weights"),
+    ],
+    ids=["seed", "missing", "directory", "unknown-md5"],
+)
+def test_check_checkpoint_refuses_in_one_line(tmp_path: Path, spec: str, expected: str) -> None:
+    (tmp_path / "unknown.pth").write_bytes(b"not the official file")
+    with pytest.raises(CheckpointError) as info:
+        check_checkpoint(spec.format(tmp=tmp_path))
+    assert expected in info.value.message
+    assert "\n" not in info.value.message
+    assert check_checkpoint("synthetic:3") is None
+    unknown = tmp_path / "unknown.pth"
+    assert check_checkpoint(unknown, allow_unknown_weights=True) == md5_of(unknown)
 
 
 @pytest.mark.parametrize(

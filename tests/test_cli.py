@@ -5,12 +5,15 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import subprocess
+import sys
 import threading
 from collections.abc import Iterator
 from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import cv2
+import httpx
 import numpy as np
 import pytest
 import yaml
@@ -19,6 +22,7 @@ from pydantic import BaseModel
 from reward_service.cli import build_parser, env_name, main, settings_flags, settings_from_args
 from reward_service.config import Settings
 from tests.conftest import FRAMES_DIR
+from tests.servers import ServerProcess, free_port
 
 REPO = Path(__file__).resolve().parent.parent
 OPENAPI = REPO / "openapi.yaml"
@@ -336,3 +340,58 @@ def test_cli_weights_fetch_urls_from_the_environment(served_weights, monkeypatch
     assert main(["weights", "fetch", "--md5", md5, "--no-progress"]) == 0
     assert (tmp_path / "weights" / "attn.pth").read_bytes() == payload
     assert Settings().weights_urls == [missing, url]
+
+
+# ------------------------------------------------------------ serve: checkpoint preflight
+
+
+def _serve_exits(tmp_path: Path, checkpoint: str, *flags: str, as_nobody: bool = False):
+    """``reward-service serve`` as a real process that must refuse to start."""
+    command = [
+        sys.executable, "-m", "reward_service.cli", "serve", "--checkpoint", checkpoint,
+        "--cache-dir", str(tmp_path / "cache"), "--host", "127.0.0.1", "--port", str(free_port()),
+        *flags,
+    ]  # fmt: skip
+    if as_nobody:  # setpriv, not Popen(user=): the venv's python lives under root's home
+        command = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", *command]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("REWARD_SERVICE_")}
+    return subprocess.run(command, capture_output=True, text=True, timeout=120, cwd=REPO, env=env)
+
+
+@pytest.mark.parametrize(
+    ("checkpoint", "flags", "expected"),
+    [
+        ("{tmp}/wegihts/attn.pth", (), "checkpoint file not found: {tmp}/wegihts/attn.pth"),
+        ("{tmp}", (), "is a directory; pass the file inside it, e.g. --checkpoint {tmp}/attn.pth"),
+        ("synthetic:O", (), "need a non-negative integer seed, got 'synthetic:O'"),
+        ("{tmp}/other.pth", (), "not the official MineCLIP attn checkpoint"),
+        ("{tmp}/other.pth", ("--no-allow-unknown-weights",), "--allow-unknown-weights"),
+    ],
+    ids=["mistyped-path", "directory", "bad-seed", "unknown-md5", "unknown-md5-names-the-flag"],
+)
+def test_cli_serve_bad_checkpoint_is_one_line_and_exit_2(tmp_path, checkpoint, flags, expected):
+    (tmp_path / "other.pth").write_bytes(b"a file that is not the official checkpoint")
+    result = _serve_exits(tmp_path, checkpoint.format(tmp=tmp_path), *flags)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1, result.stderr  # one line, no traceback
+    assert result.stderr.startswith("error: ")
+    assert expected.format(tmp=tmp_path) in result.stderr
+
+
+def test_cli_serve_unreadable_checkpoint_is_one_line_and_exit_2(tmp_path):
+    checkpoint = tmp_path / "attn.pth"
+    checkpoint.write_bytes(b"weights")
+    checkpoint.chmod(0o000)
+    # root reads anything: run as nobody, who cannot even enter pytest's tmp directory
+    result = _serve_exits(tmp_path, str(checkpoint), as_nobody=os.geteuid() == 0)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1, result.stderr
+    assert f"error: cannot read checkpoint {checkpoint}: Permission denied" in result.stderr
+
+
+def test_cli_serve_good_synthetic_checkpoint_still_starts(tmp_path):
+    server = ServerProcess(tmp_path).start()
+    try:
+        assert httpx.get(f"{server.url}/readyz", timeout=10).status_code == 200
+    finally:
+        server.stop()

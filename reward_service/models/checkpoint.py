@@ -12,7 +12,10 @@ caller explicitly allows unknown weights, so nobody serves a wrong file believin
 from __future__ import annotations
 
 import logging
+import os
 import pickle
+import stat
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -162,10 +165,10 @@ def load_model(
         ('synthetic', 'synthetic:0')
     """
     spec = str(checkpoint)
-    try:
-        seed = parse_synthetic(spec)
-    except ValueError as exc:
-        raise CheckpointError(str(exc)) from exc
+    md5 = check_checkpoint(
+        spec, allow_unknown_weights=allow_unknown_weights, expected_md5=expected_md5
+    )
+    seed = parse_synthetic(spec)  # a valid seed or None: checked above
     if seed is not None:
         log.warning(
             "using SYNTHETIC MineCLIP weights (%s): untrained, rewards are meaningless", spec
@@ -173,17 +176,9 @@ def load_model(
         model = synthetic_model(config, seed)
         fingerprint = spec if config == MINECLIP_ATTN else f"{spec}/{config.name}"
         return LoadedModel(model, "synthetic", fingerprint, spec)
+    assert md5 is not None  # a file, checked above
     path = Path(checkpoint).expanduser()
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint file not found: {path}", details={"path": str(path)})
-    md5 = file_md5(path)
     official = md5 == expected_md5
-    if not official and not allow_unknown_weights:
-        raise CheckpointError(
-            f"{path} has md5 {md5}, not the official MineCLIP attn checkpoint ({expected_md5}); "
-            "pass allow_unknown_weights (--allow-unknown-weights) to load it anyway",
-            details={"path": str(path), "md5": md5, "expected_md5": expected_md5},
-        )
     raw = _read_checkpoint(path, trusted=official)
     state = raw.get("state_dict", raw) if isinstance(raw, dict) else raw
     if not isinstance(state, dict):
@@ -193,3 +188,96 @@ def load_model(
     if not official:
         log.warning("loaded UNVERIFIED weights from %s (md5 %s)", path, md5)
     return LoadedModel(model, kind, f"md5:{md5}", str(path))
+
+
+def check_checkpoint(
+    checkpoint: str | Path,
+    *,
+    allow_unknown_weights: bool = False,
+    expected_md5: str = OFFICIAL_ATTN_MD5,
+) -> str | None:
+    """Refuse a checkpoint that cannot be loaded, cheaply and before anything slow starts.
+
+    ``serve`` calls it before uvicorn so that a mistyped path or seed is one line on stderr,
+    not a lifespan traceback; :func:`load_model` calls it too, so both give the same message.
+    The file's md5 is remembered (:func:`checkpoint_md5`), so the load after this check does
+    not hash the file a second time.
+
+    Returns:
+        The file's md5, or ``None`` for ``synthetic:<seed>``.
+
+    Raises:
+        CheckpointError: a bad synthetic seed, a missing path, a directory, an unreadable file,
+            or an md5 that is not the official one without ``allow_unknown_weights``; the
+            message (one line) names the problem and the fix.
+
+    Example:
+        >>> check_checkpoint("synthetic:0") is None
+        True
+    """
+    spec = str(checkpoint)
+    try:
+        if parse_synthetic(spec) is not None:
+            return None
+    except ValueError as exc:
+        raise CheckpointError(f"{exc}; use e.g. --checkpoint synthetic:0") from exc
+    path = Path(checkpoint).expanduser()
+    details = {"path": str(path)}
+    try:
+        mode = path.stat().st_mode
+        if stat.S_ISDIR(mode):
+            raise CheckpointError(
+                f"checkpoint {path} is a directory; pass the file inside it, e.g. "
+                f"--checkpoint {path / 'attn.pth'}",
+                details=details,
+            )
+        md5 = checkpoint_md5(path)
+    except (FileNotFoundError, NotADirectoryError) as exc:
+        raise CheckpointError(
+            f"checkpoint file not found: {path}; check the path given as --checkpoint or "
+            f"REWARD_SERVICE_CHECKPOINT, or put the weights there with `reward-service weights "
+            f"fetch --dest {path}` (or `weights import FILE --dest {path}`)",
+            details=details,
+        ) from exc
+    except OSError as exc:
+        raise CheckpointError(
+            f"cannot read checkpoint {path}: {exc.strerror or exc}; make it (and its "
+            "directories) readable by this user, or point --checkpoint at a readable copy",
+            details=details,
+        ) from exc
+    if md5 != expected_md5 and not allow_unknown_weights:
+        raise CheckpointError(
+            f"{path} has md5 {md5}, not the official MineCLIP attn checkpoint ({expected_md5}); "
+            "download it again (`reward-service weights fetch`), or pass allow_unknown_weights "
+            "(--allow-unknown-weights) to load it anyway",
+            details={**details, "md5": md5, "expected_md5": expected_md5},
+        )
+    return md5
+
+
+# (device, inode, size, mtime, ctime) -> md5: any rewrite of the file changes the key.
+_MD5_MEMO: dict[tuple[int, int, int, int, int], str] = {}
+_MD5_MEMO_ENTRIES = 8
+_SETTLED_NS = 200_000_000  # many kernel ticks
+
+
+def checkpoint_md5(path: Path) -> str:
+    """The md5 of ``path``, hashed once per version of the file in this process.
+
+    Why: start-up checks the checkpoint before uvicorn starts and the loader checks it again;
+    hashing the 634 MB file twice would add its whole hashing time to every start. The key is
+    the file's identity and its size, mtime and ctime, so a replaced or rewritten file is hashed
+    again.
+    """
+    info = os.stat(path)
+    key = (info.st_dev, info.st_ino, info.st_size, info.st_mtime_ns, info.st_ctime_ns)
+    md5 = _MD5_MEMO.get(key)
+    if md5 is None:
+        md5 = file_md5(path)
+        # File times are coarse (a kernel tick): a file written just now could be written again
+        # with the same stat, so only settled files are remembered (git's "racy" rule).
+        if time.time_ns() - max(info.st_mtime_ns, info.st_ctime_ns) > _SETTLED_NS:
+            if len(_MD5_MEMO) >= _MD5_MEMO_ENTRIES:
+                _MD5_MEMO.clear()
+            _MD5_MEMO[key] = md5
+    return md5
