@@ -385,7 +385,7 @@ def test_targets_llm_failures_fall_back_to_rules(
 def test_targets_llm_wrong_key_and_transport(
     llm_server: FakeLLMServer, caplog: pytest.LogCaptureFixture
 ) -> None:
-    transport = httpx.HTTPTransport(retries=0)
+    transport = httpx.AsyncHTTPTransport(retries=0)
     client = LLMResolver(llm_server.base_url, "m", "wrong-key", transport=transport)
     try:
         with caplog.at_level(logging.WARNING, logger=llm.__name__):

@@ -12,16 +12,19 @@ The API key is sent as ``Authorization: Bearer <key>`` and is never logged or pu
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import re
+import ssl
 import threading
 import time
+from collections.abc import Coroutine
 from concurrent.futures import ThreadPoolExecutor
-from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
 from typing import Any
 
+import certifi
 import httpx
 
 logger = logging.getLogger(__name__)
@@ -146,21 +149,21 @@ class CircuitBreaker:
 class LLMResolver:
     """Ask an OpenAI-compatible chat model for the target; ``None`` on any failure.
 
-    A slow or dead LLM must not hold the service's threads: each call runs on this resolver's
-    own pool of ``max_concurrent_calls`` threads and the caller waits at most ``timeout_s`` for
-    it (httpx's timeout bounds each read, not the whole call, so a server trickling bytes would
-    otherwise hold a call for ever). When every slot is taken, the call is skipped (rules
-    answer) instead of queued, and after ``circuit_failures`` failures in a row calls stop for
-    ``circuit_open_s`` (:class:`CircuitBreaker`).
+    A slow or dead LLM must not hold the service's threads. httpx's timeout bounds each read,
+    not the whole call, so a server trickling bytes would hold a call for ever; each call
+    therefore runs as a coroutine under one ``timeout_s`` deadline, which cancels it (and closes
+    its connection) when it passes. At most ``max_concurrent_calls`` run at once: beyond that the
+    call is skipped (the rules answer) rather than queued, and after ``circuit_failures``
+    failures in a row calls stop for ``circuit_open_s`` (:class:`CircuitBreaker`).
 
     Args:
         base_url: API root including the version, e.g. ``http://127.0.0.1:8000/v1``; the
             request goes to ``{base_url}/chat/completions``.
         model: model name sent in the request body.
         api_key: bearer token, or ``None`` for servers without auth.
-        timeout_s: the most a caller waits for one answer; short, because rules are the
-            fallback.
-        transport: optional httpx transport (tests, proxies, custom TLS).
+        timeout_s: the most one call may take, connecting to the last byte; short, because
+            rules are the fallback.
+        transport: optional async httpx transport (tests, proxies, custom TLS).
         max_concurrent_calls: calls in flight at once.
         circuit_failures, circuit_open_s: the circuit breaker (see above).
     """
@@ -171,7 +174,7 @@ class LLMResolver:
         model: str,
         api_key: str | None,
         timeout_s: float = 10.0,
-        transport: httpx.BaseTransport | None = None,
+        transport: httpx.AsyncBaseTransport | None = None,
         *,
         max_concurrent_calls: int = 4,
         circuit_failures: int = 3,
@@ -180,15 +183,12 @@ class LLMResolver:
         self.url = base_url.rstrip("/") + "/chat/completions"
         self.model = model
         self.timeout_s = timeout_s
-        headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
-        limits = httpx.Limits(max_connections=max_concurrent_calls)
-        # httpx's own timeout a little later than the caller's deadline: the caller gives up
-        # first (and says so); the call's thread then ends soon after.
-        self._client = httpx.Client(
-            timeout=timeout_s + 1.0, headers=headers, transport=transport, limits=limits
-        )
         self.max_concurrent_calls = max_concurrent_calls
-        self._calls = ThreadPoolExecutor(max_concurrent_calls, thread_name_prefix="llm")
+        self._headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
+        self._transport = transport
+        # Loading the CA bundle is most of the cost of a client; each call makes its own client
+        # (its connection must not outlive the call's event loop), so they share one context.
+        self._tls = ssl.create_default_context(cafile=certifi.where())
         self._slots = threading.BoundedSemaphore(max_concurrent_calls)
         self.breaker = CircuitBreaker(circuit_failures, circuit_open_s)
 
@@ -204,15 +204,9 @@ class LLMResolver:
             logger.debug("LLM target resolver: %d calls busy; rules", self.max_concurrent_calls)
             return None
         try:
-            future = self._calls.submit(self._call, instruction)
-        except RuntimeError:  # closed
+            answer = _run(self._call(instruction))
+        finally:
             self._slots.release()
-            return None
-        try:
-            answer = future.result(timeout=self.timeout_s)
-        except FutureTimeout:
-            logger.warning("LLM target resolver timed out after %.1fs; using rules", self.timeout_s)
-            answer = None
         if self.breaker.record(answer is not None):
             logger.warning(
                 "LLM target resolver failed %d times in a row: rules only for %.0f s",
@@ -221,13 +215,15 @@ class LLMResolver:
             )
         return answer
 
-    def _call(self, instruction: str) -> LLMAnswer | None:
+    async def _call(self, instruction: str) -> LLMAnswer | None:
         try:
-            return self._request(instruction)
-        finally:
-            self._slots.release()
+            async with asyncio.timeout(self.timeout_s):
+                return await self._request(instruction)
+        except TimeoutError:
+            logger.warning("LLM target resolver timed out after %.1fs; using rules", self.timeout_s)
+            return None
 
-    def _request(self, instruction: str) -> LLMAnswer | None:
+    async def _request(self, instruction: str) -> LLMAnswer | None:
         body = {
             "model": self.model,
             "temperature": 0,
@@ -238,16 +234,24 @@ class LLMResolver:
             ],
         }
         try:
-            with self._client.stream("POST", self.url, json=body) as response:
+            async with (
+                httpx.AsyncClient(
+                    timeout=self.timeout_s,
+                    headers=self._headers,
+                    transport=self._transport,
+                    verify=self._tls,
+                ) as client,
+                client.stream("POST", self.url, json=body) as response,
+            ):
                 response.raise_for_status()
                 data = bytearray()
-                for chunk in response.iter_bytes():
+                async for chunk in response.aiter_bytes():
                     data += chunk
                     if len(data) > MAX_RESPONSE_BYTES:
                         raise ValueError(f"answer longer than {MAX_RESPONSE_BYTES} bytes")
             content = json.loads(data)["choices"][0]["message"]["content"]
         except httpx.TimeoutException:
-            logger.debug("LLM call timed out (its caller has already used the rules)")
+            logger.warning("LLM target resolver timed out after %.1fs; using rules", self.timeout_s)
             return None
         except httpx.HTTPStatusError as exc:
             logger.warning("LLM target resolver got HTTP %d; using rules", exc.response.status_code)
@@ -261,6 +265,15 @@ class LLMResolver:
         return answer
 
     def close(self) -> None:
-        """Release the threads and the HTTP connection pool (calls in flight are abandoned)."""
-        self._calls.shutdown(wait=False, cancel_futures=True)
-        self._client.close()
+        """Nothing to release: each call opens and closes its own connection."""
+
+
+def _run(call: Coroutine[Any, Any, LLMAnswer | None]) -> LLMAnswer | None:
+    """Run a call to completion from synchronous code, also where an event loop is running in
+    this thread (then on a helper thread, since a loop cannot be nested)."""
+    try:
+        asyncio.get_running_loop()
+    except RuntimeError:
+        return asyncio.run(call)
+    with ThreadPoolExecutor(1, thread_name_prefix="llm") as helper:
+        return helper.submit(asyncio.run, call).result()
