@@ -220,6 +220,7 @@ def cmd_serve(settings: Settings) -> int:
     from .app import create_app, resolve_checkpoint
     from .connections import ACCEPT_BACKLOG, bounded_protocol, install_repeated_log_filter
     from .models.checkpoint import check_checkpoint
+    from .startup_errors import StartupErrors
 
     # Fail now, in one line that names the fix, rather than as a lifespan traceback in uvicorn.
     checkpoint = resolve_checkpoint(settings)
@@ -227,7 +228,7 @@ def cmd_serve(settings: Settings) -> int:
     DrainingServer = draining_server_class()
     if settings.torch_threads:
         torch.set_num_threads(settings.torch_threads)
-    app = create_app(settings)
+    app = StartupErrors(create_app(settings))  # a failed weights load: one line, exit 2
     bind: dict[str, Any] = {"host": settings.host, "port": settings.port}
     if settings.uds:
         bind = {"uds": str(settings.uds)}
@@ -242,7 +243,12 @@ def cmd_serve(settings: Settings) -> int:
         timeout_keep_alive=math.ceil(settings.connections.keep_alive_timeout_s),
     )
     install_repeated_log_filter()  # after uvicorn.Config: it (re)configures its loggers
-    DrainingServer(config).run()
+    try:
+        DrainingServer(config).run()
+    except SystemExit:  # uvicorn exits 3 when the lifespan startup fails
+        if app.error is None:
+            raise
+        raise app.error from None  # main() prints its message in one line and returns 2
     return 0
 
 

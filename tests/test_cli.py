@@ -389,9 +389,20 @@ def test_cli_serve_unreadable_checkpoint_is_one_line_and_exit_2(tmp_path):
     assert f"error: cannot read checkpoint {checkpoint}: Permission denied" in result.stderr
 
 
+def test_cli_serve_checkpoint_failing_to_load_is_one_error_line_and_exit_2(tmp_path):
+    """Past the check (unknown md5 allowed), the load itself fails inside the lifespan."""
+    checkpoint = tmp_path / "corrupt.pth"
+    checkpoint.write_bytes(b"PK\x03\x04 a truncated zip, not a checkpoint")
+    result = _serve_exits(tmp_path, str(checkpoint), "--allow-unknown-weights")
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr
+    last = result.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"error: cannot read checkpoint {checkpoint}"), result.stderr
+
+
 def test_cli_serve_good_synthetic_checkpoint_still_starts(tmp_path):
     server = ServerProcess(tmp_path).start()
     try:
         assert httpx.get(f"{server.url}/readyz", timeout=10).status_code == 200
     finally:
-        server.stop()
+        assert server.stop() == 0  # SIGTERM still drains through the startup-error wrapper
