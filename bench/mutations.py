@@ -1,0 +1,164 @@
+"""Standing mutations of the reward math: each must make the fast tests fail (run by hand).
+
+A test that still passes with its feature broken proves nothing. This script breaks the reward
+math in a few well-known ways, one at a time, in a *copy* of the working tree (the tree itself is
+never touched, so it is safe while others work in it), runs the tests that should notice, and
+reports every mutation that survived. Not part of CI: each mutation costs a pytest run.
+
+Usage (from the repository root)::
+
+    python -m bench.mutations            # all mutations
+    python -m bench.mutations -k binar   # those whose name contains "binar"
+
+Exit status 0 when every mutation was caught (and the unmutated copy passes), 1 otherwise.
+Add a mutation when you add reward math: name it, give the exact line it changes and the tests
+that must catch it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+FOCAL = "reward_service/rewards/focal.py"
+CONFIDENCE = "reward_service/rewards/confidence.py"
+VIDEO = "reward_service/rewards/video.py"
+ENGINE = "reward_service/engine.py"
+CONTRACT_OPTIONS = "tests/contract/test_api.py::test_rewards_options_match_engine"
+
+
+@dataclass(frozen=True)
+class Mutation:
+    name: str
+    path: str
+    old: str  # must occur exactly once in the file
+    new: str
+    tests: tuple[str, ...]  # pytest arguments that must fail with the mutation in place
+
+
+MUTATIONS = (
+    Mutation(
+        "gaussian sigma W/2 instead of W/3",
+        FOCAL,
+        'divisor = 3.0 if name == "gaussian" else 5.0',
+        'divisor = 2.0 if name == "gaussian" else 5.0',
+        ("tests/test_focal.py",),
+    ),
+    Mutation(
+        "gaussian kernel not normalised to max 1",
+        FOCAL,
+        "        return kernel / kernel.max()",
+        "        return kernel",
+        ("tests/test_focal.py",),
+    ),
+    Mutation(
+        "argmax mask ignored",
+        FOCAL,
+        "        maps = maps * argmax_masks",
+        "        maps = maps",
+        ("tests/test_focal.py", CONTRACT_OPTIONS, "-k", "asgi"),
+    ),
+    Mutation(
+        "binarize threshold ignored",
+        FOCAL,
+        "    if binarize:",
+        "    if False:",
+        ("tests/test_focal.py", CONTRACT_OPTIONS, "-k", "asgi"),
+    ),
+    Mutation(
+        "prompt denoising never applied",
+        CONFIDENCE,
+        "    if denoise:",
+        "    if False:",
+        ("tests/test_focal.py", CONTRACT_OPTIONS, "-k", "asgi"),
+    ),
+    Mutation(
+        "softmax without MineCLIP's logit scale",
+        CONFIDENCE,
+        "    probs = torch.softmax(logit_scale * logits, dim=-1)\n    suppressed",
+        "    probs = torch.softmax(logits, dim=-1)\n    suppressed",
+        ("tests/test_focal.py", "tests/test_engine.py"),
+    ),
+    Mutation(
+        "video reward: chance fixed at 1/32 whatever the prompt count",
+        VIDEO,
+        "(probs[:, 0] - 1.0 / logits.shape[-1])",
+        "(probs[:, 0] - 1.0 / 32)",
+        ("tests/test_focal.py", "tests/test_engine.py", "-k", "video or mineclip"),
+    ),
+    Mutation(
+        "video reward: default negatives dropped",
+        ENGINE,
+        "negatives = negative_prompts() if negatives is None else negatives",
+        "negatives = () if negatives is None else negatives",
+        ("tests/test_engine.py", "-k", "mineclip"),
+    ),
+)
+
+
+def copy_tree(destination: Path) -> None:
+    """Tracked and untracked-but-not-ignored files of the working tree (no venv, no caches)."""
+    listed = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard", "-z"],
+        cwd=REPO,
+        check=True,
+        capture_output=True,
+    ).stdout.split(b"\0")
+    for raw in filter(None, listed):
+        relative = raw.decode()
+        source = REPO / relative
+        if source.is_file():
+            target = destination / relative
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, target)
+
+
+def run_tests(root: Path, tests: tuple[str, ...]) -> int:
+    """pytest in the copy: the copy's packages shadow the editable install (cwd comes first)."""
+    command = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests]
+    return subprocess.run(command, cwd=root, capture_output=True).returncode
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("-k", default="", help="only mutations whose name contains this")
+    args = parser.parse_args()
+    chosen = [m for m in MUTATIONS if args.k.lower() in m.name.lower()]
+    survived: list[str] = []
+    baseline: dict[tuple[str, ...], int] = {}  # each selection runs unmutated once
+    with tempfile.TemporaryDirectory(prefix="mutations-") as tmp:
+        root = Path(tmp)
+        copy_tree(root)
+        for mutation in chosen:
+            path = root / mutation.path
+            original = path.read_text()
+            if original.count(mutation.old) != 1:
+                print(f"STALE   {mutation.name}: the line to mutate is not in {mutation.path}")
+                survived.append(mutation.name)
+                continue
+            if mutation.tests not in baseline:
+                baseline[mutation.tests] = run_tests(root, mutation.tests)
+            if baseline[mutation.tests] != 0:
+                print(f"BROKEN  {mutation.name}: the tests fail even without the mutation")
+                survived.append(mutation.name)
+                continue
+            path.write_text(original.replace(mutation.old, mutation.new))
+            try:
+                caught = run_tests(root, mutation.tests) != 0
+            finally:
+                path.write_text(original)
+            print(f"{'caught ' if caught else 'SURVIVED'} {mutation.name}")
+            if not caught:
+                survived.append(mutation.name)
+    print(f"{len(chosen) - len(survived)} of {len(chosen)} mutations caught")
+    return 1 if survived else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
