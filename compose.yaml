@@ -3,7 +3,10 @@
 #   REWARD_SERVICE_CHECKPOINT=synthetic:0 docker compose up   offline: untrained weights (says so)
 #   docker compose --profile gpu up reward-service-gpu  CUDA image on an NVIDIA GPU (:8000)
 #   docker compose --profile scale up                   N replicas behind nginx (:8080)
-# Configuration is only through REWARD_SERVICE_* variables (see README, "Configuration").
+# The service is configured only through REWARD_SERVICE_* variables (see README,
+# "Configuration"). Ports are published on the host's loopback only, by default:
+#   REWARD_PUBLISH_ADDRESS (127.0.0.1; 0.0.0.0 exposes the API to the network: configure auth
+#   first), REWARD_PUBLISH_PORT (8000), REWARD_NGINX_PORT (8080).
 
 x-service-env: &service-env
   REWARD_SERVICE_CHECKPOINT: ${REWARD_SERVICE_CHECKPOINT:-/weights/attn.pth}
@@ -35,7 +38,7 @@ services:
     command: ["serve"]
     environment: *service-env
     ports:
-      - "8000:8000"
+      - "${REWARD_PUBLISH_ADDRESS:-127.0.0.1}:${REWARD_PUBLISH_PORT:-8000}:8000"
     volumes:
       - weights:/weights:ro
       - cache:/cache
@@ -57,7 +60,7 @@ services:
       REWARD_SERVICE_DEVICE: cuda
       REWARD_SERVICE_DTYPE: bfloat16
     ports:
-      - "8000:8000"
+      - "${REWARD_PUBLISH_ADDRESS:-127.0.0.1}:${REWARD_PUBLISH_PORT:-8000}:8000"
     volumes:
       - weights:/weights:ro
       - cache:/cache
@@ -104,7 +107,7 @@ services:
     volumes:
       - ./docker/nginx/reward-service.conf.template:/etc/nginx/templates/default.conf.template:ro
     ports:
-      - "8080:8080"
+      - "${REWARD_PUBLISH_ADDRESS:-127.0.0.1}:${REWARD_NGINX_PORT:-8080}:8080"
     depends_on:
       - replica
     restart: unless-stopped

@@ -1,6 +1,8 @@
 # One reward-service replica per GPU (or per CPU node), stateless: scale with replicas / the HPA.
-# Weights come from a PersistentVolumeClaim filled once by `reward-service weights fetch`
-# (the init container does it when the file is missing).
+# Weights come from a PersistentVolumeClaim, mounted read-only, that weights-job.yaml fills once
+# (apply it and wait for it first). Pods never download: many pods starting together would each
+# hit Google Drive's quota. A pod that starts before the volume is seeded exits with a one-line
+# error naming the missing file and is restarted (with back-off) until the Job has finished.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -19,14 +21,6 @@ spec:
         runAsNonRoot: true
         runAsUser: 10001
         fsGroup: 10001
-      initContainers:
-        - name: weights
-          image: reward-service:cuda
-          args: ["weights", "fetch", "--no-progress"]
-          env:
-            - {name: REWARD_SERVICE_CHECKPOINT, value: /weights/attn.pth}
-          volumeMounts:
-            - {name: weights, mountPath: /weights}
       containers:
         - name: reward-service
           image: reward-service:cuda
