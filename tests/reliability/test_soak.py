@@ -1,7 +1,8 @@
 """Bounded soak: 8 clients below capacity for ~90 s against a real server.
 
-Zero errors; every request is answered exactly once and with its own result (each response's
-rewards equal the in-process tiny engine's rewards for exactly its frames and targets); memory
+Zero errors; every request is answered exactly once and with its own result (each response
+echoes its own request id and carries the in-process tiny engine's rewards for exactly its frames
+and targets, and the server's request and frame counters equal what the clients sent); memory
 stays flat. Prints one summary line for the README. ``REWARD_SOAK_SECONDS`` shortens or
 lengthens it (default 90).
 """
@@ -16,7 +17,6 @@ import statistics
 import threading
 import time
 import uuid
-from collections import Counter
 from pathlib import Path
 
 import httpx
@@ -75,8 +75,8 @@ def test_soak_eight_clients_get_their_own_results_with_flat_memory(tmp_path: Pat
     stop = threading.Event()
     lock = threading.Lock()
     errors: list[str] = []
-    answered: Counter[str] = Counter()
     latencies: list[float] = []
+    replies_per_client = [0] * CLIENTS
     frames_sent = [0]
     rss: list[tuple[float, float]] = []
     started = time.monotonic()
@@ -118,8 +118,8 @@ def test_soak_eight_clients_get_their_own_results_with_flat_memory(tmp_path: Pat
                 except httpx.HTTPError as exc:
                     took, problem = time.perf_counter() - began, f"{type(exc).__name__}: {exc}"
                 with lock:
-                    answered[rid] += 1
                     latencies.append(took)
+                    replies_per_client[seed] += 1
                     frames_sent[0] += len(picks)
                     if problem:
                         errors.append(problem)
@@ -161,9 +161,10 @@ def test_soak_eight_clients_get_their_own_results_with_flat_memory(tmp_path: Pat
     )
     assert not errors, errors[:5]
     assert alive and not any(t.is_alive() for t in threads)
-    assert requests > CLIENTS * 10
-    assert set(answered.values()) == {1}, "a request id was answered twice"
-    # the server saw each request once and computed each frame once
+    # every client was answered repeatedly (how many times depends on the machine, not the code)
+    assert min(replies_per_client) >= 2, replies_per_client
+    # the server saw each request once and computed each frame once (each reply's own id and
+    # rewards were checked above)
     served = metric(metrics, "reward_http_requests_total", route="/v1/rewards", status="200")
     assert served == requests, (served, requests)
     assert metric(metrics, "reward_frames_total") == frames_sent[0]
