@@ -327,9 +327,11 @@ class MineCLIPRewardWrapper(gym.Wrapper):
         return self._frame_embedding(self.frames.frame(obs))
 
     def _frame_embedding(self, frame: np.ndarray) -> np.ndarray:
-        # The map is discarded: CLS embeddings do not depend on the target word.
+        # The map is discarded: CLS embeddings depend on neither the target nor the vocabulary,
+        # so a one-word vocabulary (the least the service takes) keeps a cold server from being
+        # asked for its whole default vocabulary (more new words than one request may add).
         result = self.client.rewards(
-            frame, target="scene", return_maps=False, return_embeddings=True
+            frame, target="scene", vocabulary=["sky"], return_maps=False, return_embeddings=True
         )
         assert result.embeddings is not None
         return result.embeddings[0]
