@@ -302,44 +302,6 @@ components:
       - error
       title: ErrorResponse
       type: object
-    FrameModel:
-      properties:
-        png:
-          anyOf:
-          - type: string
-          - type: 'null'
-          title: Png
-          description: base64 PNG file (RGB or gray)
-        jpeg:
-          anyOf:
-          - type: string
-          - type: 'null'
-          title: Jpeg
-          description: base64 JPEG file
-        raw:
-          anyOf:
-          - type: string
-          - type: 'null'
-          title: Raw
-          description: base64 of H×W×3 uint8 RGB bytes, row-major
-        shape:
-          anyOf:
-          - items:
-              type: integer
-            type: array
-            maxItems: 4
-          - type: 'null'
-          title: Shape
-          description: '[H, W, 3] for raw frames'
-          examples:
-          - - 160
-            - 256
-            - 3
-      additionalProperties: false
-      type: object
-      title: FrameModel
-      description: 'One frame: exactly one of ``png``, ``jpeg`` (base64 files) or ``raw`` (base64 RGB
-        bytes).'
     HealthResponse:
       properties:
         status:
@@ -470,68 +432,6 @@ components:
       - synthetic
       title: ModelSummary
       description: Which weights produced a response; ``synthetic`` true = untrained, not a real reward.
-    RewardOptionsModel:
-      properties:
-        kernel:
-          type: string
-          enum:
-          - gaussian
-          - gaussian_thin
-          - linear
-          - none
-          title: Kernel
-          description: focal kernel; gaussian σ=(W/3,H/3) is COPL's default
-          default: gaussian
-        argmax_mask:
-          type: boolean
-          title: Argmax Mask
-          description: count only patches where the target wins
-          default: false
-        binarize:
-          anyOf:
-          - type: number
-            exclusiveMaximum: 1.0
-            minimum: 0.0
-          - type: 'null'
-          title: Binarize
-          description: 'threshold: above → 1, below → 0 (COPL hunt: 0.2 with argmax_mask)'
-        denoise:
-          anyOf:
-          - type: number
-            maximum: 1.0
-            minimum: 0.0
-          - type: 'null'
-          title: Denoise
-          description: prompt-denoising threshold (COPL default 0.5); null = off
-        vocabulary:
-          anyOf:
-          - items:
-              type: string
-            type: array
-            maxItems: 512
-          - type: 'null'
-          title: Vocabulary
-          description: replaces the 66 default words the target competes with
-        extra_words:
-          items:
-            type: string
-          type: array
-          maxItems: 64
-          title: Extra Words
-        return_maps:
-          type: boolean
-          title: Return Maps
-          description: include the 10×16 confidence maps
-          default: true
-        return_embeddings:
-          type: boolean
-          title: Return Embeddings
-          description: include 512-d CLS image embeddings
-          default: false
-      additionalProperties: false
-      type: object
-      title: RewardOptionsModel
-      description: How confidence maps become rewards (COPL's ``--ir_*`` flags) and what to return.
     RewardResultModel:
       properties:
         reward:
@@ -591,20 +491,6 @@ components:
       - model
       - timings_ms
       title: RewardsResponse
-    TargetsRequest:
-      properties:
-        instruction:
-          type: string
-          maxLength: 1000
-          minLength: 1
-          title: Instruction
-          examples:
-          - obtain wool
-      additionalProperties: false
-      type: object
-      required:
-      - instruction
-      title: TargetsRequest
     TargetsResponse:
       properties:
         target:
@@ -628,29 +514,113 @@ components:
       - object_centric
       - source
       title: TargetsResponse
-    VisualizeRequest:
-      properties:
-        frame:
-          $ref: '#/components/schemas/FrameModel'
-        instruction:
-          anyOf:
-          - type: string
-            maxLength: 1000
-          - type: 'null'
-          title: Instruction
-        target:
-          anyOf:
-          - type: string
-            maxLength: 64
-          - type: 'null'
-          title: Target
-        options:
-          $ref: '#/components/schemas/RewardOptionsModel'
+    FrameModel:
       additionalProperties: false
+      description: 'One frame: exactly one of ``png``, ``jpeg`` (base64 files) or ``raw`` (base64 RGB
+        bytes).'
+      properties:
+        png:
+          anyOf:
+          - type: string
+          - type: 'null'
+          default: null
+          description: base64 PNG file (RGB or gray)
+          title: Png
+        jpeg:
+          anyOf:
+          - type: string
+          - type: 'null'
+          default: null
+          description: base64 JPEG file
+          title: Jpeg
+        raw:
+          anyOf:
+          - type: string
+          - type: 'null'
+          default: null
+          description: base64 of H×W×3 uint8 RGB bytes, row-major
+          title: Raw
+        shape:
+          anyOf:
+          - items:
+              type: integer
+            maxItems: 4
+            type: array
+          - type: 'null'
+          default: null
+          description: '[H, W, 3] for raw frames'
+          examples:
+          - - 160
+            - 256
+            - 3
+          title: Shape
+      title: FrameModel
       type: object
-      required:
-      - frame
-      title: VisualizeRequest
+    RewardOptionsModel:
+      additionalProperties: false
+      description: How confidence maps become rewards (COPL's ``--ir_*`` flags) and what to return.
+      properties:
+        kernel:
+          default: gaussian
+          description: focal kernel; gaussian σ=(W/3,H/3) is COPL's default
+          enum:
+          - gaussian
+          - gaussian_thin
+          - linear
+          - none
+          title: Kernel
+          type: string
+        argmax_mask:
+          default: false
+          description: count only patches where the target wins
+          title: Argmax Mask
+          type: boolean
+        binarize:
+          anyOf:
+          - exclusiveMaximum: 1.0
+            minimum: 0.0
+            type: number
+          - type: 'null'
+          default: null
+          description: 'threshold: above → 1, below → 0 (COPL hunt: 0.2 with argmax_mask)'
+          title: Binarize
+        denoise:
+          anyOf:
+          - maximum: 1.0
+            minimum: 0.0
+            type: number
+          - type: 'null'
+          default: null
+          description: prompt-denoising threshold (COPL default 0.5); null = off
+          title: Denoise
+        vocabulary:
+          anyOf:
+          - items:
+              type: string
+            maxItems: 512
+            type: array
+          - type: 'null'
+          default: null
+          description: replaces the 66 default words the target competes with
+          title: Vocabulary
+        extra_words:
+          items:
+            type: string
+          maxItems: 64
+          title: Extra Words
+          type: array
+        return_maps:
+          default: true
+          description: include the 10×16 confidence maps
+          title: Return Maps
+          type: boolean
+        return_embeddings:
+          default: false
+          description: include 512-d CLS image embeddings
+          title: Return Embeddings
+          type: boolean
+      title: RewardOptionsModel
+      type: object
     RewardsRequest:
       additionalProperties: false
       description: Frames and what to look for (JSON form).
@@ -760,4 +730,43 @@ components:
       - prompt
       - embeddings
       title: MineclipRewardsRequest
+      type: object
+    TargetsRequest:
+      additionalProperties: false
+      properties:
+        instruction:
+          examples:
+          - obtain wool
+          maxLength: 1000
+          minLength: 1
+          title: Instruction
+          type: string
+      required:
+      - instruction
+      title: TargetsRequest
+      type: object
+    VisualizeRequest:
+      additionalProperties: false
+      properties:
+        frame:
+          $ref: '#/components/schemas/FrameModel'
+        instruction:
+          anyOf:
+          - maxLength: 1000
+            type: string
+          - type: 'null'
+          default: null
+          title: Instruction
+        target:
+          anyOf:
+          - maxLength: 64
+            type: string
+          - type: 'null'
+          default: null
+          title: Target
+        options:
+          $ref: '#/components/schemas/RewardOptionsModel'
+      required:
+      - frame
+      title: VisualizeRequest
       type: object

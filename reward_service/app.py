@@ -36,7 +36,13 @@ from .targets import LLMResolver, TargetResolver
 
 log = logging.getLogger("reward_service")
 
-EXTRA_SCHEMAS = (schemas.RewardsRequest, schemas.MineclipRewardsRequest, schemas.ErrorResponse)
+EXTRA_SCHEMAS = (
+    schemas.RewardsRequest,
+    schemas.MineclipRewardsRequest,
+    schemas.TargetsRequest,
+    schemas.VisualizeRequest,
+    schemas.ErrorResponse,
+)
 
 
 def resolve_checkpoint(settings: Settings) -> str:

@@ -133,6 +133,18 @@ def test_hostile_lists_refused_before_parsing(cache_dir: Path):
             )
         with server.http(timeout=60) as client:
             invalid = client.post("/v1/rewards", content=bad_items, headers=JSON_HEADERS)
+            # routes whose bodies FastAPI used to parse on the event loop: padded with 2M items
+            padding = b",".join([b"{}"] * 2_000_000)
+            padded = {
+                "/v1/targets": b'{"instruction": "hunt a cow", "x": [' + padding + b"]}",
+                "/v1/visualize": b'{"target": "cow", "frame": {"raw": "AAAA", "shape": [1, 1, '
+                + padding
+                + b"]}}",
+            }
+            others = {
+                route: client.post(route, content=body, headers=JSON_HEADERS)
+                for route, body in padded.items()
+            }
         peak = peak_rss_mb(pid) - before
     sizes = {"json": len(json_flood), "msgpack": len(msgpack_flood)}
     for name, result in results.items():
@@ -143,6 +155,9 @@ def test_hostile_lists_refused_before_parsing(cache_dir: Path):
         assert set(result.normal_status) == {200}
         print(f"\nhostile lists: 2M items in {name} ({sizes[name]} B) -> {result.summary()}")
     assert "values" in results["json"].attack.json()["error"]["message"]
+    for route, response in others.items():
+        assert response.status_code == 413, (route, response.text[:300])
+        assert "values" in response.json()["error"]["message"], route
     assert "max_array_len" in results["msgpack"].attack.json()["error"]["message"]
     # 2000 bad items: only the first few errors come back, and the message says how many more
     assert invalid.status_code == 422, invalid.text[:300]

@@ -8,6 +8,7 @@ from fastapi import Request
 
 from ...config import (
     MAX_EXTRA_WORDS,
+    MAX_FRAMES_CEILING,
     MAX_NEGATIVE_PROMPTS,
     MAX_VOCABULARY_WORDS,
     MAX_WINDOW_FRAMES,
@@ -43,39 +44,48 @@ def model_headers(engine: RewardEngine) -> dict[str, str]:
     return {"X-Reward-Weights": engine.info.weights}
 
 
-def json_request_body(schema_name: str, msgpack_note: str) -> dict[str, Any]:
-    """OpenAPI requestBody for routes that parse JSON or msgpack themselves."""
-    return {
-        "requestBody": {
-            "required": True,
-            "content": {
-                MEDIA_JSON: {"schema": {"$ref": f"#/components/schemas/{schema_name}"}},
-                "application/msgpack": {
-                    "schema": {"type": "string", "format": "binary", "description": msgpack_note}
-                },
-            },
-        }
+def json_request_body(schema_name: str, msgpack_note: str | None = None) -> dict[str, Any]:
+    """OpenAPI requestBody for routes that parse their bodies themselves (JSON, and msgpack
+    when ``msgpack_note`` describes it)."""
+    content: dict[str, Any] = {
+        MEDIA_JSON: {"schema": {"$ref": f"#/components/schemas/{schema_name}"}}
     }
+    if msgpack_note is not None:
+        content["application/msgpack"] = {
+            "schema": {"type": "string", "format": "binary", "description": msgpack_note}
+        }
+    return {"requestBody": {"required": True, "content": content}}
+
+
+# Any JSON body may hold this many values: parsing them costs little, and a body that breaks the
+# schema's list bounds by a few items is then answered by the schema's own 422 naming the field.
+MIN_JSON_VALUES = 4096
 
 
 def msgpack_limits(limits: LimitSettings) -> MsgpackLimits:
-    """The longest list any request may hold (frames, targets or a vocabulary), the widest map
-    (a request's fields) and the largest string or byte block (the body itself)."""
+    """The longest list any request may hold (the schemas' ceiling: past the configured frame
+    limit the answer is a 413 naming it), the widest map (a request's fields) and the largest
+    string or byte block (the body itself)."""
     return MsgpackLimits(
-        max_array_len=max(limits.max_frames_per_request, MAX_VOCABULARY_WORDS),
+        max_array_len=max(MAX_FRAMES_CEILING, MAX_VOCABULARY_WORDS),
         max_map_len=32,
         max_str_len=limits.max_body_bytes,
         max_bin_len=limits.max_body_bytes,
     )
 
 
-def rewards_json_values(limits: LimitSettings) -> int:
-    """Values a JSON rewards body may hold: a few per frame (a raw frame's shape has three),
-    one target or instruction per frame, the vocabulary, extra words and options."""
-    per_frame = 8
-    return per_frame * limits.max_frames_per_request + MAX_VOCABULARY_WORDS + MAX_EXTRA_WORDS + 64
+def rewards_json_values(frames: int = MAX_FRAMES_CEILING) -> int:
+    """Values a JSON rewards (or visualize) body of ``frames`` frames may hold: a few per frame
+    (a raw frame's shape has three), one target or instruction per frame, the vocabulary, extra
+    words and options."""
+    per_frame = 16
+    return max(MIN_JSON_VALUES, per_frame * frames + MAX_VOCABULARY_WORDS + MAX_EXTRA_WORDS + 64)
 
 
 def mineclip_json_values(embed_dim: int, max_windows: int) -> int:
     """Values a JSON video-reward body may hold: full windows of embeddings and the prompts."""
-    return max_windows * MAX_WINDOW_FRAMES * embed_dim + MAX_NEGATIVE_PROMPTS + 16
+    return max(MIN_JSON_VALUES, max_windows * MAX_WINDOW_FRAMES * embed_dim + MAX_NEGATIVE_PROMPTS)
+
+
+# A targets body is one instruction: the floor is far more than it needs.
+TARGETS_JSON_VALUES = MIN_JSON_VALUES

@@ -73,8 +73,7 @@ async def rewards(request: Request, service: ServiceDep, settings: SettingsDep) 
         raw_frames = payload.pop("frames", None)
         task: RewardsTask = validate(RewardsTask, payload)
     else:
-        values = rewards_json_values(limits)
-        parsed = await parse_json(RewardsRequest, body, max_values=values)
+        parsed = await parse_json(RewardsRequest, body, max_values=rewards_json_values())
         raw_frames = [frame.model_dump() for frame in parsed.frames]
         task = parsed
     decode = partial(

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 
-from ..deps import ServiceDep
+from ..deps import ServiceDep, parse_json
 from ..errors import ERROR_RESPONSES
 from ..schemas import TargetsRequest, TargetsResponse
+from .common import TARGETS_JSON_VALUES, json_request_body
 
 router = APIRouter(tags=["targets"])
 
@@ -17,8 +18,12 @@ router = APIRouter(tags=["targets"])
     summary="Resolve an instruction to the object a focal reward should centre",
     response_model=TargetsResponse,
     responses=ERROR_RESPONSES,
+    openapi_extra=json_request_body("TargetsRequest"),
 )
-async def targets(body: TargetsRequest, service: ServiceDep) -> TargetsResponse:
+async def targets(request: Request, service: ServiceDep) -> TargetsResponse:
+    # Parsed here, not by FastAPI: a body padded with two million items is refused before it is
+    # parsed, and a big one parses in a thread instead of on the event loop.
+    body = await parse_json(TargetsRequest, await request.body(), max_values=TARGETS_JSON_VALUES)
     resolution = await service.resolve(body.instruction)
     return TargetsResponse(
         target=resolution.target,

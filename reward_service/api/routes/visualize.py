@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, Request, Response
 
 from ...overlay import encode_png, render_overlay
 from ..codecs import decode_frames
-from ..deps import ServiceDep, SettingsDep
+from ..deps import ServiceDep, SettingsDep, parse_json
 from ..errors import ERROR_RESPONSES
 from ..schemas import VisualizeRequest
-from .common import model_headers
+from .common import json_request_body, model_headers, rewards_json_values
 from .rewards import engine_options
 
 router = APIRouter(tags=["rewards"])
@@ -27,8 +27,14 @@ router = APIRouter(tags=["rewards"])
         },
         **ERROR_RESPONSES,
     },
+    openapi_extra=json_request_body("VisualizeRequest"),
 )
-async def visualize(body: VisualizeRequest, service: ServiceDep, settings: SettingsDep) -> Response:
+async def visualize(request: Request, service: ServiceDep, settings: SettingsDep) -> Response:
+    # Parsed here, not by FastAPI: the body is bounded before parsing and a big one parses in a
+    # thread (FastAPI would parse any body on the event loop first).
+    body = await parse_json(
+        VisualizeRequest, await request.body(), max_values=rewards_json_values(1)
+    )
     limits = settings.limits
     # The frame is resized to the model input as it is decoded, so the overlay is drawn on what
     # the model saw and its size is bounded whatever size the request declares.
