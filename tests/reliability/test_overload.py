@@ -1,8 +1,10 @@
 """Overload: a real server with a small queue, driven at about twice what it can compute.
 
-The bounded queue must shed load instead of growing: every answer is 200 or a prompt 503
-``overloaded`` with ``Retry-After``, memory stays flat, and once the load stops the server is as
-fast as before. A request whose queue deadline passes is answered 503 and never computed.
+The bounded queue must shed load instead of growing: every answer is 200 or a 503 ``overloaded``
+with ``Retry-After`` that comes back sooner than a served request (it never waits for the model),
+memory stays flat, and once the load stops the queue is empty and requests are served again. A
+request whose queue deadline passes is answered 503 and never computed. Latencies are printed
+(``-s``) for the README, never compared with a wall-clock threshold: 2 shared cores are noisy.
 """
 
 from __future__ import annotations
@@ -53,9 +55,9 @@ def post(client: httpx.Client, body: bytes) -> Outcome:
 def baseline_seconds(url: str, body: bytes, count: int = 8) -> float:
     with httpx.Client(base_url=url, timeout=30) as client:
         post(client, body)  # warm the connection and the kernels
-        times = [post(client, body).seconds for _ in range(count)]
-    assert all(t > 0 for t in times)
-    return statistics.median(times)
+        outcomes = [post(client, body) for _ in range(count)]
+    assert all(o.status == 200 for o in outcomes), outcomes
+    return statistics.median(o.seconds for o in outcomes)
 
 
 def p95(values: list[float]) -> float:
@@ -127,7 +129,7 @@ def test_overload_sheds_load_with_prompt_503s_and_recovers(cache_dir: Path):
             c.close()
 
         time.sleep(0.5)  # let the server settle
-        recovered = baseline_seconds(server.url, body, count=5)
+        recovered = baseline_seconds(server.url, body, count=5)  # all 200 again
         metrics = httpx.get(server.url + "/metrics", timeout=10).text
 
     ok = [o for o in outcomes if o.status == 200]
@@ -156,11 +158,12 @@ def test_overload_sheds_load_with_prompt_503s_and_recovers(cache_dir: Path):
     assert ok and shed, "the load should be both served and shed"
     assert all(o.code == "overloaded" and o.retry_after for o in shed), shed[:3]
     assert all(int(o.retry_after or 0) >= 1 for o in shed)
-    assert p95([o.seconds for o in shed]) < 1.0
-    assert max(queued) <= 64, queued  # the queue never holds more than its bound
+    # shedding is prompt: a 503 skips the queue and the model, so it beats a served request
+    assert statistics.median(o.seconds for o in shed) < statistics.median(o.seconds for o in ok)
+    assert 0 < max(queued) <= 64, queued  # it filled, and never beyond its bound
     assert peak - idle_rss < 400, (idle_rss, rss)  # a generous cap over idle
     assert second_half - first_half < 100, rss  # and no growth while the load goes on
-    assert recovered < 2 * unloaded + 0.05, (unloaded, recovered)
+    assert metric(metrics, "reward_queue_frames") == 0  # nothing left behind once it stops
     # the server counted what it answered: every 200 computed its frames, no 5xx but 503
     assert metric(metrics, "reward_frames_total") >= FRAMES_PER_REQUEST * len(ok)
     assert metric(metrics, "reward_http_requests_total", route="/v1/rewards", status="503") == len(
