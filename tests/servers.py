@@ -78,7 +78,11 @@ class ServerProcess:
             )
         self.history.append(self.process)
         if wait:
-            self.wait_ready(timeout_s=timeout_s)
+            try:
+                self.wait_ready(timeout_s=timeout_s)
+            except BaseException:
+                self.stop()  # a `with` block that never started never reaches __exit__
+                raise
         return self
 
     def http(self, timeout: float = 2.0) -> httpx.Client:
