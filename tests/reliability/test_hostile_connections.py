@@ -47,8 +47,20 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
         yield process
 
 
+OPENED: list[socket.socket] = []
+
+
+@pytest.fixture(autouse=True)
+def close_sockets() -> Iterator[None]:
+    """Every attacker socket is closed after its test, also when the test fails midway."""
+    yield
+    while OPENED:
+        OPENED.pop().close()
+
+
 def connect(server: ServerProcess) -> socket.socket:
     sock = socket.create_connection(("127.0.0.1", server.port), timeout=WAIT_S)
+    OPENED.append(sock)
     return sock
 
 
@@ -107,8 +119,6 @@ def test_hostile_half_open_and_slowloris_headers_get_408_and_close(server: Serve
             time.sleep(0.2)
         answers = [read_until_closed(sock) for sock in silent + trickling]
         after = normal_latencies(client)
-    for sock in silent + trickling:
-        sock.close()
     statuses = [status_and_error(answer) for answer in answers]
     assert all(status == 408 for status, _ in statuses), statuses
     assert all(error["code"] == "request_timeout" for _, error in statuses)
@@ -134,8 +144,6 @@ def test_hostile_connection_flood_is_refused_503_and_kept_clients_answer(
         fds_during = fd_count(pid)
         answers = [read_until_closed(sock) for sock in sockets]
         rss_after = rss_mb(pid)
-        for sock in sockets:
-            sock.close()
         # once the idle ones are closed, a new client gets in again
         with server.http(timeout=WAIT_S) as fresh:
             assert fresh.get("/healthz").status_code == 200
@@ -188,8 +196,6 @@ def test_hostile_trickled_body_gets_408_and_stalled_uploads_share_a_budget(
         # the budget came back: a complete body as large as a stalled one is parsed again
         late = client.post("/v1/rewards", content=b" " * upload + b"{}", headers={
             "Content-Type": "application/json"})  # fmt: skip
-    for sock in [trickle, *stalled]:
-        sock.close()
     statuses = [status_and_error(answer) for answer in answers]
     assert statuses[0][0] == 408 and statuses[0][1]["code"] == "request_timeout"
     stalled_statuses = sorted(status for status, _ in statuses[1:])
@@ -212,6 +218,7 @@ def test_hostile_malformed_request_flood_logs_once(server: ServerProcess) -> Non
         sock = connect(server)
         sock.sendall(b"\x00\x01 not http at all\r\n\r\n")
         read_until_closed(sock)
+        OPENED.remove(sock)
         sock.close()
     with server.http(timeout=WAIT_S) as client:
         assert client.get("/healthz").status_code == 200
