@@ -482,18 +482,29 @@ def test_mineclip_wrapper_works_while_server_warms_up(
     server = server_factory(cache_dir=tmp_path / "cold-cache", wait=False)
     server.wait_ready("/healthz")
     client = RewardClient(server.url)
-    env = MineCLIPRewardWrapper(ReplayEnv(replay_frames, 10), client, "hunt a cow")
+    # "a cow" beats chance against the 31 default negatives on this window of the tiny model
+    # ("hunt a cow" scores exactly 0, which a server dropping the negatives would also give).
+    prompt = "a cow"
+    env = MineCLIPRewardWrapper(ReplayEnv(replay_frames, 10), client, prompt)
     try:
         model = client.model()
         assert model["ready"] is False and model["pad_embedding"] is None
-        env.reset(seed=0)
-        _, _, _, _, info = env.step(1)
+        first, _ = env.reset(seed=0)
+        second, _, _, _, info = env.step(1)
     finally:
         env.close()
         client.close()
     assert env._pad is not None
-    np.testing.assert_allclose(env._pad, reference_engine.pad_embedding(), atol=ATOL)
-    assert np.isfinite(info["mineclip_reward"])
+    pad = reference_engine.pad_embedding()
+    np.testing.assert_allclose(env._pad, pad, atol=ATOL)
+    embeddings = reference_engine.rewards(
+        np.stack([first, second]), targets="scene", return_embeddings=True
+    ).embeddings
+    assert embeddings is not None
+    window = np.stack([pad] * 14 + list(embeddings))[None]  # [1, 16, E]: 14 pads, 2 frames
+    expected = reference_engine.mineclip_rewards(window, prompt)
+    assert expected[0] > 0.05
+    assert info["mineclip_reward"] == pytest.approx(float(expected[0]), abs=ATOL)
 
 
 # ----------------------------------------------------------------------- Stable-Baselines3
