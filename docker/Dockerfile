@@ -53,8 +53,9 @@ VOLUME ["/weights", "/cache"]
 USER app
 EXPOSE 8000
 # Readiness, not liveness: 200 once the weights are loaded and the vocabulary is warm. The start
-# period covers loading a 634 MB checkpoint and a cold text cache on a small CPU.
-HEALTHCHECK --interval=10s --timeout=3s --start-period=180s --retries=3 \
+# period covers loading a 634 MB checkpoint and a cold text cache on a small, busy CPU; it costs
+# nothing where start-up is fast (the first success ends it).
+HEALTHCHECK --interval=10s --timeout=3s --start-period=600s --retries=3 \
     CMD ["python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/readyz', timeout=2).status != 200)"]
 # Exec form: SIGTERM reaches the server, which drains in-flight requests before exiting.
 ENTRYPOINT ["reward-service"]
