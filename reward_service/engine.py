@@ -506,9 +506,9 @@ class RewardEngine:
         Returns:
             float32 [B]: ``max(p_prompt − 1/P, 0)``.
         """
-        window = torch.tensor(
-            np.asarray(embeddings, dtype=np.float32)
-        )  # a copy: input may be read-only
+        # A contiguous copy: the input may be read-only or a negative-stride view (torch
+        # refuses both).
+        window = torch.from_numpy(np.array(embeddings, dtype=np.float32, order="C", copy=True))
         embed_dim = self.model.config.embed_dim
         max_frames = self.model.config.temporal.max_frames
         if window.ndim != 3 or window.shape[-1] != embed_dim or window.shape[0] == 0:

@@ -353,6 +353,15 @@ def test_engine_mineclip_rewards_shape(engine, window):
     assert abs(batched[1] - batched[0]) > 1e-6  # frame order matters to the temporal encoder
 
 
+def test_engine_mineclip_rewards_accepts_views_and_read_only_arrays(engine, window):
+    reversed_view = window[:, ::-1]  # negative strides: torch refuses to wrap these
+    expected = engine.mineclip_rewards(np.ascontiguousarray(reversed_view), SCORING_PROMPT)
+    np.testing.assert_array_equal(engine.mineclip_rewards(reversed_view, SCORING_PROMPT), expected)
+    read_only = window.copy()
+    read_only.flags.writeable = False
+    assert engine.mineclip_rewards(read_only, SCORING_PROMPT)[0] > 0.01
+
+
 def test_engine_mineclip_rewards_full_window_and_pad(engine, window):
     pad = engine.pad_embedding()
     assert pad.shape == (EMBED,)
