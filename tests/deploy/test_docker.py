@@ -125,6 +125,24 @@ def test_compose_runs_the_weights_one_shot_then_a_healthy_service_on_loopback(st
     assert model["name"] == "mineclip-attn", "the full-size model, as users get it"
 
 
+def test_compose_weights_import_takes_a_downloaded_file_into_the_volume_if_its_md5_is_known(
+    stack, tmp_path: Path
+):
+    """The README's way around Drive's quota: `compose run ... weights weights import PATH`."""
+    downloaded = tmp_path / "attn.pth"
+    content = np.random.default_rng(1).bytes(100_000)  # not the official file
+    downloaded.write_bytes(content)
+    command = ["run", "--rm", "-v", f"{downloaded}:/tmp/attn.pth:ro",
+               "-e", "REWARD_SERVICE_CHECKPOINT=/weights/attn.pth",  # the default, real weights
+               "weights", "weights", "import", "/tmp/attn.pth", "--no-progress"]  # fmt: skip
+    refused = stack(*command, check=False)
+    assert refused.returncode == 2, refused.stdout + refused.stderr
+    assert "not the official MineCLIP" in refused.stdout + refused.stderr
+    stack(*command, "--allow-unknown-weights")
+    listing = stack("run", "--rm", "--entrypoint", "md5sum", "weights", "/weights/attn.pth")
+    assert hashlib.md5(content).hexdigest() in listing.stdout
+
+
 def test_compose_rewards_equal_the_in_process_engine(stack, full_model, tmp_path):
     from reward_service.engine import RewardEngine
     from reward_service.models.checkpoint import LoadedModel
