@@ -218,8 +218,8 @@ def test_baked_image_holds_only_verified_weights(image: str, tmp_path: Path, doc
     weights = np.random.default_rng(0).bytes(1 << 20)  # not a checkpoint: its md5 is unknown
     (context / "attn.pth").write_bytes(weights)
     baked = "reward-service:cpu-baked-test"
-    build = ["docker", "build", "-f", str(REPO / "docker/Dockerfile.baked"), "-t", baked,
-             "--build-arg", f"BASE_IMAGE={image}"]  # fmt: skip
+    build = ["docker", "build", "--force-rm", "-f", str(REPO / "docker/Dockerfile.baked"),
+             "-t", baked, "--build-arg", f"BASE_IMAGE={image}"]  # fmt: skip
     env = {"DOCKER_BUILDKIT": "0"}
     refused = run([*build, str(context)], env=env, check=False, timeout_s=600, log=docker_log)
     assert refused.returncode != 0
