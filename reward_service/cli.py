@@ -343,13 +343,20 @@ def settings_table() -> str:
     return "\n".join(rows) + "\n"
 
 
+def settings_from_environment() -> Settings | None:
+    """The weights commands' settings (environment only); None after printing why they are bad."""
+    try:
+        return Settings()
+    except ValidationError as exc:
+        print(f"invalid settings:\n{exc}", file=sys.stderr)
+        return None
+
+
 def cmd_weights_fetch(args: argparse.Namespace) -> int:
     from .weights_fetch import OFFICIAL_ATTN_MD5, fetch_weights
 
-    try:
-        settings = Settings()
-    except ValidationError as exc:
-        print(f"invalid settings:\n{exc}", file=sys.stderr)
+    settings = settings_from_environment()
+    if settings is None:
         return 2
     destination = weights_destination(args, settings)
     if destination is None:
@@ -369,10 +376,8 @@ def cmd_weights_fetch(args: argparse.Namespace) -> int:
 def cmd_weights_import(args: argparse.Namespace) -> int:
     from .weights_import import import_weights
 
-    try:
-        settings = Settings()
-    except ValidationError as exc:
-        print(f"invalid settings:\n{exc}", file=sys.stderr)
+    settings = settings_from_environment()
+    if settings is None:
         return 2
     # A synthetic checkpoint in the configuration fetches nothing, but an explicit import still
     # means "put this file where serve looks for the official weights".
