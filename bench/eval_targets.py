@@ -26,7 +26,11 @@ from pathlib import Path
 
 from reward_service.targets import LLMResolver, TargetResolver
 
-DEFAULT_CASES = Path(__file__).resolve().parents[1] / "tests/data/target_resolution/public.jsonl"
+DATA = Path(__file__).resolve().parents[1] / "tests/data/target_resolution"
+DEFAULT_CASES = DATA / "public.jsonl"
+FPV_CASES = DATA / "fpv_public.jsonl"
+HELD_OUT_EVERY = 3
+"""Every third line of ``fpv_public.jsonl`` (index % 3 == 2) is held out from rule writing."""
 ARTICLES = {"a", "an", "the"}
 
 
@@ -54,6 +58,17 @@ def passes(case: dict, pred_object_centric: bool, pred_target: str | None) -> bo
 
 def load_cases(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def split_held_out(cases: list[dict]) -> tuple[list[dict], list[dict]]:
+    """(development, held-out) halves of a case list, by line number.
+
+    Fixed before the general rules were written (tests/data/target_resolution/README.md): the
+    held-out lines measure rules that were never adjusted to them.
+    """
+    dev = [c for i, c in enumerate(cases) if i % HELD_OUT_EVERY != HELD_OUT_EVERY - 1]
+    held_out = [c for i, c in enumerate(cases) if i % HELD_OUT_EVERY == HELD_OUT_EVERY - 1]
+    return dev, held_out
 
 
 def evaluate(cases: list[dict], resolver: TargetResolver) -> dict:
