@@ -25,7 +25,7 @@ import ftfy
 import regex
 import torch
 
-from reward_service.errors import InvalidInputError
+from ..errors import InvalidInputError
 
 SOT_ID = 49406
 EOT_ID = 49407

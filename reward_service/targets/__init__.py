@@ -19,9 +19,9 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Literal
 
-from reward_service.errors import InvalidInputError
-from reward_service.targets.llm import LLMAnswer, LLMResolver
-from reward_service.targets.rules import resolve_rules
+from ..errors import InvalidInputError
+from .llm import LLMAnswer, LLMResolver
+from .rules import resolve_rules
 
 __all__ = ["MAX_INSTRUCTION_CHARS", "LLMAnswer", "LLMResolver", "Resolution", "TargetResolver"]
 

@@ -22,8 +22,8 @@ import itertools
 import re
 from dataclasses import dataclass, replace
 
-from reward_service.targets import knowledge as kb
-from reward_service.targets import lexicon as lx
+from . import knowledge as kb
+from . import lexicon as lx
 
 _TEMPLATES_NOT_OC = (
     re.compile(r"\bfind (the )?materials? and (craft|smelt|cook|make|build)\b"),
