@@ -11,10 +11,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-import torch
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from . import options as _options
 from .weights_fetch import OFFICIAL_ATTN_URL, default_weights_path
 
 DEFAULT_CACHE_DIR = Path("~/.cache/reward-service")
@@ -47,8 +47,8 @@ class BatchingSettings(BaseModel):
 # unbounded list, and msgpack refuses longer arrays from their headers); the configured limits
 # below them are checked once the bounded lists are parsed.
 MAX_FRAMES_CEILING = 4096
-MAX_VOCABULARY_WORDS = 512
-MAX_EXTRA_WORDS = 64
+MAX_VOCABULARY_WORDS = _options.MAX_VOCABULARY_WORDS  # defined once, in the domain
+MAX_EXTRA_WORDS = _options.MAX_EXTRA_WORDS
 MAX_NEGATIVE_PROMPTS = 255
 MAX_VIDEO_WINDOWS = 256
 MAX_WINDOW_FRAMES = 64  # every backend; the model's own bound (MineCLIP: 32) is the engine's check
@@ -257,7 +257,7 @@ class Settings(BaseSettings):
 
     @model_validator(mode="after")
     def _check_consistency(self) -> Settings:
-        if self.device == "cuda" and not torch.cuda.is_available():
+        if self.device == "cuda" and not _cuda_available():
             raise ValueError("device=cuda but CUDA is not available on this machine")
         if self.dtype == "float16" and self.device != "cuda":
             raise ValueError("dtype=float16 needs device=cuda; use bfloat16 on CPU")
@@ -277,3 +277,11 @@ class Settings(BaseSettings):
     def weights_path(self) -> Path:
         """Where ``weights fetch`` puts the official checkpoint and ``serve`` looks for it."""
         return default_weights_path(self.cache_dir)
+
+
+def _cuda_available() -> bool:
+    """Imports torch only when CUDA is asked for: reading settings (``--help``, the weights
+    commands) must not pay for torch."""
+    import torch
+
+    return bool(torch.cuda.is_available())

@@ -28,13 +28,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .config import MAX_EXTRA_WORDS
-from .errors import InvalidInputError, NotObjectCentricError, UnknownOptionError
-from .hardware import auto_dtype
-from .models.checkpoint import LoadedModel, WeightsKind, load_model
+from .errors import InvalidInputError, NotObjectCentricError
+from .hardware import resolve_precision
+from .models.checkpoint import LoadedModel, load_model
 from .models.config import MINECLIP_ATTN, MineCLIPConfig
 from .models.preprocess import frames_to_tensor, preprocess, resize_uint8
 from .models.tokenizer import get_tokenizer
+from .options import RewardOptions, WeightsKind
 from .rewards.confidence import score_vocabulary
 from .rewards.focal import focal_kernel, focal_rewards
 from .rewards.video import video_reward
@@ -47,6 +47,15 @@ from .vocabulary import (
     normalize_word,
     prompt_templates,
 )
+
+__all__ = [
+    "FrameFeatures",
+    "ModelInfo",
+    "RewardEngine",
+    "RewardOptions",
+    "RewardResult",
+    "normalize_prompt",
+]
 
 log = logging.getLogger(__name__)
 
@@ -98,41 +107,6 @@ class FrameFeatures:
 
 
 @dataclass(frozen=True)
-class RewardOptions:
-    """How maps become rewards (COPL ``--ir_*`` flags) and which words compete.
-
-    Attributes:
-        kernel: ``gaussian`` (default), ``gaussian_thin``, ``linear`` or ``none``.
-        argmax_mask: only count patches where the target is the most likely word.
-        binarize: threshold in (0, 1) or ``None``; COPL's hunt setting is argmax + 0.2.
-        denoise: prompt-denoising threshold in (0, 1] or ``None`` (COPL default 0.5).
-        vocabulary: replaces the 66 default words, or ``None``.
-        extra_words: appended to the vocabulary.
-    """
-
-    kernel: str = "gaussian"
-    argmax_mask: bool = False
-    binarize: float | None = None
-    denoise: float | None = None
-    vocabulary: tuple[str, ...] | None = None
-    extra_words: tuple[str, ...] = ()
-
-    def __post_init__(self) -> None:
-        focal_kernel(self.kernel)  # raises UnknownOptionError on a bad name
-        if self.binarize is not None and not 0.0 <= self.binarize < 1.0:
-            raise InvalidInputError(f"binarize must be in [0, 1), got {self.binarize}")
-        if self.denoise is not None and not 0.0 <= self.denoise <= 1.0:
-            raise InvalidInputError(f"denoise must be in [0, 1], got {self.denoise}")
-        if self.vocabulary is not None:
-            words = tuple(normalize_word(w, field="vocabulary word") for w in self.vocabulary)
-            object.__setattr__(self, "vocabulary", tuple(dict.fromkeys(words)))
-        if len(self.extra_words) > MAX_EXTRA_WORDS:
-            raise InvalidInputError(f"at most {MAX_EXTRA_WORDS} extra_words are allowed")
-        extra = tuple(normalize_word(w, field="extra word") for w in self.extra_words)
-        object.__setattr__(self, "extra_words", extra)
-
-
-@dataclass(frozen=True)
 class RewardResult:
     """Per-frame outputs, in frame order.
 
@@ -181,17 +155,7 @@ class RewardEngine:
         max_frames_per_forward: int = 32,
         max_concurrent_encodes: int = 2,
     ) -> None:
-        self.device = torch.device(device)
-        if dtype == "auto":
-            dtype = auto_dtype(self.device)
-        if dtype not in DTYPES:
-            raise UnknownOptionError(
-                f"unknown dtype {dtype!r}; expected auto or one of {list(DTYPES)}"
-            )
-        if self.device.type == "cuda" and not torch.cuda.is_available():
-            raise InvalidInputError("device 'cuda' requested but CUDA is not available")
-        if dtype == "float16" and self.device.type != "cuda":
-            raise InvalidInputError("float16 is only supported on CUDA; use bfloat16 on CPU")
+        self.device, dtype = resolve_precision(device, dtype)
         self.loaded = loaded
         self.model = loaded.model.to(self.device).eval()
         self.dtype_name = dtype

@@ -10,9 +10,17 @@ import functools
 import importlib.resources
 
 from .errors import InvalidInputError
+from .options import MAX_VOCABULARY_WORDS, MAX_WORD_CHARS, normalize_word
 
-MAX_WORD_CHARS = 64
-MAX_VOCABULARY_WORDS = 512
+__all__ = [
+    "MAX_VOCABULARY_WORDS",
+    "MAX_WORD_CHARS",
+    "build_vocabulary",
+    "default_vocabulary",
+    "negative_prompts",
+    "normalize_word",
+    "prompt_templates",
+]
 
 
 def _read_lines(name: str) -> tuple[str, ...]:
@@ -36,20 +44,6 @@ def prompt_templates() -> tuple[str, ...]:
 def negative_prompts() -> tuple[str, ...]:
     """The 31 negative prompts of COPL's MineCLIP video reward."""
     return _read_lines("negative_prompts.txt")
-
-
-def normalize_word(word: object, *, field: str = "word") -> str:
-    """Validate a vocabulary word or target and return it lowercased with single spaces."""
-    if not isinstance(word, str):
-        raise InvalidInputError(f"{field} must be a string, got {type(word).__name__}")
-    cleaned = " ".join(word.lower().split())
-    if not cleaned:
-        raise InvalidInputError(f"{field} is empty")
-    if len(cleaned) > MAX_WORD_CHARS:
-        raise InvalidInputError(
-            f"{field} is {len(cleaned)} characters long; at most {MAX_WORD_CHARS} are allowed"
-        )
-    return cleaned
 
 
 def build_vocabulary(

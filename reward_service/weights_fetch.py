@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from reward_service.drive_page import HostPage, looks_like_html, read_host_page
 from reward_service.errors import WeightsFetchError
+from reward_service.models.digest import OFFICIAL_ATTN_MD5, file_md5, md5_of
 
 logger = logging.getLogger(__name__)
 
@@ -33,7 +34,6 @@ logger = logging.getLogger(__name__)
 OFFICIAL_ATTN_URL = (
     "https://drive.google.com/uc?export=download&id=1uaZM1ZLBz2dZWcn85rZmjP7LV6Sg5PZW"
 )
-OFFICIAL_ATTN_MD5 = "b5ece9198337cfd117a3bfbd921e56da"
 OFFICIAL_ATTN_FILENAME = "attn.pth"
 MINECLIP_README = "https://github.com/MineDojo/MineCLIP"
 
@@ -56,20 +56,6 @@ def default_weights_path(cache_dir: Path) -> Path:
     without each carrying its own path logic.
     """
     return Path(cache_dir) / "weights" / OFFICIAL_ATTN_FILENAME
-
-
-def file_md5(path: Path, chunk_bytes: int = 1 << 20) -> str:
-    """Return the hex md5 of ``path``, read in chunks so a 1 GB checkpoint never sits in RAM."""
-    return _md5_of(Path(path), chunk_bytes).hexdigest()
-
-
-def _md5_of(path: Path, chunk_bytes: int = 1 << 20) -> hashlib._Hash:
-    # usedforsecurity=False: md5 is an integrity check here, and FIPS builds refuse it otherwise.
-    hasher = hashlib.md5(usedforsecurity=False)
-    with open(path, "rb") as f:
-        while chunk := f.read(chunk_bytes):
-            hasher.update(chunk)
-    return hasher
 
 
 def _error(what: str, dest: Path) -> WeightsFetchError:
@@ -238,7 +224,7 @@ def _download_once(client: httpx.Client, url: str, part: Path, dest: Path, progr
                 total = _content_range(resp.headers.get("content-range"))[1]
                 if total == offset:
                     logger.info("%s is already complete (%d bytes)", part, offset)
-                    return _md5_of(part).hexdigest()
+                    return md5_of(part).hexdigest()
                 logger.warning("server rejected resume at %d (total %s); restarting", offset, total)
                 part.unlink()
                 return _download_once(client, url, part, dest, progress)  # offset 0: no recursion
@@ -302,7 +288,7 @@ def _save_body(
         if start != offset:
             part.unlink(missing_ok=True)
             raise _TransientError(f"server resumed at byte {start}, expected {offset}")
-        hasher = _md5_of(part) if offset else hashlib.md5(usedforsecurity=False)
+        hasher = md5_of(part) if offset else hashlib.md5(usedforsecurity=False)
         mode = "ab"
     else:
         if offset:

@@ -18,20 +18,19 @@ import stat
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import torch
 
 from ..errors import CheckpointError
-from ..weights_fetch import OFFICIAL_ATTN_MD5, file_md5
+from ..options import WeightsKind
 from .config import MINECLIP_ATTN, MineCLIPConfig
+from .digest import OFFICIAL_ATTN_MD5, file_md5
 from .keys import CHECKPOINT_PREFIX, official_names
 from .mineclip import MineCLIP
 from .synthetic import parse_synthetic, synthetic_model
 
 log = logging.getLogger(__name__)
-
-WeightsKind = Literal["official", "unverified", "synthetic"]
 
 
 @dataclass(frozen=True)

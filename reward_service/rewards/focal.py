@@ -9,14 +9,11 @@ approach the object. Everything is computed in float64 and returned as float32, 
 
 from __future__ import annotations
 
-from typing import Literal, get_args
-
 import numpy as np
 
-from ..errors import UnknownOptionError
+from ..options import KERNELS, KernelName, check_kernel
 
-KernelName = Literal["gaussian", "gaussian_thin", "linear", "none"]
-KERNELS: tuple[str, ...] = get_args(KernelName)
+__all__ = ["KERNELS", "KernelName", "focal_kernel", "focal_rewards"]
 
 
 def focal_kernel(name: str, grid: tuple[int, int] = (10, 16)) -> np.ndarray:
@@ -46,10 +43,8 @@ def focal_kernel(name: str, grid: tuple[int, int] = (10, 16)) -> np.ndarray:
         return 1.0 - np.sqrt((xx / width - 0.5) ** 2 + (yy / height - 0.5) ** 2)
     if name == "none":
         return np.ones((height, width), dtype=np.float64)
-    raise UnknownOptionError(
-        f"unknown kernel {name!r}; expected one of {', '.join(KERNELS)}",
-        details={"option": "kernel", "value": name, "allowed": list(KERNELS)},
-    )
+    check_kernel(name)  # raises UnknownOptionError naming the kernels
+    raise AssertionError(f"kernel {name!r} is listed in options.KERNELS but not defined here")
 
 
 def focal_rewards(

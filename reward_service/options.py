@@ -1,0 +1,156 @@
+"""The reward's domain facts, each defined once: option names and defaults, kernels, word limits,
+weights kinds, precisions, and how a word or target is spelled.
+
+Everything that lists one of these facts (the wire schemas, the CLI, the engine, the client's
+contract test) derives it from here, so adding a kernel or changing a limit is a one-line edit.
+This module imports neither torch nor numpy: ``config.py`` and the API schemas read it without
+paying for the model stack. Facts of one model (its input size, patch grid, embedding width,
+prompt templates) are not here: they belong to its backend (:mod:`reward_service.backends`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Literal, get_args
+
+from .errors import InvalidInputError, UnknownOptionError
+
+# ------------------------------------------------------------------------------ kernels
+
+KernelName = Literal["gaussian", "gaussian_thin", "linear", "none"]
+"""Focal kernels (:func:`reward_service.rewards.focal.focal_kernel` defines each)."""
+KERNELS: tuple[str, ...] = get_args(KernelName)
+DEFAULT_KERNEL: KernelName = "gaussian"
+
+# ------------------------------------------------------------------------------ weights
+
+WeightsKind = Literal["official", "unverified", "synthetic"]
+"""What is known about loaded weights: ``official`` (the paper's file, by digest),
+``unverified`` (the user allowed an unknown file), ``synthetic`` (generated, untrained: its
+rewards are meaningless)."""
+WEIGHTS_KINDS: tuple[str, ...] = get_args(WeightsKind)
+
+# ------------------------------------------------------------------------ precision, device
+
+DtypeName = Literal["auto", "float32", "bfloat16", "float16"]
+"""Image-encoder precision; ``auto`` = the fastest one within the documented fidelity bound on
+the device (:func:`reward_service.hardware.auto_dtype`)."""
+DTYPE_NAMES: tuple[str, ...] = get_args(DtypeName)
+DeviceName = Literal["cpu", "cuda"]
+DEVICE_NAMES: tuple[str, ...] = get_args(DeviceName)
+
+
+def check_precision(device_type: str, dtype: str) -> None:
+    """Refuse a device/precision pair that cannot run, whatever the machine (no torch needed;
+    :func:`reward_service.hardware.check_device` checks what this machine has).
+
+    Raises:
+        UnknownOptionError: an unknown dtype or device type.
+        InvalidInputError: float16 off CUDA (CPUs have no fast float16 matmuls; use bfloat16).
+    """
+    if dtype not in DTYPE_NAMES:
+        raise UnknownOptionError(
+            f"unknown dtype {dtype!r}; expected one of {', '.join(DTYPE_NAMES)}",
+            details={"option": "dtype", "value": dtype, "allowed": list(DTYPE_NAMES)},
+        )
+    if device_type not in DEVICE_NAMES:
+        raise UnknownOptionError(
+            f"unknown device {device_type!r}; expected one of {', '.join(DEVICE_NAMES)}",
+            details={"option": "device", "value": device_type, "allowed": list(DEVICE_NAMES)},
+        )
+    if dtype == "float16" and device_type != "cuda":
+        raise InvalidInputError("float16 is only supported on CUDA; use bfloat16 on CPU")
+
+
+# -------------------------------------------------------------------------------- words
+
+MAX_WORD_CHARS = 64
+"""Longest vocabulary word or target, after normalisation (:func:`normalize_word`)."""
+MAX_VOCABULARY_WORDS = 512
+"""Most words one frame's target competes against (base vocabulary + extra words + target)."""
+MAX_EXTRA_WORDS = 64
+"""Most ``extra_words`` one request may append to the vocabulary."""
+
+
+def normalize_word(word: object, *, field: str = "word") -> str:
+    """The one spelling of a vocabulary word or target: lowercase, ``_`` as a space, single
+    spaces (``"Zombie_Pigman"`` → ``"zombie pigman"``).
+
+    Why spaces: the vocabulary files, the prompt templates ("a photo of a {}") and the target
+    resolver all spell multi-word objects with spaces (MineDojo's ids use underscores), and a
+    target must be spelled exactly as its vocabulary word to be found in the softmax.
+
+    Raises:
+        InvalidInputError: not a string, empty, or longer than :data:`MAX_WORD_CHARS`.
+
+    Example:
+        >>> normalize_word("  Zombie_Pigman ")
+        'zombie pigman'
+    """
+    if not isinstance(word, str):
+        raise InvalidInputError(f"{field} must be a string, got {type(word).__name__}")
+    cleaned = " ".join(word.replace("_", " ").lower().split())
+    if not cleaned:
+        raise InvalidInputError(f"{field} is empty")
+    if len(cleaned) > MAX_WORD_CHARS:
+        raise InvalidInputError(
+            f"{field} is {len(cleaned)} characters long; at most {MAX_WORD_CHARS} are allowed"
+        )
+    return cleaned
+
+
+# ------------------------------------------------------------------------------ options
+
+
+def check_kernel(name: object) -> KernelName:
+    """``name`` if it is one of :data:`KERNELS`, else :class:`UnknownOptionError` naming them."""
+    if name not in KERNELS:
+        raise UnknownOptionError(
+            f"unknown kernel {name!r}; expected one of {', '.join(KERNELS)}",
+            details={"option": "kernel", "value": name, "allowed": list(KERNELS)},
+        )
+    return name  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class RewardOptions:
+    """How maps become rewards (COPL ``--ir_*`` flags) and which words compete.
+
+    The field names and defaults here are the wire contract's ``options`` (minus what to
+    return): :data:`REWARD_OPTION_NAMES`, :data:`REWARD_OPTION_DEFAULTS`.
+
+    Attributes:
+        kernel: one of :data:`KERNELS`; ``gaussian`` (σ = (W/3, H/3)) is COPL's default.
+        argmax_mask: only count patches where the target is the most likely word.
+        binarize: threshold in [0, 1) or ``None``; COPL's hunt setting is argmax + 0.2.
+        denoise: prompt-denoising threshold in [0, 1] or ``None`` (COPL default 0.5).
+        vocabulary: replaces the backend's default words, or ``None``.
+        extra_words: appended to the vocabulary (at most :data:`MAX_EXTRA_WORDS`).
+    """
+
+    kernel: KernelName = DEFAULT_KERNEL
+    argmax_mask: bool = False
+    binarize: float | None = None
+    denoise: float | None = None
+    vocabulary: tuple[str, ...] | None = None
+    extra_words: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        check_kernel(self.kernel)
+        if self.binarize is not None and not 0.0 <= self.binarize < 1.0:
+            raise InvalidInputError(f"binarize must be in [0, 1), got {self.binarize}")
+        if self.denoise is not None and not 0.0 <= self.denoise <= 1.0:
+            raise InvalidInputError(f"denoise must be in [0, 1], got {self.denoise}")
+        if self.vocabulary is not None:
+            words = tuple(normalize_word(w, field="vocabulary word") for w in self.vocabulary)
+            object.__setattr__(self, "vocabulary", tuple(dict.fromkeys(words)))
+        if len(self.extra_words) > MAX_EXTRA_WORDS:
+            raise InvalidInputError(f"at most {MAX_EXTRA_WORDS} extra_words are allowed")
+        extra = tuple(normalize_word(w, field="extra word") for w in self.extra_words)
+        object.__setattr__(self, "extra_words", extra)
+
+
+REWARD_OPTION_NAMES: tuple[str, ...] = tuple(f.name for f in fields(RewardOptions))
+"""The scoring options, in the order the wire schema lists them."""
+REWARD_OPTION_DEFAULTS: dict[str, object] = {f.name: f.default for f in fields(RewardOptions)}
+"""Each option's default."""
