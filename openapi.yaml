@@ -766,6 +766,15 @@ components:
           title: Target
         options:
           $ref: '#/components/schemas/RewardOptionsModel'
+        scale:
+          default: absolute
+          description: 'colours: absolute = probability 0–1; auto = this map''s own min–max (the colour
+            bar names the range)'
+          enum:
+          - absolute
+          - auto
+          title: Scale
+          type: string
       required:
       - frame
       title: VisualizeRequest

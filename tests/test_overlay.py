@@ -7,6 +7,7 @@ heat layer (or the label, which names the map's max, so compared maps share thei
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from reward_service.overlay import render_overlay
 
@@ -56,3 +57,106 @@ def test_overlay_different_maps_give_different_pixels() -> None:
     differ = (first != second).any(axis=-1)
     assert differ.sum() == 2 * CELL_PX * CELL_PX  # exactly the two patches that swapped
     assert np.array_equal(render(hot(2, 3)), first)  # and rendering is deterministic
+
+
+# ----------------------------------------------------------------- scales and the colour bar
+
+FAINT = np.linspace(0.01, 0.05, GRID[0] * GRID[1], dtype=np.float32).reshape(GRID)
+
+
+def render_scaled(prob_map: np.ndarray, map_scale: str) -> np.ndarray:
+    return render_overlay(
+        FRAME, prob_map, target="cow", reward=0.5, synthetic=False, scale=SCALE,
+        map_scale=map_scale,
+    )  # fmt: skip
+
+
+def test_overlay_auto_scale_stretches_a_faint_map_over_the_whole_colormap() -> None:
+    """A map of 0.01–0.05 is near-black in absolute colours; auto draws its min as 0 and its
+    max as 1, exactly like an absolute map of 0 and 1 in those cells."""
+    absolute, auto = render_scaled(FAINT, "absolute"), render_scaled(FAINT, "auto")
+    darkest, brightest = (0, 0), (GRID[0] - 1, GRID[1] - 1)
+    spread_absolute = cell(absolute, *brightest).mean() - cell(absolute, *darkest).mean()
+    spread_auto = cell(auto, *brightest).mean() - cell(auto, *darkest).mean()
+    assert spread_absolute < 40 < 80 < spread_auto, (spread_absolute, spread_auto)
+    reference = np.zeros(GRID, dtype=np.float32)
+    reference[brightest] = 1.0
+    extremes = render_scaled(reference, "absolute")
+    assert np.array_equal(cell(auto, *brightest), cell(extremes, *brightest))
+    assert np.array_equal(cell(auto, *darkest), cell(extremes, *darkest))
+
+
+def test_overlay_auto_scale_of_a_flat_map_is_dark_not_an_error() -> None:
+    flat = np.full(GRID, 0.3, dtype=np.float32)
+    image = render_scaled(flat, "auto")
+    assert np.array_equal(cell(image, 4, 4), cell(render_scaled(np.zeros(GRID), "absolute"), 4, 4))
+
+
+def test_overlay_unknown_scale_is_refused() -> None:
+    with pytest.raises(ValueError, match="absolute, auto"):
+        render_scaled(FAINT, "log")
+
+
+def colorbar_row(image: np.ndarray) -> np.ndarray:
+    """The middle row of the top band's right half, float [W/2, 3]."""
+    return image[11, image.shape[1] // 2 :].astype(np.float64)
+
+
+def test_overlay_has_a_colour_bar_from_dark_to_bright() -> None:
+    row = colorbar_row(render(np.zeros(GRID, dtype=np.float32)))
+    coloured = np.flatnonzero(row.max(axis=-1) - row.min(axis=-1) > 30)  # not black/white text
+    assert len(coloured) >= 16  # a gradient, not a stray glyph
+    span = row[coloured[0] : coloured[-1] + 1].mean(axis=-1)
+    assert span[-1] > span[0] + 100 and np.corrcoef(np.arange(len(span)), span)[0, 1] > 0.9
+
+
+def test_overlay_colour_bar_names_the_auto_range() -> None:
+    """The bar's end labels differ between scales: auto names the map's own min and max."""
+    band = slice(0, 22)
+    absolute, auto = render_scaled(FAINT, "absolute"), render_scaled(FAINT, "auto")
+    assert not np.array_equal(absolute[band], auto[band])
+    assert np.array_equal(absolute[22:], render(FAINT)[22:])  # absolute stays the default
+
+
+def test_visualize_scale_auto_draws_the_stretched_map(tiny_engine, tmp_path) -> None:
+    """``/v1/visualize`` with ``scale=auto`` draws the engine's map under auto scaling (and the
+    default stays absolute): the request field reaches the drawing."""
+    import asyncio
+
+    import cv2
+
+    from reward_service.app import create_app
+    from tests.conftest import read_frame
+    from tests.contract.conftest import make_settings, serve_in_process
+    from tests.contract.helpers import png_frame
+
+    frame = read_frame("cow_hunt/040.png")
+    result = tiny_engine.rewards([frame], targets="cow")
+
+    def expected(map_scale: str) -> np.ndarray:
+        return render_overlay(
+            frame, result.maps[0], target="cow", reward=float(result.rewards[0]),
+            synthetic=True, map_scale=map_scale,
+        )  # fmt: skip
+
+    async def fetch(client, **extra) -> np.ndarray:
+        body = {"frame": png_frame(frame), "target": "cow", **extra}
+        response = await client.post("/v1/visualize", json=body)
+        assert response.status_code == 200, response.text
+        bgr = cv2.imdecode(np.frombuffer(response.content, np.uint8), cv2.IMREAD_COLOR)
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    async def main() -> tuple[np.ndarray, np.ndarray, int]:
+        app = create_app(make_settings(tmp_path), engine=tiny_engine)
+        async with serve_in_process(app) as client:
+            bad = await client.post(
+                "/v1/visualize", json={"frame": png_frame(frame), "target": "cow", "scale": "log"}
+            )
+            return await fetch(client, scale="auto"), await fetch(client), bad.status_code
+
+    auto, default, bad_status = asyncio.run(main())
+    below = slice(22, None)
+    assert (auto[below] != expected("auto")[below]).any(axis=-1).mean() < 0.001
+    assert (default[below] != expected("absolute")[below]).any(axis=-1).mean() < 0.001
+    assert (auto[below] != default[below]).any(axis=-1).mean() > 0.3
+    assert bad_status == 422

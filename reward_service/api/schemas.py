@@ -224,6 +224,11 @@ class VisualizeRequest(BaseModel):
     instruction: str | None = Field(None, max_length=1000)
     target: str | None = Field(None, max_length=64)
     options: RewardOptionsModel = Field(default_factory=RewardOptionsModel)
+    scale: Literal["absolute", "auto"] = Field(
+        "absolute",
+        description="colours: absolute = probability 0–1; auto = this map's own min–max "
+        "(the colour bar names the range)",
+    )
 
     @model_validator(mode="after")
     def _one_task(self) -> VisualizeRequest:
