@@ -9,6 +9,8 @@ Usage::
 
     python bench/eval_targets.py                       # rules only, public split
     python bench/eval_targets.py --json out.json --failures
+    python bench/eval_targets.py --domain general      # rules for non-MineCLIP backends on
+                                                       # fpv_public.jsonl: development, held-out
     python bench/eval_targets.py --llm-base-url http://127.0.0.1:8000/v1 --llm-model m \\
         --llm-api-key-env OPENAI_API_KEY
 """
@@ -24,7 +26,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from reward_service.targets import LLMResolver, TargetResolver
+from reward_service.targets import DOMAINS, LLMResolver, TargetResolver
 
 DATA = Path(__file__).resolve().parents[1] / "tests/data/target_resolution"
 DEFAULT_CASES = DATA / "public.jsonl"
@@ -110,7 +112,13 @@ def format_table(report: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--cases", type=Path, default=DEFAULT_CASES, help="labelled JSONL file")
+    ap.add_argument(
+        "--cases",
+        type=Path,
+        help="labelled JSONL file (default: public.jsonl for minecraft, fpv_public.jsonl for "
+        "general, which is then scored on its development and held-out lines separately)",
+    )
+    ap.add_argument("--domain", choices=DOMAINS, default="minecraft", help="which rules answer")
     ap.add_argument("--json", type=Path, help="also write the report (rates and failures) here")
     ap.add_argument("--failures", action="store_true", help="print every failing case")
     ap.add_argument("--llm-base-url", help="OpenAI-compatible API root, e.g. http://host/v1")
@@ -123,9 +131,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.llm_base_url:
         key = os.environ.get(args.llm_api_key_env)
         llm = LLMResolver(args.llm_base_url, args.llm_model, key, timeout_s=args.llm_timeout_s)
-    report = evaluate(load_cases(args.cases), TargetResolver(llm=llm))
+    resolver = TargetResolver(llm=llm, domain=args.domain)
+    cases = load_cases(args.cases or (FPV_CASES if args.domain == "general" else DEFAULT_CASES))
+    report = evaluate(cases, resolver)
     print(format_table(report))
     print(f"\n{report['cases']} cases in {report['seconds'] * 1000:.1f} ms")
+    if args.domain == "general" and args.cases is None:
+        for name, part in zip(("development", "held-out"), split_held_out(cases), strict=True):
+            report[name] = evaluate(part, resolver)
+            print(f"\n{name} lines ({report[name]['cases']} cases):")
+            print(format_table(report[name]))
     if args.failures:
         for f in report["failures"]:
             print(

@@ -21,13 +21,14 @@ import httpx
 import pytest
 
 import reward_service.targets as targets_pkg
-from bench.eval_targets import passes
+from bench.eval_targets import FPV_CASES, passes, split_held_out
 from reward_service.errors import InvalidInputError
 from reward_service.targets import (
     MAX_INSTRUCTION_CHARS,
     LLMResolver,
     Resolution,
     TargetResolver,
+    general,
     llm,
     rules,
 )
@@ -41,9 +42,13 @@ API_KEY = "sk-test-secret-123"
 # The README's scoring rule lives in bench/eval_targets.py (one copy, used by both).
 
 
+def _load(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
 @pytest.fixture(scope="module")
 def cases() -> list[dict]:
-    return [json.loads(line) for line in CASES.read_text().splitlines() if line.strip()]
+    return _load(CASES)
 
 
 @pytest.fixture
@@ -187,6 +192,104 @@ def test_targets_formatting(resolver: TargetResolver, text: str, target: str) ->
     assert resolver.resolve(text).target == target
 
 
+# --- domain-independent rules (non-MineCLIP backends) ---------------------------------------
+@pytest.fixture
+def general_resolver() -> TargetResolver:
+    return TargetResolver(domain="general")
+
+
+@pytest.mark.parametrize("part", ["development", "held-out"])
+def test_targets_general_fpv_pass_rates(general_resolver: TargetResolver, part: str) -> None:
+    """Issue 17's goal on both halves of fpv_public.jsonl (the rules were written on the
+    development lines only; the held-out line numbers were fixed before)."""
+    cases = dict(zip(("development", "held-out"), split_held_out(_load(FPV_CASES)), strict=True))
+    chosen = cases[part]
+    ok = [passes(c, *_pred(general_resolver, c["instruction"])) for c in chosen]
+    oc = [k for k, c in zip(ok, chosen, strict=True) if c["object_centric"]]
+    failed = [c["instruction"] for k, c in zip(ok, chosen, strict=True) if not k]
+    assert _rate(ok) >= 0.9, failed
+    assert _rate(oc) >= 0.85, failed
+
+
+def test_targets_minecraft_rules_fail_the_fpv_cases(resolver: TargetResolver) -> None:
+    """Why the general rules exist: the Minecraft rules answer most of these wrongly."""
+    cases = _load(FPV_CASES)
+    assert _rate([passes(c, *_pred(resolver, c["instruction"])) for c in cases]) < 0.6
+
+
+@pytest.mark.parametrize(
+    ("text", "target"),
+    [
+        ("go to the red box", "red box"),  # a shape noun keeps its colour ...
+        ("Please grab the purple keys!", "purple key"),
+        ("walk to the green door", "door"),  # ... any other noun does not
+        ("navigate towards the kitchen table", "kitchen table"),  # noun modifiers stay
+        ("pick up the shiny little gem", "gem"),  # adjectives that do not identify go
+        ("kill 3 zombies", "zombie"),
+        ("eliminate all enemies", "enemy"),
+        ("collect boxes", "box"),
+        ("your goal is to reach the exit", "exit"),
+        ("go find the chair", "chair"),
+        ("water the plant", "plant"),  # an unknown imperative verb acts on its object
+        ("press the button to open the gate", "button"),  # main clause before purpose
+        ("survive by shooting the imps", "imp"),
+        ("the red cube", "red cube"),  # no verb: the noun phrase itself
+    ],
+)
+def test_targets_general_object_centric(
+    general_resolver: TargetResolver, text: str, target: str
+) -> None:
+    assert general_resolver.resolve(text) == Resolution(target, True, "rules", "general")
+
+
+@pytest.mark.parametrize(
+    ("text", "target"),
+    [
+        ("don't shoot the hostage, shoot the terrorist", "terrorist"),
+        ("avoid the spikes and touch the flag", "flag"),
+        ("find the exit without touching the lava", "exit"),
+        ("after opening the door, pick up the red ball", "red ball"),
+        ("never open the chest; open the door instead", "door"),
+    ],
+)
+def test_targets_general_negation(general_resolver: TargetResolver, text: str, target: str) -> None:
+    assert general_resolver.resolve(text).target == target
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "survive as long as you can",
+        "explore the level",
+        "move backward two steps",
+        "turn right",
+        "Score as many points as possible",
+        "open the map menu",
+        "never touch the lava",
+        "build a wall",
+        "wait for the elevator",
+    ],
+)
+def test_targets_general_non_object_centric(general_resolver: TargetResolver, text: str) -> None:
+    assert general_resolver.resolve(text) == Resolution(None, False, "rules", "general")
+
+
+def test_targets_general_knows_no_minecraft(general_resolver: TargetResolver) -> None:
+    """Minecraft item knowledge stays with MineCLIP: the same words, read literally."""
+    assert TargetResolver().resolve("obtain beef").target == "cow"
+    assert general_resolver.resolve("obtain beef").target == "beef"
+    assert TargetResolver().resolve("open the refrigerator").object_centric is False
+    assert general_resolver.resolve("open the refrigerator").target == "refrigerator"
+
+
+def test_targets_resolution_names_its_resolver(general_resolver: TargetResolver) -> None:
+    assert TargetResolver().resolve("hunt a cow").resolver == "rules-minecraft"
+    assert general_resolver.resolve("hunt a cow").resolver == "rules-general"
+    assert general_resolver.resolve(target="cow").resolver == "explicit"
+    with pytest.raises(InvalidInputError, match="domain must be one of"):
+        TargetResolver(domain="doom")  # type: ignore[arg-type]
+
+
 # --- API: explicit target, errors, cache ----------------------------------------------------
 def test_targets_explicit_target_wins(resolver: TargetResolver) -> None:
     got = resolver.resolve("find material and craft to obtain wool", target="  Zombie_Pigman ")
@@ -234,7 +337,7 @@ def test_targets_cache_is_bounded_lru() -> None:
 
 
 def test_targets_doctests() -> None:
-    for module in (rules, targets_pkg):
+    for module in (rules, general, targets_pkg):
         result = doctest.testmod(module)
         assert result.failed == 0 and result.attempted > 0, module.__name__
 

@@ -5,7 +5,10 @@ instructions ("obtain 8 log in jungle", "find material and craft to obtain wool"
 bridges the two:
 
 * :mod:`.rules`: deterministic resolution from Minecraft knowledge (:mod:`.knowledge`); always
-  available and the fallback for everything else.
+  available and the fallback for everything else, for MineCLIP.
+* :mod:`.general`: the same job with no game's lexicon, for other backends (a general CLIP on
+  any first-person environment): verbs of approach, pick-up, attack and open, attributes kept
+  with their noun, negation, non-object tasks.
 * :mod:`.llm`: an optional OpenAI-compatible model for free-form text; any failure falls back
   to the rules, so the service never depends on it.
 * :class:`TargetResolver`: the entry point, with explicit-target override, input validation
@@ -20,15 +23,28 @@ from dataclasses import dataclass
 from typing import Literal
 
 from ..errors import InvalidInputError
+from .general import resolve_general
 from .llm import LLMAnswer, LLMResolver
 from .rules import resolve_rules
 
-__all__ = ["MAX_INSTRUCTION_CHARS", "LLMAnswer", "LLMResolver", "Resolution", "TargetResolver"]
+__all__ = [
+    "DOMAINS",
+    "MAX_INSTRUCTION_CHARS",
+    "Domain",
+    "LLMAnswer",
+    "LLMResolver",
+    "Resolution",
+    "TargetResolver",
+]
 
 MAX_INSTRUCTION_CHARS = 1000
 """Longer text is refused: prompts are one sentence, and a bound keeps rules and LLM cheap."""
 
 Source = Literal["explicit", "rules", "llm"]
+Domain = Literal["minecraft", "general"]
+"""Which rules answer: Minecraft knowledge (MineCLIP) or domain-independent (other backends)."""
+DOMAINS: tuple[Domain, ...] = ("minecraft", "general")
+_RULES = {"minecraft": resolve_rules, "general": resolve_general}
 
 
 @dataclass(frozen=True)
@@ -41,11 +57,18 @@ class Resolution:
         object_centric: whether a focal reward makes sense for this instruction at all.
         source: who decided: the caller (``"explicit"``), the rules or the LLM. Kept so logs
             and metrics can tell a model's guess from a deterministic answer.
+        domain: the resolver's rule set, so :attr:`resolver` can say which rules answered.
     """
 
     target: str | None
     object_centric: bool
     source: Source
+    domain: Domain = "minecraft"
+
+    @property
+    def resolver(self) -> str:
+        """``"explicit"``, ``"llm"``, ``"rules-minecraft"`` or ``"rules-general"``."""
+        return f"rules-{self.domain}" if self.source == "rules" else self.source
 
 
 class TargetResolver:
@@ -55,20 +78,29 @@ class TargetResolver:
         llm: optional :class:`LLMResolver`; when it fails for an instruction the rules answer
             (``source="rules"``) and that answer is *not* cached, so the LLM is retried later.
         cache_size: maximum cached instructions (LRU); ``0`` disables caching.
+        domain: ``"minecraft"`` (MineCLIP: Minecraft knowledge, "obtain beef" → cow) or
+            ``"general"`` (any other backend: no game's lexicon).
 
     Example:
         >>> resolver = TargetResolver()
         >>> resolver.resolve("obtain milk from a cow with an empty bucket")
-        Resolution(target='cow', object_centric=True, source='rules')
+        Resolution(target='cow', object_centric=True, source='rules', domain='minecraft')
         >>> resolver.resolve("find material and craft to obtain wool")
-        Resolution(target=None, object_centric=False, source='rules')
-        >>> resolver.resolve("hunt a pig", target="Zombie_Pigman")
-        Resolution(target='zombie pigman', object_centric=True, source='explicit')
+        Resolution(target=None, object_centric=False, source='rules', domain='minecraft')
+        >>> resolver.resolve("hunt a pig", target="Zombie_Pigman").target
+        'zombie pigman'
+        >>> TargetResolver(domain="general").resolve("go to the red box").resolver
+        'rules-general'
     """
 
-    def __init__(self, llm: LLMResolver | None = None, cache_size: int = 4096) -> None:
+    def __init__(
+        self, llm: LLMResolver | None = None, cache_size: int = 4096, domain: Domain = "minecraft"
+    ) -> None:
         if cache_size < 0:
             raise InvalidInputError(f"cache_size must be >= 0, got {cache_size}")
+        if domain not in _RULES:
+            raise InvalidInputError(f"domain must be one of {DOMAINS}, got {domain!r}")
+        self.domain: Domain = domain
         self.llm = llm
         self.cache_size = cache_size
         self._cache: OrderedDict[str, Resolution] = OrderedDict()
@@ -90,7 +122,7 @@ class TargetResolver:
                 overlong (> ``MAX_INSTRUCTION_CHARS``) instruction.
         """
         if target is not None:
-            return Resolution(_explicit(target), True, "explicit")
+            return Resolution(_explicit(target), True, "explicit", self.domain)
         text = _validated(instruction)
         key = " ".join(text.lower().split())
         with self._lock:
@@ -121,9 +153,9 @@ class TargetResolver:
         if self.llm is not None:
             answer = self.llm.resolve(text)
             if answer is not None:
-                return Resolution(answer.target, answer.object_centric, "llm"), True
-        found, object_centric = resolve_rules(text)
-        return Resolution(found, object_centric, "rules"), self.llm is None
+                return Resolution(answer.target, answer.object_centric, "llm", self.domain), True
+        found, object_centric = _RULES[self.domain](text)
+        return Resolution(found, object_centric, "rules", self.domain), self.llm is None
 
 
 def _explicit(target: object) -> str:
