@@ -1,12 +1,21 @@
-"""RewardEngine: frames + targets → COPL confidence maps and focal rewards, in process.
+"""RewardEngine: frames + targets → confidence maps and focal rewards, in process.
 
-The HTTP service is a thin layer over this class; RL code can also use it directly. Work is split
-the way a batching server needs it:
+The HTTP service is a thin layer over this class; RL code can also use it directly. It is a
+composition of four units, each replaceable on its own:
 
-* :meth:`RewardEngine.encode_frames` — the expensive, option-independent part (the ViT, the
-  temporal encoder on every patch). Frames of many requests can share one call.
+* a **backend** (:class:`~reward_service.backends.VisionLanguageBackend`; MineCLIP by default):
+  frames → per-patch features, texts → embeddings;
+* **text features** (:class:`~reward_service.text_features.TextFeatures`): prompt ensembles of
+  vocabulary words and prompt embeddings, cached in memory and on disk;
+* **scoring** (:mod:`reward_service.scoring`): pure functions from features to maps and rewards;
+* a **target resolver** (:class:`~reward_service.targets.TargetResolver`): instruction → target.
+
+Work is split the way a batching server needs it:
+
+* :meth:`RewardEngine.encode_frames` — the expensive, option-independent part (the image
+  encoder). Frames of many requests can share one call.
 * :meth:`RewardEngine.score` — cheap per-request post-processing: vocabulary softmax, denoising,
-  masks, focal reward, all on the [N, 10, 16, E] features.
+  masks, focal reward, all on the [N, rows, cols, E] features.
 
 :meth:`RewardEngine.rewards` does both. Each frame's vocabulary is built from its *own* target, so a
 frame's result never depends on which other frames share its batch.
@@ -14,9 +23,7 @@ frame's result never depends on which other frames share its batch.
 
 from __future__ import annotations
 
-import hashlib
 import logging
-import re
 import threading
 import time
 from collections.abc import Iterator, Sequence
@@ -26,29 +33,27 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
-from .errors import InvalidInputError, NotObjectCentricError
+from . import frames as frame_input
+from .backends import FrameFeatures, VideoRewardBackend, VisionLanguageBackend
+from .backends.mineclip import TORCH_DTYPES, MineCLIPBackend
+from .config import DEFAULT_CACHE_DIR
+from .errors import InvalidInputError, NotObjectCentricError, UnknownOptionError
 from .hardware import resolve_precision
 from .models.checkpoint import LoadedModel, load_model
 from .models.config import MINECLIP_ATTN, MineCLIPConfig
-from .models.preprocess import frames_to_tensor, preprocess, resize_uint8
-from .models.tokenizer import get_tokenizer
+from .models.mineclip import ImageTowers, MineCLIP
 from .options import RewardOptions, WeightsKind
-from .rewards.confidence import score_vocabulary
-from .rewards.focal import focal_kernel, focal_rewards
+from .rewards.focal import focal_kernel
 from .rewards.video import video_reward
+from .scoring import score_frames
 from .targets import Resolution, TargetResolver
 from .text_cache import TextFeatureCache
-from .vocabulary import (
-    build_vocabulary,
-    default_vocabulary,
-    negative_prompts,
-    normalize_word,
-    prompt_templates,
-)
+from .text_features import TextFeatures, cache_namespace
+from .vocabulary import build_vocabulary, normalize_word
 
 __all__ = [
+    "DEFAULT_TEXT_CACHE_DIR",
     "FrameFeatures",
     "ModelInfo",
     "RewardEngine",
@@ -59,11 +64,10 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-DTYPES: dict[str, torch.dtype] = {
-    "float32": torch.float32,
-    "bfloat16": torch.bfloat16,
-    "float16": torch.float16,
-}
+DTYPES = TORCH_DTYPES  # kept for importers of the first API
+
+DEFAULT_TEXT_CACHE_DIR = DEFAULT_CACHE_DIR / "text"
+"""Where :meth:`RewardEngine.from_checkpoint` keeps text features: the server's default too."""
 
 
 @dataclass(frozen=True)
@@ -81,29 +85,6 @@ class ModelInfo:
     templates: int
     device: str
     dtype: str
-
-
-@dataclass(frozen=True)
-class FrameFeatures:
-    """Output of the image side for N frames (float32, on CPU).
-
-    Attributes:
-        patch_features: [N, H, W, E] L2-normalised per-patch features.
-        cls_embeddings: [N, E] CLS image embeddings (not normalised), for the video reward.
-    """
-
-    patch_features: torch.Tensor
-    cls_embeddings: torch.Tensor
-
-    def __len__(self) -> int:
-        return self.patch_features.shape[0]
-
-    def select(self, index: slice | Sequence[int]) -> FrameFeatures:
-        """The features of a subset of frames (a request's slice of a shared batch)."""
-        if isinstance(index, slice):
-            return FrameFeatures(self.patch_features[index], self.cls_embeddings[index])
-        rows = torch.as_tensor(list(index), dtype=torch.long)
-        return FrameFeatures(self.patch_features[rows], self.cls_embeddings[rows])
 
 
 @dataclass(frozen=True)
@@ -125,17 +106,27 @@ class RewardResult:
     synthetic: bool
 
 
-def _slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9]+", "-", text).strip("-")[:48]
-
-
 class RewardEngine:
-    """COPL focal rewards from MineCLIP (plain Python, numpy in and out).
+    """COPL focal rewards from a vision-language backend (plain Python, numpy in and out).
+
+    Args:
+        backend: a :class:`~reward_service.backends.VisionLanguageBackend`, or MineCLIP weights
+            (:class:`~reward_service.models.checkpoint.LoadedModel`), placed on ``device`` in
+            ``dtype`` by :class:`~reward_service.backends.mineclip.MineCLIPBackend`.
+        device, dtype: where and in which precision MineCLIP weights run (ignored, and refused
+            if not the defaults, when ``backend`` is already a backend).
+        cache_dir: directory of the disk text cache, or ``None`` for memory only.
+        resolver: instruction → target; rules only by default.
+        text_cache_size: memory LRU bound of each text cache (entries).
+        text_cache_disk_bytes: disk bound of each text cache (``None`` = unbounded).
+        max_frames_per_forward: frames one backend call gets at most (bounds peak memory).
+        max_concurrent_encodes: word ensembles computed at once.
+        progress: a progress bar on stderr while several words are computed.
 
     Example:
         >>> import numpy as np
         >>> from reward_service.models.config import TINY
-        >>> engine = RewardEngine.from_checkpoint("synthetic:0", config=TINY)
+        >>> engine = RewardEngine.from_checkpoint("synthetic:0", config=TINY, cache_dir=None)
         >>> frames = np.zeros((2, 160, 256, 3), dtype=np.uint8)
         >>> result = engine.rewards(frames, instructions=["hunt a cow", "shear a sheep"])
         >>> result.targets, result.maps.shape, result.synthetic
@@ -144,7 +135,7 @@ class RewardEngine:
 
     def __init__(
         self,
-        loaded: LoadedModel,
+        backend: VisionLanguageBackend | LoadedModel,
         *,
         device: str = "cpu",
         dtype: str = "float32",
@@ -154,37 +145,34 @@ class RewardEngine:
         text_cache_disk_bytes: int | None = None,
         max_frames_per_forward: int = 32,
         max_concurrent_encodes: int = 2,
+        progress: bool = False,
     ) -> None:
-        self.device, dtype = resolve_precision(device, dtype)
-        self.loaded = loaded
-        self.model = loaded.model.to(self.device).eval()
-        self.dtype_name = dtype
-        self.compute_dtype = DTYPES[dtype]
-        self.image_towers = self.model.image_towers(self.compute_dtype)
+        if isinstance(backend, LoadedModel):
+            placed, concrete = resolve_precision(device, dtype)
+            backend = MineCLIPBackend(backend, placed, concrete)
+        elif (device, dtype) != ("cpu", "float32"):
+            raise InvalidInputError(
+                "device and dtype apply to MineCLIP weights; a backend is already placed"
+            )
+        if max_frames_per_forward < 1:
+            raise InvalidInputError("max_frames_per_forward must be >= 1")
+        self.backend: VisionLanguageBackend = backend
         self.resolver = resolver or TargetResolver()
         self.max_frames_per_forward = max_frames_per_forward
-        self.templates = prompt_templates()
-        self.logit_scale = float(self.model.logit_scale.detach().float().exp().cpu())
-        namespace = self._cache_namespace(loaded.fingerprint)
-        self.word_features = TextFeatureCache(
-            self._encode_word,
-            f"{namespace}/words",
-            cache_dir,
-            text_cache_size,
+        info = backend.info
+        self.text = TextFeatures(
+            backend.encode_texts,
+            backend.prompt_templates,
+            cache_namespace(info.fingerprint, info.name, backend.prompt_templates),
+            cache_dir=cache_dir,
+            cache_size=text_cache_size,
             max_disk_bytes=text_cache_disk_bytes,
-        )
-        self.prompt_embeddings = TextFeatureCache(
-            self._encode_prompt,
-            f"{namespace}/prompts",
-            cache_dir,
-            text_cache_size,
-            max_disk_bytes=text_cache_disk_bytes,
+            max_concurrent_encodes=max_concurrent_encodes,
+            progress=progress,
         )
         self._kernels: dict[str, np.ndarray] = {}
         self._pad_embedding: np.ndarray | None = None
         self._ready = threading.Event()
-        # New words cost an 85-prompt ensemble each; bound how many run at once.
-        self._encode_slots = threading.BoundedSemaphore(max_concurrent_encodes)
 
     @classmethod
     def from_checkpoint(
@@ -193,9 +181,16 @@ class RewardEngine:
         *,
         config: MineCLIPConfig = MINECLIP_ATTN,
         allow_unknown_weights: bool = False,
+        dtype: str = "auto",
+        cache_dir: Path | None = DEFAULT_TEXT_CACHE_DIR,
+        progress: bool = True,
         **kwargs: Any,
     ) -> RewardEngine:
-        """Load weights (``"synthetic:<seed>"`` or a path to ``attn.pth``) and build an engine."""
+        """Load MineCLIP weights (``"synthetic:<seed>"`` or a path to ``attn.pth``) and build an
+        engine with the server's defaults: ``auto`` precision and the disk text cache where
+        ``reward-service serve`` keeps it (so a second run reads the vocabulary instead of
+        recomputing it); a progress bar while words are computed. ``cache_dir=None`` keeps
+        features in memory only."""
         started = time.perf_counter()
         loaded = load_model(checkpoint, config=config, allow_unknown_weights=allow_unknown_weights)
         log.info(
@@ -205,31 +200,95 @@ class RewardEngine:
             loaded.fingerprint,
             time.perf_counter() - started,
         )
-        return cls(loaded, **kwargs)
+        if cache_dir is not None:
+            cache_dir = Path(cache_dir).expanduser()
+        return cls(loaded, dtype=dtype, cache_dir=cache_dir, progress=progress, **kwargs)
 
-    def _cache_namespace(self, fingerprint: str) -> str:
-        digest = hashlib.sha256(
-            "\n".join([fingerprint, self.model.config.name, *self.templates]).encode()
-        ).hexdigest()[:16]
-        return f"{_slug(fingerprint)}-{digest}"
+    # ------------------------------------------------------------ MineCLIP internals
+
+    def _mineclip(self) -> MineCLIPBackend:
+        if not isinstance(self.backend, MineCLIPBackend):
+            raise AttributeError(f"the {self.backend.info.name} backend has no MineCLIP weights")
+        return self.backend
+
+    @property
+    def loaded(self) -> LoadedModel:
+        """The MineCLIP weights (MineCLIP backend only)."""
+        return self._mineclip().loaded
+
+    @property
+    def model(self) -> MineCLIP:
+        """The MineCLIP network (MineCLIP backend only)."""
+        return self._mineclip().model
+
+    @property
+    def image_towers(self) -> ImageTowers:
+        """MineCLIP's image side in the precision it runs in (MineCLIP backend only)."""
+        return self._mineclip().image_towers
+
+    @property
+    def compute_dtype(self) -> torch.dtype:
+        """The image side's torch dtype."""
+        return TORCH_DTYPES[self.backend.info.dtype]
+
+    @property
+    def device(self) -> torch.device:
+        return torch.device(self.backend.info.device)
+
+    @property
+    def dtype_name(self) -> str:
+        return self.backend.info.dtype
+
+    @property
+    def logit_scale(self) -> float:
+        """The softmax temperature of patch-word cosines (the backend's)."""
+        return self.backend.logit_scale
+
+    @property
+    def templates(self) -> tuple[str, ...]:
+        return self.backend.prompt_templates
+
+    @property
+    def word_features(self) -> TextFeatureCache:
+        """The word-feature cache (metrics read its counters)."""
+        return self.text.words
+
+    @word_features.setter
+    def word_features(self, cache: TextFeatureCache) -> None:
+        self.text.words = cache
+
+    @property
+    def prompt_embeddings(self) -> TextFeatureCache:
+        """The prompt-embedding cache (metrics read its counters)."""
+        return self.text.prompts
+
+    @prompt_embeddings.setter
+    def prompt_embeddings(self, cache: TextFeatureCache) -> None:
+        self.text.prompts = cache
 
     # ----------------------------------------------------------------- description
 
     @property
     def info(self) -> ModelInfo:
+        backend, info = self.backend, self.backend.info
         return ModelInfo(
-            name=self.model.config.name,
-            fingerprint=self.loaded.fingerprint,
-            weights=self.loaded.kind,
-            synthetic=self.loaded.synthetic,
-            source=self.loaded.source,
-            grid=self.model.grid,
-            embed_dim=self.model.config.embed_dim,
-            vocabulary_size=len(default_vocabulary()),
-            templates=len(self.templates),
-            device=str(self.device),
-            dtype=self.dtype_name,
+            name=info.name,
+            fingerprint=info.fingerprint,
+            weights=info.weights,
+            synthetic=info.synthetic,
+            source=info.source,
+            grid=backend.grid,
+            embed_dim=backend.embed_dim,
+            vocabulary_size=len(backend.default_vocabulary),
+            templates=len(backend.prompt_templates),
+            device=info.device,
+            dtype=info.dtype,
         )
+
+    @property
+    def synthetic(self) -> bool:
+        """Untrained weights: every reward this engine gives is meaningless."""
+        return self.backend.info.synthetic
 
     @property
     def ready(self) -> bool:
@@ -239,98 +298,94 @@ class RewardEngine:
     def warm_up(self, *, progress: bool = False) -> None:
         """Compute (or read from disk) the default vocabulary and the video-reward prompts."""
         started = time.perf_counter()
-        words = default_vocabulary()
-        iterator: Sequence[str] | Iterator[str] = words
+        words: Sequence[str] | Iterator[str] = self.backend.default_vocabulary
         if progress:
             from tqdm import tqdm
 
-            iterator = tqdm(words, desc="text ensemble", unit="word")
-        for word in iterator:
-            self.word_features.feature(word)
-        self.prompt_embeddings.features(negative_prompts())
+            words = tqdm(words, desc="text ensemble", unit="word")
+        for word in words:
+            self.text.cache_word(word)
+        if isinstance(self.backend, VideoRewardBackend):
+            self.text.prompt_features(self.backend.negative_prompts)
         self.pad_embedding()
         self._ready.set()
         log.info(
-            "warm-up done in %.1f s (%s)", time.perf_counter() - started, self.word_features.stats
+            "warm-up done in %.1f s (%s)", time.perf_counter() - started, self.text.words.stats
         )
 
     # ------------------------------------------------------------------- text side
-
-    @torch.inference_mode()
-    def _encode_word(self, word: str) -> np.ndarray:
-        """COPL's prompt ensemble: normalise each template's embedding, average, renormalise."""
-        ids = get_tokenizer().tokenize([t.format(word) for t in self.templates])
-        with self._encode_slots:
-            embeddings = self.model.encode_text(ids.to(self.device)).float()  # [85, E]
-        mean = F.normalize(embeddings, dim=-1).mean(dim=0)
-        return F.normalize(mean, dim=-1).cpu().numpy()
-
-    @torch.inference_mode()
-    def _encode_prompt(self, prompt: str) -> np.ndarray:
-        """A raw (unnormalised) text embedding, as MineCLIP's reward head takes it."""
-        ids = get_tokenizer().tokenize([prompt])
-        return self.model.encode_text(ids.to(self.device)).float()[0].cpu().numpy()
 
     def vocabulary_words(self, targets: Sequence[str], options: RewardOptions) -> list[str]:
         """Every word :meth:`score` will need features of for these targets, once each."""
         words: dict[str, None] = {}
         for target in dict.fromkeys(targets):
-            words.update(
-                dict.fromkeys(build_vocabulary(target, options.vocabulary, options.extra_words))
-            )
+            words.update(dict.fromkeys(self._vocabulary(target, options)))
         return list(words)
 
+    def _vocabulary(self, target: str, options: RewardOptions) -> tuple[str, ...]:
+        base = self.backend.default_vocabulary if options.vocabulary is None else options.vocabulary
+        return build_vocabulary(target, base, options.extra_words)
+
     def uncached_words(self, words: Sequence[str]) -> list[str]:
-        """The words whose features must still be computed (an 85-prompt ensemble each)."""
-        return [word for word in words if not self.word_features.cached(word)]
+        """The words whose features must still be computed (a prompt ensemble each)."""
+        return self.text.uncached_words(words)
 
     def cache_word(self, word: str) -> None:
         """Compute (or read from disk) one word's feature into the cache."""
-        self.word_features.feature(word)
+        self.text.cache_word(word)
 
     def cache_prompt(self, prompt: str) -> None:
         """Compute (or read from disk) one prompt's embedding into the cache."""
-        self.prompt_embeddings.feature(prompt)
+        self.text.cache_prompt(prompt)
 
     def video_prompts(self, prompt: str, negatives: Sequence[str] | None = None) -> list[str]:
         """The normalised prompts of a video reward: the task's, then the negatives."""
-        negatives = negative_prompts() if negatives is None else negatives
+        if negatives is None:
+            negatives = self._video_backend().negative_prompts
         return [normalize_prompt(prompt), *(normalize_prompt(p) for p in negatives)]
 
     def uncached_prompts(self, prompts: Sequence[str]) -> list[str]:
         """The prompts whose embeddings must still be computed (one text forward each)."""
-        return [p for p in dict.fromkeys(prompts) if not self.prompt_embeddings.cached(p)]
+        return self.text.uncached_prompts(prompts)
 
     def vocabulary_features(self, words: Sequence[str]) -> torch.Tensor:
         """Normalised ensemble features of ``words``: float32 [V, E]."""
-        return torch.from_numpy(self.word_features.features(words))
+        return self.text.vocabulary_features(words)
 
     # ------------------------------------------------------------------ image side
 
-    def fit_frame(self, frame: np.ndarray) -> np.ndarray:
-        """One uint8 RGB [H, W, 3] frame → [160, 256, 3], the resize :meth:`encode_frames`
-        would apply (the same result), done early so a large decoded frame is dropped at once."""
-        return resize_uint8(frame)
+    def count_frames(self, frames: np.ndarray | list[np.ndarray]) -> int:
+        """Validate numpy frames and count them without torch work (for an event loop), by the
+        rules :meth:`prepare_frames` applies."""
+        return frame_input.count_frames(frames)
 
-    @torch.inference_mode()
+    def prepare_frames(self, frames: Any) -> torch.Tensor:
+        """uint8 RGB frames [N, H, W, 3] (array, tensor or list of any sizes) → validated uint8
+        tensor [N, *input_size, 3], resized to the backend's input size where needed."""
+        return frame_input.frames_to_tensor(frames, self.backend.input_size)
+
+    def fit_frame(self, frame: np.ndarray) -> np.ndarray:
+        """One uint8 RGB [H, W, 3] frame → the backend's input size, the resize
+        :meth:`encode_frames` would apply (the same result), done early so a large decoded frame
+        is dropped at once."""
+        return frame_input.resize_uint8(frame, self.backend.input_size)
+
     def encode_frames(self, frames: Any) -> FrameFeatures:
         """uint8 RGB frames [N, H, W, 3] (array, tensor or list) → :class:`FrameFeatures`."""
-        frames_uint8 = frames_to_tensor(frames)
+        frames_uint8 = self.prepare_frames(frames)
         patch_chunks, cls_chunks = [], []
         for start in range(0, frames_uint8.shape[0], self.max_frames_per_forward):
-            chunk = frames_uint8[start : start + self.max_frames_per_forward]
-            if self.device.type == "cuda":  # page-locked uint8 → asynchronous host-to-device copy
-                chunk = chunk.pin_memory()
-            pixels = preprocess(chunk, self.model.config.vision_size, self.device)
-            cls, patches = self.image_towers(pixels)  # [n, E], [n, H, W, E] float32
-            patch_chunks.append(patches.cpu())
-            cls_chunks.append(cls.cpu())
+            chunk = self.backend.encode_frames(
+                frames_uint8[start : start + self.max_frames_per_forward]
+            )
+            patch_chunks.append(chunk.patch_features)
+            cls_chunks.append(chunk.cls_embeddings)
         return FrameFeatures(torch.cat(patch_chunks), torch.cat(cls_chunks))
 
     def pad_embedding(self) -> np.ndarray:
         """CLS embedding of an all-black frame: COPL left-pads short video windows with it."""
         if self._pad_embedding is None:
-            black = np.zeros((1, *self.model.config.vision_size, 3), dtype=np.uint8)
+            black = np.zeros((1, *self.backend.input_size, 3), dtype=np.uint8)
             self._pad_embedding = self.encode_frames(black).cls_embeddings[0].numpy()
         return self._pad_embedding
 
@@ -380,8 +435,9 @@ class RewardEngine:
     # ---------------------------------------------------------------------- scoring
 
     def kernel(self, name: str) -> np.ndarray:
+        """The focal kernel ``name`` on the backend's grid (computed once)."""
         if name not in self._kernels:
-            self._kernels[name] = focal_kernel(name, self.model.grid)
+            self._kernels[name] = focal_kernel(name, self.backend.grid)
         return self._kernels[name]
 
     def score(
@@ -396,33 +452,19 @@ class RewardEngine:
         options = options or RewardOptions()
         if len(targets) != len(features):
             raise InvalidInputError(f"got {len(targets)} targets for {len(features)} frames")
-        rows, cols = self.model.grid
-        maps = np.zeros((len(features), rows, cols), dtype=np.float32)
-        masks = np.zeros((len(features), rows, cols), dtype=bool)
-        groups: dict[tuple[str, ...], list[int]] = {}
-        for index, target in enumerate(targets):
-            vocab = build_vocabulary(target, options.vocabulary, options.extra_words)
-            groups.setdefault(vocab, []).append(index)
-        for vocab, indices in groups.items():
-            scores = score_vocabulary(
-                features.patch_features[indices],
-                self.vocabulary_features(vocab),
-                self.logit_scale,
-                denoise=options.denoise,
-            )
-            labels = scores.logits.argmax(dim=-1)  # [n, H, W]
-            for row, index in enumerate(indices):
-                word = vocab.index(targets[index])
-                maps[index] = scores.probs[row, ..., word].numpy()
-                masks[index] = (labels[row] == word).numpy()
-        rewards = focal_rewards(
-            maps,
+        scored = score_frames(
+            features.patch_features,
+            targets,
+            [self._vocabulary(target, options) for target in targets],
+            self.text.vocabulary_features,
+            self.backend.logit_scale,
             self.kernel(options.kernel),
-            argmax_masks=masks if options.argmax_mask else None,
+            argmax_mask=options.argmax_mask,
             binarize=options.binarize,
+            denoise=options.denoise,
         )
         embeddings = features.cls_embeddings.numpy().copy() if return_embeddings else None
-        return RewardResult(rewards, maps, list(targets), embeddings, self.loaded.synthetic)
+        return RewardResult(scored.rewards, scored.maps, list(targets), embeddings, self.synthetic)
 
     def rewards(
         self,
@@ -444,7 +486,7 @@ class RewardEngine:
                 denoise, vocabulary, extra_words).
         """
         reward_options = RewardOptions(**options)
-        frames_uint8 = frames_to_tensor(frames)
+        frames_uint8 = self.prepare_frames(frames)
         resolved = self.resolve_targets(
             frames_uint8.shape[0], targets=targets, instructions=instructions
         )
@@ -453,7 +495,13 @@ class RewardEngine:
 
     # ------------------------------------------------------------ MineCLIP baseline
 
-    @torch.inference_mode()
+    def _video_backend(self) -> VideoRewardBackend:
+        if not isinstance(self.backend, VideoRewardBackend):
+            raise UnknownOptionError(
+                f"the {self.backend.info.name} backend has no video reward (MineCLIP has)"
+            )
+        return self.backend
+
     def mineclip_rewards(
         self,
         embeddings: np.ndarray | torch.Tensor,
@@ -470,11 +518,11 @@ class RewardEngine:
         Returns:
             float32 [B]: ``max(p_prompt − 1/P, 0)``.
         """
+        backend = self._video_backend()
         # A contiguous copy: the input may be read-only or a negative-stride view (torch
         # refuses both).
         window = torch.from_numpy(np.array(embeddings, dtype=np.float32, order="C", copy=True))
-        embed_dim = self.model.config.embed_dim
-        max_frames = self.model.config.temporal.max_frames
+        embed_dim, max_frames = backend.embed_dim, backend.max_video_frames
         if window.ndim != 3 or window.shape[-1] != embed_dim or window.shape[0] == 0:
             raise InvalidInputError(
                 f"embeddings must be [B, T, {embed_dim}] with B ≥ 1, got {list(window.shape)}"
@@ -486,9 +534,10 @@ class RewardEngine:
         if not torch.isfinite(window).all():
             raise InvalidInputError("embeddings contain NaN or infinity")
         prompts = self.video_prompts(prompt, negative_prompts_)
-        text = torch.from_numpy(self.prompt_embeddings.features(prompts)).to(self.device)
-        video = self.model.encode_video(window.to(self.device))
-        return video_reward(self.model.video_logits(video, text)).cpu().numpy().astype(np.float32)
+        text = torch.from_numpy(self.text.prompt_features(prompts))
+        with torch.inference_mode():
+            logits = backend.video_logits(window, text)
+            return video_reward(logits).numpy().astype(np.float32)
 
 
 def normalize_prompt(prompt: object) -> str:

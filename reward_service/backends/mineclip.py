@@ -1,0 +1,90 @@
+"""MineCLIP as a :class:`~reward_service.backends.VisionLanguageBackend` (the first backend).
+
+Wraps the modules of :mod:`reward_service.models` (ViT-B/16 on 160×256 frames, a 10×16 patch
+grid, 512-d joint space, COPL's MaskCLIP-style dense features through the temporal encoder) and
+the Minecraft vocabulary files (:mod:`reward_service.vocabulary`: COPL's 66 keywords, 85 prompt
+templates, 31 negative prompts). Also a :class:`~reward_service.backends.VideoRewardBackend`:
+MineCLIP's temporal encoder and reward head score windows of frames against prompts.
+
+Precision: the image towers run in the configured dtype (weights converted once; on CPUs with
+AMX/AVX-512-BF16 also pre-packed for oneDNN, :mod:`reward_service.models.packed`), the text tower
+and the video head stay float32, so text features cached on disk are the same whatever the image
+precision.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from ..models.checkpoint import LoadedModel
+from ..models.mineclip import ImageTowers, MineCLIP
+from ..models.preprocess import preprocess
+from ..models.tokenizer import get_tokenizer
+from ..vocabulary import default_vocabulary, negative_prompts, prompt_templates
+from . import BackendInfo, FrameFeatures
+
+__all__ = ["TORCH_DTYPES", "MineCLIPBackend"]
+
+TORCH_DTYPES: dict[str, torch.dtype] = {
+    "float32": torch.float32,
+    "bfloat16": torch.bfloat16,
+    "float16": torch.float16,
+}
+
+
+class MineCLIPBackend:
+    """MineCLIP weights placed on a device, in a precision.
+
+    Args:
+        loaded: the weights (:func:`reward_service.models.checkpoint.load_model`).
+        device: a torch device (checked by :func:`reward_service.hardware.resolve_precision`).
+        dtype: a concrete image-side precision (not ``auto``): a key of :data:`TORCH_DTYPES`.
+    """
+
+    def __init__(self, loaded: LoadedModel, device: torch.device, dtype: str) -> None:
+        self.loaded = loaded
+        self.device = torch.device(device)
+        self.model: MineCLIP = loaded.model.to(self.device).eval()
+        self.dtype_name = dtype
+        self.compute_dtype = TORCH_DTYPES[dtype]
+        self.image_towers: ImageTowers = self.model.image_towers(self.compute_dtype)
+        config = self.model.config
+        self.grid: tuple[int, int] = self.model.grid
+        self.embed_dim: int = config.embed_dim
+        self.input_size: tuple[int, int] = config.vision_size
+        self.logit_scale: float = float(self.model.logit_scale.detach().float().exp().cpu())
+        self.prompt_templates: tuple[str, ...] = prompt_templates()
+        self.default_vocabulary: tuple[str, ...] = default_vocabulary()
+        self.negative_prompts: tuple[str, ...] = negative_prompts()
+        self.max_video_frames: int = config.temporal.max_frames
+        self.info = BackendInfo(
+            name=config.name,
+            fingerprint=loaded.fingerprint,
+            weights=loaded.kind,
+            source=loaded.source,
+            device=str(self.device),
+            dtype=dtype,
+        )
+
+    @torch.inference_mode()
+    def encode_frames(self, frames: torch.Tensor) -> FrameFeatures:
+        """uint8 [n, 160, 256, 3] (CPU) → patch features [n, 10, 16, E] (unit) and CLS [n, E]."""
+        if self.device.type == "cuda":  # page-locked uint8 → asynchronous host-to-device copy
+            frames = frames.pin_memory()
+        pixels = preprocess(frames, self.input_size, self.device)  # [n, 3, 160, 256] float32
+        cls, patches = self.image_towers(pixels)  # [n, E], [n, 10, 16, E] float32
+        return FrameFeatures(patches.cpu(), cls.cpu())
+
+    @torch.inference_mode()
+    def encode_texts(self, texts: Sequence[str]) -> torch.Tensor:
+        """Prompts → raw text embeddings float32 [P, E] (CLIP BPE, truncated at 77 tokens)."""
+        ids = get_tokenizer().tokenize(list(texts))  # [P, 77]
+        return self.model.encode_text(ids.to(self.device)).float().cpu()
+
+    @torch.inference_mode()
+    def video_logits(self, windows: torch.Tensor, texts: torch.Tensor) -> torch.Tensor:
+        """CLS windows [B, T, E] × raw prompt embeddings [P, E] → scaled logits [B, P]."""
+        video = self.model.encode_video(windows.to(self.device))  # [B, E]
+        return self.model.video_logits(video, texts.to(self.device)).float().cpu()

@@ -1,0 +1,119 @@
+"""Scoring: patch features + word features → confidence maps → focal rewards (pure functions).
+
+No state and no model: the inputs are arrays (torch tensors for the features, numpy for maps and
+kernels), so every step is testable with plain arrays and the same for every backend. The
+softmax and denoising are :mod:`reward_service.rewards.confidence`, the kernels and the reward
+:mod:`reward_service.rewards.focal`; this module composes them per frame, each frame scored
+against its *own* target's vocabulary, so a frame's result never depends on its batch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .rewards.confidence import score_vocabulary
+from .rewards.focal import focal_rewards
+
+__all__ = ["ScoredFrames", "score_frames", "target_maps"]
+
+WordFeatures = Callable[[Sequence[str]], torch.Tensor]
+"""words → normalised float32 [V, E] (e.g. :meth:`TextFeatures.vocabulary_features`)."""
+
+
+@dataclass(frozen=True)
+class ScoredFrames:
+    """Per-frame outputs of :func:`score_frames`, in frame order.
+
+    Attributes:
+        rewards: float32 [N] focal rewards.
+        maps: float32 [N, rows, cols] target probability per patch (after denoising, if asked).
+        masks: bool [N, rows, cols], patches where the target is the most likely word.
+    """
+
+    rewards: np.ndarray
+    maps: np.ndarray
+    masks: np.ndarray
+
+
+def target_maps(
+    patch_features: torch.Tensor,
+    vocab_features: torch.Tensor,
+    target_index: Sequence[int],
+    logit_scale: float,
+    *,
+    denoise: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Confidence maps of frames that share one vocabulary.
+
+    Args:
+        patch_features: [n, rows, cols, E] unit patch features.
+        vocab_features: [V, E] unit word features.
+        target_index: for each frame, its target's position in the vocabulary.
+        logit_scale: the softmax temperature (the backend's).
+        denoise: COPL's prompt-denoising threshold, or ``None``.
+
+    Returns:
+        (maps float32 [n, rows, cols], argmax masks bool [n, rows, cols]).
+    """
+    scores = score_vocabulary(patch_features, vocab_features, logit_scale, denoise=denoise)
+    labels = scores.logits.argmax(dim=-1)  # [n, rows, cols]
+    rows = torch.arange(len(target_index))
+    words = torch.as_tensor(list(target_index), dtype=torch.long)
+    maps = scores.probs[rows, ..., words]  # [n, rows, cols]
+    masks = labels == words[:, None, None]
+    return maps.numpy().astype(np.float32, copy=False), masks.numpy()
+
+
+def score_frames(
+    patch_features: torch.Tensor,
+    targets: Sequence[str],
+    vocabularies: Sequence[tuple[str, ...]],
+    word_features: WordFeatures,
+    logit_scale: float,
+    kernel: np.ndarray,
+    *,
+    argmax_mask: bool = False,
+    binarize: float | None = None,
+    denoise: float | None = None,
+) -> ScoredFrames:
+    """Maps and focal rewards of N frames, each against its own vocabulary.
+
+    Args:
+        patch_features: [N, rows, cols, E] unit patch features.
+        targets: N targets, each a word of its frame's vocabulary.
+        vocabularies: N vocabularies (frames with equal vocabularies share one softmax call).
+        word_features: looks up the features of a vocabulary.
+        logit_scale: the softmax temperature.
+        kernel: float64 [rows, cols] from :func:`~reward_service.rewards.focal.focal_kernel`.
+        argmax_mask: count only patches where the target is the most likely word.
+        binarize: COPL's binarisation threshold, or ``None``.
+        denoise: COPL's prompt-denoising threshold, or ``None``.
+    """
+    count, rows, cols = patch_features.shape[:3]
+    if not len(targets) == len(vocabularies) == count:
+        raise ValueError(
+            f"{count} frames need as many targets and vocabularies "
+            f"(got {len(targets)} and {len(vocabularies)})"
+        )
+    maps = np.zeros((count, rows, cols), dtype=np.float32)
+    masks = np.zeros((count, rows, cols), dtype=bool)
+    groups: dict[tuple[str, ...], list[int]] = {}
+    for index, vocabulary in enumerate(vocabularies):
+        groups.setdefault(vocabulary, []).append(index)
+    for vocabulary, indices in groups.items():
+        positions = [vocabulary.index(targets[index]) for index in indices]
+        maps[indices], masks[indices] = target_maps(
+            patch_features[indices],
+            word_features(vocabulary),
+            positions,
+            logit_scale,
+            denoise=denoise,
+        )
+    rewards = focal_rewards(
+        maps, kernel, argmax_masks=masks if argmax_mask else None, binarize=binarize
+    )
+    return ScoredFrames(rewards, maps, masks)
