@@ -21,6 +21,7 @@ from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 
+import cv2
 import httpx
 import numpy as np
 import torch
@@ -33,11 +34,11 @@ from reward_service.models.config import MINECLIP_ATTN
 from reward_service.models.preprocess import preprocess
 from reward_service.models.synthetic import synthetic_model
 from reward_service.models.tokenizer import get_tokenizer
+from reward_service.testing import ServerProcess
 from reward_service.vocabulary import default_vocabulary
-from tests.conftest import read_frame
-from tests.servers import ServerProcess
 
 RESULTS = Path(__file__).parent / "results"
+FRAMES_DIR = Path(__file__).resolve().parents[1] / "tests" / "data" / "frames"  # read as data
 IMAGE_GFLOP_PER_FRAME = 28.49  # ViT-B/16 at 160×256 (PERF_NOTES §1)
 DENSE_GFLOP_PER_FRAME = 33.97 - 1.1  # COPL dense path minus the work we skip exactly (§4)
 FRAME_NAMES = ["pig_hunt/000.png", "pig_hunt/030.png", "cow_hunt/040.png", "cow_hunt/120.png"]
@@ -120,6 +121,14 @@ def matmul_peak(dtype: torch.dtype, seconds: float, device: str = "cpu") -> floa
 
     durations = timed(ten, seconds)
     return 10 * 2 * 2048**3 / statistics.median(durations) / 1e9
+
+
+def read_frame(relative: str) -> np.ndarray:
+    """A recorded MineDojo frame as uint8 [160, 256, 3] RGB."""
+    bgr = cv2.imread(str(FRAMES_DIR / relative), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise FileNotFoundError(FRAMES_DIR / relative)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 def frames_batch(count: int) -> np.ndarray:

@@ -22,9 +22,9 @@ from pathlib import Path
 import httpx
 from tqdm import tqdm
 
-from reward_service.drive_page import HostPage, looks_like_html, read_host_page
-from reward_service.errors import WeightsFetchError
-from reward_service.models.digest import OFFICIAL_ATTN_MD5, file_md5, md5_of
+from .drive_page import HostPage, looks_like_html, read_host_page
+from .errors import WeightsFetchError
+from .models.digest import OFFICIAL_ATTN_MD5, file_md5, md5_of
 
 logger = logging.getLogger(__name__)
 

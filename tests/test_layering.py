@@ -1,0 +1,151 @@
+"""The import graph keeps the promises of docs/architecture.md.
+
+Static checks walk every module's ``import`` statements (resolved to absolute module names);
+runtime checks import an entry point in a fresh interpreter and look at ``sys.modules``, which
+also catches what a module pulls in indirectly.
+"""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.servers import REPO
+
+PACKAGE = REPO / "reward_service"
+CLIENT = REPO / "client" / "reward_client"
+
+
+def module_name(path: Path) -> str:
+    """``.../reward_service/models/checkpoint.py`` → ``reward_service.models.checkpoint``."""
+    root = CLIENT.parent if path.is_relative_to(CLIENT) else REPO
+    parts = path.relative_to(root).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imports(path: Path) -> list[tuple[str, bool, int]]:
+    """Every module ``path`` imports as (absolute name, written relatively, line)."""
+    package = module_name(path).split(".")
+    if path.name != "__init__.py":
+        package = package[:-1]
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found += [(alias.name, False, node.lineno) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else []
+            name = ".".join([*base, *([node.module] if node.module else [])])
+            found.append((name, node.level > 0, node.lineno))
+            # `from . import weights_fetch` names a module too
+            found += [(f"{name}.{alias.name}", node.level > 0, node.lineno) for alias in node.names]
+    return found
+
+
+def modules(root: Path) -> list[Path]:
+    return sorted(root.rglob("*.py"))
+
+
+SENTINEL = "--- sys.modules ---"
+
+
+def loaded_after(code: str) -> set[str]:
+    """Top-level and ``reward_service.*`` module names loaded by ``code`` in a fresh interpreter."""
+    probe = f"{code}\nimport sys\nprint('{SENTINEL}', *sys.modules)"
+    result = subprocess.run(
+        [sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=120
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    names = result.stdout.rsplit(SENTINEL, 1)[1].split()
+    return {name for name in names if "." not in name or "reward_service" in name}
+
+
+def test_repo_layering_models_do_not_import_the_downloader():
+    """Loading a checkpoint needs its md5, not the HTTP client that fetches one."""
+    downloader = {"reward_service.weights_fetch", "reward_service.drive_page", "httpx"}
+    for path in modules(PACKAGE / "models"):
+        for name, _, line in imports(path):
+            assert not any(name == d or name.startswith(d + ".") for d in downloader), (
+                f"{path.relative_to(REPO)}:{line} imports {name}"
+            )
+
+
+def test_repo_layering_the_client_imports_nothing_from_the_server():
+    """Trainers install the client without torch or the server (they share only the wire)."""
+    forbidden = {"reward_service", "fastapi", "starlette", "torch", "uvicorn"}
+    for path in modules(CLIENT):
+        for name, _, line in imports(path):
+            assert name.split(".")[0] not in forbidden, (
+                f"{path.relative_to(REPO)}:{line} imports {name}"
+            )
+
+
+@pytest.mark.parametrize("root", [PACKAGE, CLIENT], ids=["reward_service", "reward_client"])
+def test_repo_layering_a_package_imports_its_own_modules_relatively(root):
+    """The rule the code follows: ``from .errors import X``, never ``from reward_service...``
+    inside reward_service (nor ``reward_client`` inside the client); a module reads the same
+    wherever the package is vendored or renamed."""
+    for path in modules(root):
+        for name, relative, line in imports(path):
+            assert relative or name.split(".")[0] != root.name, (
+                f"{path.relative_to(REPO)}:{line} imports {name} absolutely"
+            )
+
+
+@pytest.mark.parametrize("root", [PACKAGE, REPO / "bench"], ids=["reward_service", "bench"])
+def test_repo_layering_the_package_and_bench_do_not_import_the_tests(root):
+    """Importing ``tests.*`` runs the suite's import-time set-up (torch threads) and ties a tool
+    to the test layout; what both need lives in the package (``reward_service.testing``)."""
+    for path in modules(root):
+        for name, _, line in imports(path):
+            assert name.split(".")[0] != "tests", f"{path.relative_to(REPO)}:{line} imports {name}"
+
+
+def test_repo_layering_the_package_root_loads_without_torch():
+    loaded = loaded_after("import reward_service\nassert reward_service.__version__")
+    assert "torch" not in loaded and "reward_service.engine" not in loaded
+
+
+def test_repo_layering_the_package_root_still_exports_the_engine():
+    import reward_service
+    from reward_service import engine, errors
+
+    assert reward_service.RewardEngine is engine.RewardEngine
+    assert reward_service.RewardServiceError is errors.RewardServiceError
+    assert set(reward_service.__all__) <= set(dir(reward_service))
+    with pytest.raises(AttributeError, match="no attribute 'Nothing'"):
+        reward_service.Nothing  # noqa: B018
+
+
+@pytest.mark.parametrize(
+    "code",
+    [
+        "import reward_service.config",
+        "import reward_service.errors",
+        "import reward_service.batching",
+        "import reward_service.testing",
+        "import contextlib\nfrom reward_service.cli import main\n"
+        "with contextlib.suppress(SystemExit):\n    main(['--help'])",
+    ],
+    ids=["config", "errors", "batching", "testing", "cli-help"],
+)
+def test_repo_layering_light_entry_points_do_not_load_torch(code):
+    """Settings, errors, the batcher and ``reward-service --help`` answer in a fraction of a
+    second: torch (and the downloader's httpx) load only when a model or a server is needed."""
+    loaded = loaded_after(code)
+    assert "torch" not in loaded, f"`{code}` loads torch"
+
+
+def test_repo_layering_the_client_loads_without_torch_or_the_server():
+    """Every client module but ``sb3`` (Stable-Baselines3 itself brings torch)."""
+    loaded = loaded_after(
+        "import importlib, pkgutil, reward_client\n"
+        "for module in pkgutil.walk_packages(reward_client.__path__, 'reward_client.'):\n"
+        "    if module.name != 'reward_client.sb3':\n"
+        "        importlib.import_module(module.name)"
+    )
+    assert "reward_client" in loaded
+    assert not loaded & {"torch", "reward_service", "fastapi", "starlette"}, sorted(loaded)
