@@ -63,13 +63,27 @@ def full_engine(full_model, tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def tiny_engine(tmp_path_factory):
+def tiny_cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The session's ``cache_dir`` for tiny-model servers: ``tiny_engine`` fills its ``text/``
+    once, so a ``ServerProcess(tiny_cache_dir)`` warms up from disk instead of recomputing the
+    vocabulary."""
+    return tmp_path_factory.mktemp("tiny-cache")
+
+
+@pytest.fixture(scope="session")
+def tiny_engine(tiny_cache_dir: Path):
+    """The tiny synthetic engine (``synthetic:0``, TINY preset, float32), warm: the same model as
+    every test server (``ServerProcess`` passes ``--dtype float32``), so it is the oracle for the
+    numbers they return and the engine of in-process apps. One per session; a test that changes
+    an engine's state (caches it counts, dtype, device, chunking) builds its own."""
     from reward_service.engine import RewardEngine
     from reward_service.models.config import TINY
 
-    return RewardEngine.from_checkpoint(
-        "synthetic:0", config=TINY, cache_dir=tmp_path_factory.mktemp("tiny-cache")
+    engine = RewardEngine.from_checkpoint(
+        "synthetic:0", config=TINY, dtype="float32", cache_dir=tiny_cache_dir / "text"
     )
+    engine.warm_up()
+    return engine
 
 
 def assert_served_bf16(engine) -> None:

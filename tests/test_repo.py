@@ -69,10 +69,13 @@ def test_repo_readme_in_process_example_runs():
     assert result.stdout.strip() == "(4,) (4, 10, 16) cow"
 
 
-def test_repo_readme_client_and_curl_examples_run_against_a_server(tmp_path):
+def test_repo_readme_client_and_curl_examples_run_against_a_server(
+    tiny_engine, tiny_cache_dir, tmp_path
+):
     client_example = next(block for block in code_blocks("python") if "RewardClient(" in block)
     curl_example = next(block for block in code_blocks("bash") if "base64 -w0" in block)
-    with ServerProcess(tmp_path, port=None) as server:
+    # tiny_engine filled the shared text cache: the server warms up from disk
+    with ServerProcess(tiny_cache_dir, log_path=tmp_path / "server.log") as server:
         port = str(server.port)
         python = client_example.replace("127.0.0.1:8000", f"127.0.0.1:{port}")
         result = subprocess.run(

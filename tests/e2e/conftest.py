@@ -1,10 +1,10 @@
 """End-to-end fixtures: real ``reward-service serve`` processes and an in-process reference engine.
 
-* ``reference_engine`` — ``RewardEngine.from_checkpoint("synthetic:0", config=TINY)``: the same
-  preset, seed and dtype as the servers (float32; servers get ``--dtype float32`` since the
-  service's ``auto`` may pick bfloat16), warmed once; the oracle for every number a server
-  returns. Its disk text cache is the servers' ``<cache_dir>/text``, so their warm-up is ~66 file
-  reads.
+* ``reference_engine`` — the session's ``tiny_engine`` (tests/conftest.py): the same preset,
+  seed and dtype as the servers (float32; servers get ``--dtype float32`` since the service's
+  ``auto`` may pick bfloat16), warmed once; the oracle for every number a server returns. Its disk
+  text cache is the servers' ``<cache_dir>/text`` (``e2e_cache_dir`` is ``tiny_cache_dir``), so
+  their warm-up reads files instead of computing the vocabulary.
 * ``server`` / ``server_url`` — one real server on a free 127.0.0.1 port for the session.
 * ``server_factory`` — start more servers (a given port, or a Unix socket) and (re)start or stop
   them inside a test; everything it started is stopped at the end of the test.
@@ -22,7 +22,6 @@ import numpy as np
 import pytest
 
 from reward_service.engine import RewardEngine
-from reward_service.models.config import TINY
 from tests.conftest import FRAMES_DIR, read_frame
 from tests.servers import ServerProcess, free_port
 
@@ -47,18 +46,14 @@ class CountingTransport(httpx.BaseTransport):
 
 
 @pytest.fixture(scope="session")
-def e2e_cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tmp_path_factory.mktemp("e2e-cache")
+def e2e_cache_dir(tiny_cache_dir: Path) -> Path:
+    return tiny_cache_dir
 
 
 @pytest.fixture(scope="session")
-def reference_engine(e2e_cache_dir: Path) -> RewardEngine:
+def reference_engine(tiny_engine: RewardEngine) -> RewardEngine:
     """The servers' twin in process: same preset (TINY), seed (synthetic:0) and dtype."""
-    engine = RewardEngine.from_checkpoint(
-        "synthetic:0", config=TINY, dtype="float32", cache_dir=e2e_cache_dir / "text"
-    )
-    engine.warm_up()
-    return engine
+    return tiny_engine
 
 
 @pytest.fixture(scope="session")
