@@ -1,0 +1,217 @@
+"""``RayRewardClient``: the reward service's Serve deployment called by handle, from Ray actors.
+
+Same methods and results as :class:`~reward_client.RewardClient` (``rewards``, ``targets``,
+``mineclip_rewards``, ``model``, ``health``, ``close``), so the Gymnasium and Stable-Baselines3
+wrappers take either. Frames go to the replica as numpy arrays through Ray's object store: no
+HTTP, no JSON, no base64.
+
+Errors are the client's own tree (:mod:`reward_client._errors`): the deployment answers a refused
+request with the HTTP error envelope and status, mapped here exactly as an HTTP answer is. A
+replica that dies or is not reachable (``ray.kill``, a node lost, Serve back-pressure) and 503
+answers are retried with the client's :class:`~reward_client.RetryPolicy`; the handle routes the
+retry to a live replica. Ray (extra ``ray``) is imported on the first call, not with this module:
+``reward_client`` stays light for trainers without Ray.
+
+Example:
+    >>> from reward_client.ray import RayRewardClient
+    >>> client = RayRewardClient("reward-service")                 # doctest: +SKIP
+    >>> result = client.rewards(frames, instruction="hunt a cow")  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from ._base import OPTION_NAMES, RetryPolicy
+from ._errors import RewardClientError, UnavailableError, error_from_response
+from ._wire import ModelSummary, RewardResult, as_frames, task_fields
+
+log = logging.getLogger("reward_client")
+
+DEFAULT_APP_NAME = "reward-service"
+
+
+def replica_failures() -> tuple[type[BaseException], ...]:
+    """What a lost or busy replica raises through a handle: worth a retry on another one."""
+    from ray.exceptions import GetTimeoutError, RayActorError
+    from ray.serve.exceptions import BackPressureError, DeploymentUnavailableError
+
+    # RayActorError: died (ray.kill, OOM, node lost) or unreachable
+    return (RayActorError, GetTimeoutError, BackPressureError, DeploymentUnavailableError)
+
+
+class RayRewardClient:
+    """Score frames through a ``reward_service.ray`` Serve application's handle.
+
+    Args:
+        app_name: the Serve application (``serve run ... --name``, ``name:`` in the config).
+        handle: a ``DeploymentHandle`` to use instead of looking the application up.
+        retry: attempts and backoff for lost replicas and 503 answers.
+        timeout_s: deadline of one attempt.
+
+    The client holds only the handle, so it pickles into rollout actors.
+    """
+
+    def __init__(
+        self,
+        app_name: str = DEFAULT_APP_NAME,
+        *,
+        handle: Any = None,
+        retry: RetryPolicy | None = None,
+        timeout_s: float = 60.0,
+    ) -> None:
+        self.app_name = app_name
+        self.retry = retry or RetryPolicy()
+        self.timeout_s = timeout_s
+        self._handle = handle
+        self.requests_sent = 0
+        self._warned_synthetic = False
+
+    @property
+    def handle(self) -> Any:
+        if self._handle is None:
+            from ray import serve
+
+            self._handle = serve.get_app_handle(self.app_name)
+        return self._handle
+
+    def config(self) -> dict[str, Any]:
+        """The constructor's arguments (``RayRewardClient(**c.config())`` is an equal client)."""
+        return {"app_name": self.app_name, "retry": self.retry, "timeout_s": self.timeout_s}
+
+    def close(self) -> None:
+        """Nothing to release: the handle belongs to Serve."""
+
+    def __enter__(self) -> RayRewardClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- the RewardClient methods ---------------------------------------------------------
+
+    def rewards(
+        self,
+        frames: Any,
+        *,
+        instruction: str | None = None,
+        instructions: Sequence[str] | None = None,
+        target: str | None = None,
+        targets: Sequence[str] | None = None,
+        retry: RetryPolicy | None = None,
+        **options: Any,
+    ) -> RewardResult:
+        """Focal rewards and maps for uint8 RGB frames [N, H, W, 3] (or one [H, W, 3] frame)."""
+        unknown = set(options) - OPTION_NAMES
+        if unknown:
+            raise TypeError(f"unknown reward options: {sorted(unknown)}")
+        for name, value in (("instructions", instructions), ("targets", targets)):
+            if isinstance(value, str):  # list("pig") would silently be ["p", "i", "g"]
+                raise TypeError(f"{name} takes one string per frame; use {name[:-1]}= for one")
+        task = task_fields(
+            instruction,
+            list(instructions) if instructions is not None else None,
+            target,
+            list(targets) if targets is not None else None,
+        )
+        clean = {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()}
+        array = as_frames(frames)
+        answer = self._call(lambda h: h.rewards.remote(array, task, clean), "rewards", retry)
+        return self._result(answer)
+
+    def targets(self, instruction: str) -> dict[str, Any]:
+        """``{"target", "object_centric", "source"}`` for an instruction."""
+        return self._call(lambda h: h.targets.remote(instruction), "targets")
+
+    def mineclip_rewards(
+        self, embeddings: Any, prompt: str, negative_prompts: Sequence[str] | None = None
+    ) -> np.ndarray:
+        """MineCLIP video reward of windows of CLS embeddings [B, T, 512] → float32 [B]."""
+        window = np.ascontiguousarray(embeddings, dtype=np.float32)
+        if window.ndim != 3:
+            raise ValueError(f"embeddings must be [B, T, E], got shape {list(window.shape)}")
+        negatives = list(negative_prompts) if negative_prompts is not None else None
+        answer = self._call(
+            lambda h: h.mineclip_rewards.remote(window, prompt, negatives), "mineclip_rewards"
+        )
+        return np.asarray(answer["rewards"], dtype=np.float32)
+
+    def model(self) -> dict[str, Any]:
+        """What the deployment has loaded (``synthetic`` true = untrained weights)."""
+        return self._call(lambda h: h.model.remote(), "model")
+
+    def health(self) -> bool:
+        """True when a replica answers that it is ready, without retrying."""
+        try:
+            return bool(self._call(lambda h: h.model.remote(), "model", PROBE)["ready"])
+        except RewardClientError:
+            return False
+
+    # --- calls, retries, results ----------------------------------------------------------
+
+    def _call(
+        self, send: Callable[[Any], Any], method: str, retry: RetryPolicy | None = None
+    ) -> Any:
+        """One handle call with retries; an error answer raises the client's exception."""
+        policy = retry or self.retry
+        failures = replica_failures()
+        error: RewardClientError | None = None
+        for attempt in range(policy.max_attempts):
+            retry_after = None
+            try:
+                self.requests_sent += 1
+                answer = send(self.handle).result(timeout_s=self.timeout_s)
+            except failures as exc:
+                log.info("reward deployment %s: %s failed: %s", self.app_name, method, exc)
+                error = UnavailableError(f"{method}: {exc}", code="replica_unavailable")
+            else:
+                if not (isinstance(answer, dict) and "error" in answer):
+                    return answer
+                error = error_from_response(int(answer.get("status", 500)), answer)
+                if not isinstance(error, UnavailableError):
+                    raise error
+                retry_after = 1.0
+            if attempt + 1 < policy.max_attempts:
+                time.sleep(policy.delay(attempt, retry_after))
+        message = f"{method} failed after {policy.max_attempts} attempts: "
+        raise UnavailableError(
+            message + (error.message if error else "?"),
+            code=error.code if error else "unavailable",
+        )
+
+    def _result(self, answer: dict[str, Any]) -> RewardResult:
+        stamp = answer["model"]
+        result = RewardResult(
+            rewards=np.asarray(answer["rewards"], dtype=np.float32),
+            maps=_optional(answer.get("maps")),
+            targets=list(answer["targets"]),
+            embeddings=_optional(answer.get("embeddings")),
+            model=ModelSummary(
+                name=stamp["name"],
+                fingerprint=stamp["fingerprint"],
+                weights=stamp["weights"],
+                synthetic=bool(stamp["synthetic"]),
+            ),
+            timings_ms=dict(answer.get("timings_ms", {})),
+        )
+        if result.synthetic and not self._warned_synthetic:
+            self._warned_synthetic = True  # once per client, as the HTTP client does
+            log.warning(
+                "reward deployment %s runs SYNTHETIC (untrained) weights %s: its rewards are "
+                "meaningless noise",
+                self.app_name,
+                result.model.fingerprint,
+            )
+        return result
+
+
+PROBE = RetryPolicy(max_attempts=1)
+
+
+def _optional(value: Any) -> np.ndarray | None:
+    return None if value is None else np.asarray(value, dtype=np.float32)

@@ -1,0 +1,196 @@
+"""The Serve deployment: one replica = one ``create_app`` FastAPI app, engine and micro-batcher.
+
+HTTP through Serve's proxy reaches the replica's app unchanged (``@serve.ingress``), so the wire
+contract, the error envelope and ``/metrics`` are those of ``reward-service serve``. Beside the
+ingress, :class:`RewardDeployment` has handle-callable methods for Ray-native callers
+(``reward_client.ray.RayRewardClient``): ``rewards`` takes a numpy frame array (it travels through
+Ray's object store, no JSON, no base64) and goes through the same service path — the same limits,
+task validation, batcher and scoring — as ``POST /v1/rewards``.
+
+Handle methods never raise a domain error: they return the HTTP error envelope with its status
+(``{"status": 422, "error": {...}}``), so a Ray client maps it onto the same exception tree as an
+HTTP client, and a Ray exception always means a replica failed (the client retries those).
+
+A replica finishes initialising only once its weights are loaded and the default vocabulary is
+warm, so Serve routes nothing to a replica that would answer 503 ``not_ready``; its health check
+then reports what ``/readyz`` reports.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from typing import Any
+
+import httpx
+import numpy as np
+import torch
+from ray import serve
+
+from ..api.codecs import decode_frames
+from ..api.convert import model_stamp, reward_options
+from ..api.deps import validate
+from ..api.errors import STATUS_BY_CODE, error_envelope
+from ..api.schemas import RewardsTask
+from ..app import build_engine, create_app
+from ..config import Settings
+from ..engine import RewardEngine
+from ..errors import InvalidInputError, NotReadyError, RewardServiceError
+from ..service import RewardService
+
+log = logging.getLogger("reward_service.ray")
+
+# Serve's own default (5 requests in flight per replica) would starve the micro-batcher, which
+# needs many concurrent requests to fill a batch; the builder derives the real value from the
+# batching settings.
+DEFAULT_MAX_ONGOING_REQUESTS = 64
+
+
+def load_warm_engine(settings: Settings) -> RewardEngine:
+    """Weights loaded and the default vocabulary cached: what ``/readyz`` calls ready."""
+    if settings.torch_threads:
+        torch.set_num_threads(settings.torch_threads)
+    engine = build_engine(settings)
+    engine.warm_up()
+    return engine
+
+
+def error_answer(exc: RewardServiceError) -> dict[str, Any]:
+    """A domain error as the HTTP answer would carry it: status and envelope."""
+    status = STATUS_BY_CODE.get(exc.code, 500)
+    return {"status": status, **error_envelope(exc.code, exc.message, dict(exc.details or {}))}
+
+
+@serve.deployment(
+    ray_actor_options={"num_cpus": 1},
+    max_ongoing_requests=DEFAULT_MAX_ONGOING_REQUESTS,
+    health_check_period_s=5.0,
+    health_check_timeout_s=30.0,
+)
+@serve.ingress()
+class RewardDeployment:
+    """One replica of the reward service (HTTP ingress + handle methods).
+
+    Args:
+        settings: :class:`~reward_service.config.Settings` fields as a (nested) dict; the
+            replica's ``REWARD_SERVICE_*`` environment fills the rest, as for ``serve``.
+
+    Example:
+        >>> from ..ray import build
+        >>> app = build({"settings": {"checkpoint": "synthetic:0"}})  # doctest: +SKIP
+        >>> handle = serve.run(app, name="reward-service")            # doctest: +SKIP
+    """
+
+    async def __init__(self, settings: dict[str, Any] | None = None) -> None:  # type: ignore[misc]
+        self.settings = Settings(**(settings or {}))
+        loop = asyncio.get_running_loop()
+        engine = await loop.run_in_executor(None, load_warm_engine, self.settings)
+        self.fastapi = create_app(self.settings, engine=engine, warm_up=False)
+        # In-process requests to this replica's own app for the rarely called handle methods
+        # (targets, model, the video reward): the routes answer them, not a copy of the routes.
+        self._local = httpx.AsyncClient(
+            transport=httpx.ASGITransport(app=self.fastapi), base_url="http://replica"
+        )
+
+    def __serve_build_asgi_app__(self) -> Any:
+        return self.fastapi
+
+    def _service(self) -> RewardService:
+        service = getattr(self.fastapi.state, "service", None)
+        if service is None:
+            raise NotReadyError("the model is still loading")
+        return service
+
+    async def check_health(self) -> None:
+        """Serve's health check: what ``/readyz`` says (loaded, warm, not draining)."""
+        self._service().check_ready()
+
+    async def rewards(
+        self, frames: np.ndarray, task: dict[str, Any], options: dict[str, Any] | None = None
+    ) -> dict[str, Any]:
+        """Focal rewards of uint8 frames [N, H, W, 3], as ``POST /v1/rewards`` computes them.
+
+        Args:
+            frames: uint8 RGB [N, H, W, 3] (any size: resized like HTTP frames).
+            task: exactly one of ``instruction``, ``instructions``, ``target``, ``targets``.
+            options: the wire options (``kernel``, ``argmax_mask``, ``return_maps``, ...).
+
+        Returns:
+            ``{"rewards": float32 [N], "maps": float32 [N, rows, cols] | None, "targets",
+            "embeddings": float32 [N, E] | None, "model", "timings_ms"}``, or an error answer.
+        """
+        try:
+            service = self._service()
+            parsed = validate(RewardsTask, {**task, "options": options or {}})
+            block = self._frames_block(frames)
+            limits = self.settings.limits
+            decoded = decode_frames(
+                block,
+                limits.max_image_pixels,
+                limits.max_frames_per_request,
+                max_request_pixels=limits.max_request_pixels,
+            )
+            outcome = await service.rewards(
+                decoded,
+                targets=parsed.target if parsed.target is not None else parsed.targets,
+                instructions=(
+                    parsed.instruction if parsed.instruction is not None else parsed.instructions
+                ),
+                options=reward_options(parsed.options),
+                return_embeddings=parsed.options.return_embeddings,
+            )
+        except RewardServiceError as exc:
+            return error_answer(exc)
+        result = outcome.result
+        return {
+            "rewards": np.asarray(result.rewards, dtype=np.float32),
+            "maps": np.asarray(result.maps, dtype=np.float32)
+            if parsed.options.return_maps
+            else None,
+            "targets": list(result.targets),
+            "embeddings": (
+                np.asarray(result.embeddings, dtype=np.float32)
+                if result.embeddings is not None
+                else None
+            ),
+            "model": model_stamp(service.model),
+            "timings_ms": outcome.timings_ms,
+        }
+
+    @staticmethod
+    def _frames_block(frames: Any) -> dict[str, Any]:
+        """The array as the msgpack raw block, so the HTTP path's checks apply unchanged."""
+        if not isinstance(frames, np.ndarray) or frames.dtype != np.uint8:
+            kind = frames.dtype if isinstance(frames, np.ndarray) else type(frames).__name__
+            raise InvalidInputError(f"frames must be a uint8 numpy array [N, H, W, 3], got {kind}")
+        return {"data": np.ascontiguousarray(frames).tobytes(), "shape": list(frames.shape)}
+
+    async def targets(self, instruction: str) -> dict[str, Any]:
+        """``POST /v1/targets`` answered by this replica's app."""
+        return await self._call("POST", "/v1/targets", json={"instruction": instruction})
+
+    async def model(self) -> dict[str, Any]:
+        """``GET /v1/model`` answered by this replica's app."""
+        return await self._call("GET", "/v1/model")
+
+    async def mineclip_rewards(
+        self, embeddings: np.ndarray, prompt: str, negative_prompts: list[str] | None = None
+    ) -> dict[str, Any]:
+        """``POST /v1/mineclip-rewards`` for float32 windows [B, T, E]: ``{"rewards": [B]}``."""
+        window = np.ascontiguousarray(embeddings, dtype=np.float32)
+        body = {
+            "embeddings": window.tolist(),
+            "prompt": prompt,
+            "negative_prompts": negative_prompts,
+        }
+        answer = await self._call("POST", "/v1/mineclip-rewards", json=body)
+        if "error" not in answer:
+            answer["rewards"] = np.asarray(answer["rewards"], dtype=np.float32)
+        return answer
+
+    async def _call(self, method: str, path: str, **kwargs: Any) -> dict[str, Any]:
+        response = await self._local.request(method, path, **kwargs)
+        body: dict[str, Any] = response.json()
+        if response.status_code >= 400:
+            return {"status": response.status_code, **body}
+        return body
