@@ -453,3 +453,22 @@ def test_engine_unknown_dtype_raises(engine):
 def test_engine_cuda_without_cuda_raises(engine):
     with pytest.raises(InvalidInputError, match="CUDA"):
         RewardEngine(engine.loaded, device="cuda")
+
+
+# ------------------------------------------------------------- in-process defaults
+
+
+def test_engine_from_checkpoint_has_the_servers_defaults(tmp_path, monkeypatch, capsys):
+    """Issue 16: in process, the same disk text cache location and ``auto`` dtype as
+    ``reward-service serve``, and a progress bar while the vocabulary is computed."""
+    from reward_service.config import Settings
+    from reward_service.hardware import auto_dtype
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    fresh = RewardEngine.from_checkpoint("synthetic:0", config=TINY)
+    assert fresh.info.dtype == auto_dtype("cpu")
+    fresh.rewards(np.zeros((1, 160, 256, 3), dtype=np.uint8), targets="cow")
+    assert "text ensemble" in capsys.readouterr().err
+    server_dir = Settings(checkpoint="synthetic:0").cache_dir / "text"
+    assert str(server_dir).startswith(str(tmp_path))
+    assert len(list(server_dir.rglob("*.npy"))) == len(default_vocabulary())
