@@ -133,6 +133,18 @@ def _custom_openapi(app: FastAPI) -> Callable[[], dict[str, Any]]:
     return openapi
 
 
+def drain_app(app: Any) -> bool:
+    """Start draining the service an app built by :func:`create_app` runs (what SIGTERM does):
+    readiness false, new work refused, queued work finishing. ``app`` may be wrapped (anything
+    with the app's ``state``). Returns whether this call started the drain (``False``: no
+    service yet, or already draining)."""
+    service: RewardService | None = getattr(getattr(app, "state", None), "service", None)
+    if service is None or service.draining:
+        return False
+    service.drain()
+    return True
+
+
 def create_app(
     settings: Settings | None = None, *, engine: RewardEngine | None = None, warm_up: bool = True
 ) -> FastAPI:
@@ -157,7 +169,7 @@ def create_app(
             else await loop.run_in_executor(executor, build_engine, settings)
         )
         _log_loaded(loaded, time.perf_counter() - started)
-        service = RewardService(loaded, settings, executor=executor)
+        service = RewardService(loaded, settings, executor=executor, on_batch=metrics.observe_batch)
         metrics.attach(service)
         await service.start(warm_up=warm_up and not loaded.ready)
         app.state.service = service

@@ -8,15 +8,17 @@ command is the documentation.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import signal
 import sys
 import types
 import typing
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any, cast
+from types import FrameType
+from typing import Any
 
 from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
@@ -191,26 +193,38 @@ def add_weights_destination_arguments(parser: argparse.ArgumentParser) -> None:
 def draining_server_class() -> type:
     """uvicorn's Server, but readiness turns false the moment SIGTERM/SIGINT arrives.
 
-    uvicorn stops accepting connections and waits for in-flight requests; marking the service as
-    draining also makes keep-alive clients and load balancers see 503 ``not_ready`` (so they move
-    on) while queued work still finishes.
+    uvicorn stops accepting connections and waits for in-flight requests; draining the service
+    also makes keep-alive clients and load balancers see 503 ``not_ready`` (so they move on)
+    while queued work still finishes.
     """
     import uvicorn
 
+    from .app import drain_app
+
     class DrainingServer(uvicorn.Server):
-        def handle_exit(self, sig: int, frame: Any) -> None:
-            app = cast(Any, self.config.app)  # cmd_serve passes create_app()'s FastAPI app
-            service = getattr(app.state, "service", None)
-            if service is not None and not service.draining:
+        def handle_exit(self, sig: int, frame: FrameType | None) -> None:
+            if drain_app(self.config.app):
                 log.info("signal %s: draining (readiness false, in-flight work finishes)", sig)
-                service.draining = True
             super().handle_exit(sig, frame)
-            # uvicorn re-raises captured signals after shutting down (exit status -15); a drained
-            # SIGTERM is a clean stop, so exit 0 as process managers expect.
-            if sig == signal.SIGTERM and hasattr(self, "_captured_signals"):
-                self._captured_signals[:] = [s for s in self._captured_signals if s != sig]
 
     return DrainingServer
+
+
+@contextlib.contextmanager
+def sigterm_drains(server: Any) -> Iterator[None]:
+    """SIGTERM drains ``server`` and the process then exits 0, as process managers expect.
+
+    uvicorn restores the SIGTERM handler it found and re-raises a captured SIGTERM after its
+    graceful shutdown, so that handler decides the exit: Python's default one would kill the
+    process with -15. Here it is the server's own ``handle_exit``, which also covers a SIGTERM
+    that arrives before uvicorn has installed its handlers (the server then stops right after
+    starting).
+    """
+    previous = signal.signal(signal.SIGTERM, server.handle_exit)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def cmd_serve(settings: Settings) -> int:
@@ -243,8 +257,10 @@ def cmd_serve(settings: Settings) -> int:
         timeout_keep_alive=math.ceil(settings.connections.keep_alive_timeout_s),
     )
     install_repeated_log_filter()  # after uvicorn.Config: it (re)configures its loggers
+    server = DrainingServer(config)
     try:
-        DrainingServer(config).run()
+        with sigterm_drains(server):
+            server.run()
     except SystemExit:  # uvicorn exits 3 when the lifespan startup fails
         if app.error is None:
             raise

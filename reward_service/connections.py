@@ -22,15 +22,16 @@ accept errors) are collapsed by :class:`RepeatedLogFilter`.
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import resource
 import time
+from http import HTTPStatus
 from typing import Any
 
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
+from .api.errors import STATUS_BY_CODE, error_json, retry_after
 from .config import ConnectionSettings
 
 log = logging.getLogger("reward_service")
@@ -46,19 +47,18 @@ FD_RESERVE = 64 + 2 * ACCEPT_BACKLOG
 accept bursts."""
 
 
-def _raw_response(
-    status: int, reason: str, code: str, message: str, details: dict[str, Any]
-) -> bytes:
+def _raw_response(code: str, message: str, details: dict[str, Any]) -> bytes:
     """A complete HTTP/1.1 response with the error envelope, for answers sent outside h11's
     request cycle (no request has been parsed, so h11 would refuse to send one)."""
-    error = {"code": code, "message": message, "details": details, "request_id": None}
-    body = json.dumps({"error": error}).encode()
+    status = HTTPStatus(STATUS_BY_CODE[code])
+    body = error_json(code, message, details)
     head = (
-        f"HTTP/1.1 {status} {reason}\r\ncontent-type: application/json\r\n"
+        f"HTTP/1.1 {status.value} {status.phrase}\r\ncontent-type: application/json\r\n"
         f"content-length: {len(body)}\r\nconnection: close\r\n"
     )
-    if status == 503:
-        head += "retry-after: 1\r\n"
+    again = retry_after(code)
+    if again is not None:
+        head += f"retry-after: {again}\r\n"
     return head.encode("ascii") + b"\r\n" + body
 
 
@@ -96,15 +96,11 @@ def bounded_protocol(settings: ConnectionSettings) -> type[H11Protocol]:
     max_connections = effective_max_connections(settings.max_connections)
     header_timeout_s = settings.header_timeout_s
     refusal = _raw_response(
-        503,
-        "Service Unavailable",
         "overloaded",
         f"too many open connections (at most {max_connections}); retry shortly",
         {"max_connections": max_connections},
     )
     too_slow = _raw_response(
-        408,
-        "Request Timeout",
         "request_timeout",
         f"the request headers did not arrive within {header_timeout_s:g} s",
         {"header_timeout_s": header_timeout_s},

@@ -1,12 +1,23 @@
 """The serving core: engine + micro-batcher + limits, independent of HTTP.
 
-Requests go *decode → resolve → batch (model) → score → encode*. Only the image encoder, the one
-expensive step, goes through the shared batcher; scoring is cheap.
+:class:`RewardService` is the only object the API layer talks to. A scoring request goes through
+five named stages:
+
+1. **decode** — wire bytes → uint8 frames (``api/codecs.py``, on the decoding threads), each frame
+   fitted to the model input as soon as it is decoded (:meth:`RewardService.fit_frame`);
+2. **resolve** — instructions → one target per frame, and the request's new words computed
+   within its budget (:meth:`RewardService._resolve`);
+3. **encode** — the image encoder, the one expensive step, on every queued frame of every
+   request at once: it is the only stage that goes through the shared batcher
+   (:meth:`RewardService._encode`);
+4. **score** — each request's maps and rewards from its slice of the features
+   (:meth:`RewardService._score`), in the same model-thread hop as the encode;
+5. **convert** — domain results → wire responses (``api/convert.py``).
 
 All torch work (loading, warm-up, batches, scoring, the video reward) runs on ONE thread, the
 model thread: torch's OpenMP pool is per calling thread, and a second thread running torch ops
-gives the process two thread teams on the same cores, which slowed the image encoder by ~45 % on
-2 cores (measured: 50 ms → 73 ms per bf16 frame). The event loop never runs a torch op.
+gives the process two thread teams on the same cores, which slows the image encoder. The event
+loop never runs a torch op.
 """
 
 from __future__ import annotations
@@ -24,16 +35,19 @@ from typing import Any, TypeVar
 import numpy as np
 import torch
 
-from .batching import BatchTiming, MicroBatcher
-from .config import Settings
-from .engine import RewardEngine, RewardOptions, RewardResult
+from .batching import BatcherStats, BatchTiming, MicroBatcher
+from .config import LimitSettings, Settings
+from .engine import FrameFeatures, ModelInfo, RewardEngine, RewardOptions, RewardResult
 from .errors import InvalidInputError, NotReadyError, RewardServiceError
-from .models.preprocess import count_frames, frames_to_tensor
 from .targets import Resolution
+from .text_cache import CacheStats
 
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
+
+BatchObserver = Callable[[int, float], None]
+"""Called on the model thread after each model batch with (frames, seconds): for metrics."""
 
 
 @dataclass(frozen=True)
@@ -55,14 +69,56 @@ class RewardOutcome:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class ServiceInfo:
+    """What ``GET /v1/model`` describes: the loaded model, readiness and the request limits.
+
+    Attributes:
+        model: the loaded weights and their settings (``synthetic`` = untrained).
+        ready: warm and not draining.
+        pad_embedding: float32 [E] CLS of an all-black frame, once the model is warm (COPL pads
+            short video windows with it), else ``None``.
+        limits: the per-request limits this service enforces.
+    """
+
+    model: ModelInfo
+    ready: bool
+    pad_embedding: np.ndarray | None
+    limits: LimitSettings
+
+
+@dataclass(frozen=True)
+class ServiceStats:
+    """Counters read at scrape time (``/metrics``).
+
+    Attributes:
+        text_caches: lookups of each text-feature cache (``"words"``, ``"prompts"``).
+        batcher: the micro-batcher's outcomes (rejected, expired, failed batches).
+        queued_frames: frames waiting for the model now.
+    """
+
+    text_caches: dict[str, CacheStats]
+    batcher: BatcherStats
+    queued_frames: int
+
+
 class RewardService:
-    """Owns the engine and the batcher for the lifetime of a server process."""
+    """Owns the engine and the batcher for the lifetime of a server process.
+
+    Args:
+        engine: the loaded engine (tests pass a tiny one).
+        settings: batching, limits and pool sizes.
+        executor: the model thread (default: a new one); pass the one that loaded the engine.
+        on_batch: observer of every model batch (metrics).
+    """
 
     def __init__(
         self,
         engine: RewardEngine,
         settings: Settings,
         executor: ThreadPoolExecutor | None = None,
+        *,
+        on_batch: BatchObserver | None = None,
     ) -> None:
         self.engine = engine
         self.settings = settings
@@ -74,7 +130,7 @@ class RewardService:
             max_wait_ms=batching.max_wait_ms,
             max_queue_size=batching.max_queue_frames,
             size_of=lambda job: job.count,
-            on_batch=self._observe_batch,
+            on_batch=on_batch,
             executor=self.executor,
         )
         # Decoding and target resolution get their own bounded pools, not asyncio's shared
@@ -85,21 +141,68 @@ class RewardService:
         self.resolve_pool = ThreadPoolExecutor(
             settings.llm.max_concurrent_calls + 2, thread_name_prefix="resolve"
         )
-        self.batch_observers: list[Any] = []
-        self.draining = False
+        self._draining = False
         self._warm_task: asyncio.Task[None] | None = None
+
+    # ------------------------------------------------------------------ lifecycle
 
     async def start(self, *, warm_up: bool = True) -> None:
         await self.batcher.start()
         if warm_up:
             self._warm_task = asyncio.create_task(self.on_model_thread(self.engine.warm_up))
 
+    def drain(self) -> None:
+        """Stop taking new work: readiness turns false and new scoring requests get 503
+        ``not_ready``, while work already queued still finishes. Idempotent; safe to call from a
+        signal handler on the event loop's thread."""
+        self._draining = True
+
     async def stop(self, *, drain_timeout_s: float = 30.0) -> None:
-        self.draining = True
+        """Drain, finish the queued batches (up to ``drain_timeout_s``) and stop the threads."""
+        self.drain()
         await self.batcher.stop(drain_timeout_s=drain_timeout_s)
         self.executor.shutdown(wait=True, cancel_futures=True)
         for pool in (self.decode_pool, self.resolve_pool):
             pool.shutdown(wait=False, cancel_futures=True)
+
+    @property
+    def draining(self) -> bool:
+        return self._draining
+
+    @property
+    def ready(self) -> bool:
+        """The model is warm and the service is not draining: ready to answer fast."""
+        return self.engine.ready and not self._draining
+
+    def check_ready(self) -> None:
+        """Raise :class:`NotReadyError` saying why the service is not ready (else return)."""
+        if self._draining:
+            raise NotReadyError("the server is shutting down")
+        if not self.engine.ready:
+            raise NotReadyError("warming up the text-feature cache")
+
+    # ---------------------------------------------------------------- description
+
+    @property
+    def model(self) -> ModelInfo:
+        """The loaded model (cheap: every response says which weights produced it)."""
+        return self.engine.info
+
+    async def info(self) -> ServiceInfo:
+        """The model, readiness, the pad embedding (computed on the model thread) and limits."""
+        engine = self.engine
+        pad = await self.on_model_thread(engine.pad_embedding) if engine.ready else None
+        return ServiceInfo(engine.info, self.ready, pad, self.settings.limits)
+
+    def stats(self) -> ServiceStats:
+        """Counters for metrics (read without locks: they only ever grow)."""
+        caches = {
+            "words": self.engine.word_features.stats,
+            "prompts": self.engine.prompt_embeddings.stats,
+        }
+        return ServiceStats(caches, self.batcher.stats, self.batcher.queued_units)
+
+    # ---------------------------------------------------------------------- pools
 
     async def on_model_thread(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
         """Run torch work on the model thread (serialised with the batches)."""
@@ -107,53 +210,11 @@ class RewardService:
         return await loop.run_in_executor(self.executor, functools.partial(fn, *args, **kwargs))
 
     async def in_decode_pool(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-        """Run a request's CPU work (image decoding) on the decoding threads."""
+        """Run a request's CPU work (body parsing, image decoding) on the decoding threads."""
         loop = asyncio.get_running_loop()
         return await loop.run_in_executor(self.decode_pool, functools.partial(fn, *args, **kwargs))
 
-    async def resolve(self, instruction: str | None) -> Resolution:
-        """Resolve one instruction (rules, or the LLM within its deadline) off the event loop."""
-        loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self.resolve_pool, self.engine.resolve, instruction)
-
-    @property
-    def ready(self) -> bool:
-        return self.engine.ready and not self.draining
-
-    def _observe_batch(self, frames: int, seconds: float) -> None:
-        for observer in self.batch_observers:
-            observer(frames, seconds)
-
-    def _run_jobs(self, jobs: list[RewardJob]) -> list[RewardResult | RewardServiceError]:
-        """Model thread: prepare, encode (one forward for every queued frame) and score.
-
-        Scoring happens here too, not in a later hop: a later hop would queue behind the next
-        batch on the single model thread, and new requests could not even be prepared while a
-        batch runs. A job's own bad input fails only that job; a model failure fails the batch.
-        """
-        outcomes: list[RewardResult | RewardServiceError | None] = [None] * len(jobs)
-        tensors: list[torch.Tensor] = []
-        ready: list[int] = []
-        for index, job in enumerate(jobs):
-            try:
-                tensors.append(frames_to_tensor(job.frames))  # resizes to 160×256
-                ready.append(index)
-            except RewardServiceError as exc:
-                outcomes[index] = exc
-        if ready:
-            features = self.engine.encode_frames(torch.cat(tensors))
-            start = 0
-            for index, frames in zip(ready, tensors, strict=True):
-                job = jobs[index]
-                own = features.select(slice(start, start + frames.shape[0]))
-                start += frames.shape[0]
-                try:
-                    outcomes[index] = self.engine.score(
-                        own, job.targets, job.options, return_embeddings=job.return_embeddings
-                    )
-                except RewardServiceError as exc:
-                    outcomes[index] = exc
-        return [outcome for outcome in outcomes if outcome is not None]
+    # ------------------------------------------------------------- 1. decode
 
     def fit_frame(self, frame: np.ndarray) -> np.ndarray:
         """Decoding threads: resize one decoded frame to the model input at once.
@@ -165,21 +226,21 @@ class RewardService:
             torch.set_num_threads(1)
         return self.engine.fit_frame(frame)
 
-    async def rewards(
+    # ------------------------------------------------------------- 2. resolve
+
+    async def resolve(self, instruction: str | None) -> Resolution:
+        """Resolve one instruction (rules, or the LLM within its deadline) off the event loop."""
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self.resolve_pool, self.engine.resolve, instruction)
+
+    async def _resolve(
         self,
-        frames: np.ndarray | Sequence[np.ndarray],
-        *,
-        targets: str | Sequence[str] | None = None,
-        instructions: str | Sequence[str] | None = None,
+        count: int,
+        targets: str | Sequence[str] | None,
+        instructions: str | Sequence[str] | None,
         options: RewardOptions,
-        return_embeddings: bool = False,
-    ) -> RewardOutcome:
-        """Score a request's frames, sharing the model with concurrent requests."""
-        if self.draining:
-            raise NotReadyError("the service is shutting down")
-        started = time.perf_counter()
-        frames = frames if isinstance(frames, np.ndarray) else list(frames)
-        count = count_frames(frames)  # validation without torch: the event loop runs none
+    ) -> list[str]:
+        """One target per frame, and the features of the request's new words in the cache."""
         resolve = partial(
             self.engine.resolve_targets, count, targets=targets, instructions=instructions
         )
@@ -190,11 +251,68 @@ class RewardService:
             if instructions is None
             else await asyncio.get_running_loop().run_in_executor(self.resolve_pool, resolve)
         )
-        limits = self.settings.limits
         new_words = self.engine.uncached_words(self.engine.vocabulary_words(resolved, options))
-        await self._cache_texts(
-            new_words, limits.max_new_words_per_request, "words", self.engine.cache_word
-        )
+        limit = self.settings.limits.max_new_words_per_request
+        await self._cache_texts(new_words, limit, "words", self.engine.cache_word)
+        return resolved
+
+    # ------------------------------------------------- 3. encode + 4. score (model thread)
+
+    def _run_jobs(self, jobs: list[RewardJob]) -> list[RewardResult | RewardServiceError]:
+        """Model thread: encode every queued frame in one forward, then score each job.
+
+        Scoring happens here too, not in a later hop: a later hop would queue behind the next
+        batch on the single model thread, and new requests could not even be prepared while a
+        batch runs. A job's own bad input fails only that job; a model failure fails the batch.
+        """
+        outcomes: list[RewardResult | RewardServiceError | None] = [None] * len(jobs)
+        tensors: list[torch.Tensor] = []
+        ready: list[int] = []
+        for index, job in enumerate(jobs):
+            try:
+                tensors.append(self.engine.prepare_frames(job.frames))  # resized to the input
+                ready.append(index)
+            except RewardServiceError as exc:
+                outcomes[index] = exc
+        if ready:
+            features = self._encode(tensors)
+            start = 0
+            for index, frames in zip(ready, tensors, strict=True):
+                own = features.select(slice(start, start + frames.shape[0]))
+                start += frames.shape[0]
+                outcomes[index] = self._score(jobs[index], own)
+        return [outcome for outcome in outcomes if outcome is not None]
+
+    def _encode(self, tensors: list[torch.Tensor]) -> FrameFeatures:
+        """3. encode: the image encoder on the frames of every job of the batch at once."""
+        return self.engine.encode_frames(torch.cat(tensors))
+
+    def _score(self, job: RewardJob, features: FrameFeatures) -> RewardResult | RewardServiceError:
+        """4. score: one job's maps and rewards from its slice of the batch's features."""
+        try:
+            return self.engine.score(
+                features, job.targets, job.options, return_embeddings=job.return_embeddings
+            )
+        except RewardServiceError as exc:
+            return exc
+
+    # ------------------------------------------------------------------ requests
+
+    async def rewards(
+        self,
+        frames: np.ndarray | Sequence[np.ndarray],
+        *,
+        targets: str | Sequence[str] | None = None,
+        instructions: str | Sequence[str] | None = None,
+        options: RewardOptions,
+        return_embeddings: bool = False,
+    ) -> RewardOutcome:
+        """Score a request's decoded frames, sharing the model with concurrent requests."""
+        self._refuse_when_draining()
+        started = time.perf_counter()
+        frames = frames if isinstance(frames, np.ndarray) else list(frames)
+        count = self.engine.count_frames(frames)  # validation without torch (event loop)
+        resolved = await self._resolve(count, targets, instructions, options)
         resolved_at = time.perf_counter()
         job = RewardJob(frames, count, resolved, options, return_embeddings)
         outcome, timing = await self.batcher.submit(
@@ -208,16 +326,23 @@ class RewardService:
     async def mineclip_rewards(
         self, embeddings: np.ndarray, prompt: str, negative_prompts: Sequence[str] | None
     ) -> np.ndarray:
-        if self.draining:
-            raise NotReadyError("the service is shutting down")
+        """The MineCLIP video reward of windows of CLS embeddings: float32 [B]."""
+        self._refuse_when_draining()
         prompts = self.engine.video_prompts(prompt, negative_prompts)
         limit = self.settings.limits.max_new_prompts_per_request
         await self._cache_texts(
             self.engine.uncached_prompts(prompts), limit, "prompts", self.engine.cache_prompt
         )
-        return await self.on_model_thread(
+        rewards = await self.on_model_thread(
             self.engine.mineclip_rewards, embeddings, prompt, negative_prompts
         )
+        if not np.isfinite(rewards).all():  # finite but huge inputs overflow float32 in the model
+            raise InvalidInputError("embeddings are out of range: the reward is not finite")
+        return rewards
+
+    def _refuse_when_draining(self) -> None:
+        if self._draining:
+            raise NotReadyError("the service is shutting down")
 
     async def _cache_texts(
         self, new: list[str], limit: int, kind: str, cache: Callable[[str], None]

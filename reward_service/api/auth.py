@@ -9,12 +9,15 @@ never logged.
 from __future__ import annotations
 
 import hmac
-import json
 from collections.abc import Sequence
 
+from .errors import send_error
 from .guard import ASGIApp, Receive, Scope, Send
 
-OPEN_PATHS = frozenset({"/healthz", "/readyz"})
+OPEN_PATHS = frozenset({"/healthz", "/readyz", "/"})
+# The inspector page and its assets hold no data: they load without a key, and the page asks
+# for one when the API answers 401.
+OPEN_PREFIXES = ("/inspector/",)
 
 
 def presented_key(headers: dict[bytes, bytes]) -> bytes | None:
@@ -37,7 +40,8 @@ class ApiKeyAuth:
         self.keys = [key.encode() for key in keys]
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or scope["path"] in OPEN_PATHS:
+        path = scope.get("path", "")
+        if scope["type"] != "http" or path in OPEN_PATHS or path.startswith(OPEN_PREFIXES):
             await self.app(scope, receive, send)
             return
         headers = {key.lower(): value for key, value in scope.get("headers", [])}
@@ -45,19 +49,6 @@ class ApiKeyAuth:
         if presented is not None and key_matches(presented, self.keys):
             await self.app(scope, receive, send)
             return
-        request_id = scope.get("state", {}).get("request_id")
-        error = {"code": "unauthorized", "message": "unauthorized", "details": {},
-                 "request_id": request_id}  # fmt: skip
-        body = json.dumps({"error": error}).encode()
-        await send(
-            {
-                "type": "http.response.start",
-                "status": 401,
-                "headers": [
-                    (b"content-type", b"application/json"),
-                    (b"www-authenticate", b"Bearer"),
-                    (b"content-length", str(len(body)).encode()),
-                ],
-            }
+        await send_error(
+            scope, send, "unauthorized", "unauthorized", headers=[(b"www-authenticate", b"Bearer")]
         )
-        await send({"type": "http.response.body", "body": body})

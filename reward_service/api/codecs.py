@@ -25,13 +25,14 @@ import base64
 import binascii
 import math
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import cv2
 import msgpack
 import numpy as np
+from numpy.typing import DTypeLike
 
 from ..errors import InvalidInputError, PayloadTooLargeError
 
@@ -109,27 +110,73 @@ def decode_raw(data: bytes, shape: Any, max_pixels: int, field: str) -> np.ndarr
     """Raw RGB bytes + [H, W, 3] (or [N, H, W, 3]) → a uint8 array viewing the bytes."""
     check_raw_shape(shape, field)
     check_pixels(shape[-3], shape[-2], max_pixels, field)
-    expected = math.prod(shape)  # exact: np.prod wraps around at 2**63 (a huge N fooled it)
+    return block_array(data, shape, np.uint8, field)
+
+
+def block_array(data: bytes, shape: Sequence[int], dtype: DTypeLike, field: str) -> np.ndarray:
+    """Bytes + an already checked shape → an array viewing the bytes (no copy).
+
+    Raises:
+        InvalidInputError: the byte count is not exactly the shape's.
+    """
+    itemsize = np.dtype(dtype).itemsize
+    expected = math.prod(shape) * itemsize  # exact: np.prod wraps around at 2**63
     if len(data) != expected:
         raise InvalidInputError(
             f"{field}: {len(data)} bytes do not match shape {list(shape)} ({expected} bytes)",
             details={"field": field, "bytes": len(data), "expected": expected},
         )
-    return np.frombuffer(data, dtype=np.uint8).reshape(shape)
+    return np.frombuffer(data, dtype=dtype).reshape(shape)
+
+
+def _is_int_shape(shape: Any, ndims: Collection[int]) -> bool:
+    return (
+        isinstance(shape, list | tuple)
+        and len(shape) in ndims
+        and all(isinstance(s, int) and not isinstance(s, bool) for s in shape)
+    )
+
+
+def _check_no_empty_dimension(shape: Sequence[int], field: str) -> None:
+    if any(s < 1 for s in shape):
+        raise InvalidInputError(f"{field}: shape {list(shape)} has an empty dimension")
 
 
 def check_raw_shape(shape: Any, field: str) -> None:
     """[H, W, 3] or [N, H, W, 3] positive integers."""
-    if (
-        not isinstance(shape, list | tuple)
-        or len(shape) not in (3, 4)
-        or not all(isinstance(s, int) and not isinstance(s, bool) for s in shape)
-    ):
+    if not _is_int_shape(shape, (3, 4)):
         raise InvalidInputError(f"{field}: shape must be [H, W, 3] or [N, H, W, 3] integers")
     if shape[-1] != 3:
         raise InvalidInputError(f"{field}: frames must have 3 channels (RGB), got shape {shape}")
-    if any(s < 1 for s in shape):
-        raise InvalidInputError(f"{field}: shape {shape} has an empty dimension")
+    _check_no_empty_dimension(shape, field)
+
+
+def decode_embedding_windows(value: Any, max_windows: int) -> np.ndarray:
+    """A msgpack ``{"data": <B·T·E float32 bytes>, "shape": [B, T, E]}`` block → float32
+    [B, T, E] viewing the bytes; more than ``max_windows`` windows is a 413."""
+    field = "embeddings"
+    if not isinstance(value, dict) or not isinstance(value.get("data"), bytes):
+        raise InvalidInputError(f'{field} must be {{"data": <float32 bytes>, "shape": [B, T, E]}}')
+    shape = value.get("shape")
+    if not isinstance(shape, list) or not _is_int_shape(shape, (3,)):
+        raise InvalidInputError(f"{field}.shape must be [B, T, E]")
+    _check_no_empty_dimension(shape, field)
+    if shape[0] > max_windows:
+        raise PayloadTooLargeError(
+            f"{shape[0]} windows in one request; at most {max_windows} are allowed",
+            details={"windows": shape[0], "max": max_windows},
+        )
+    return block_array(value["data"], shape, "<f4", field)
+
+
+def embedding_windows_from_lists(windows: list[list[list[float]]]) -> np.ndarray:
+    """The JSON form of embedding windows (nested lists, already bounded by the schema) →
+    float32 [B, T, E]; ragged windows or rows are refused."""
+    lengths = {len(window) for window in windows}
+    widths = {len(row) for window in windows for row in window}
+    if len(lengths) != 1 or len(widths) != 1:
+        raise InvalidInputError("every window must have the same T and every row the same E")
+    return np.asarray(windows, dtype=np.float32)
 
 
 @dataclass(frozen=True)
@@ -312,6 +359,14 @@ def check_json_values(body: bytes, max_values: int) -> None:
 def float32_block(array: np.ndarray) -> bytes:
     """Little-endian float32 bytes of an array (the msgpack result encoding)."""
     return np.ascontiguousarray(array, dtype="<f4").tobytes()
+
+
+def float32_field(array: np.ndarray | None) -> dict[str, Any] | None:
+    """A msgpack result field: ``{"data": <float32 bytes>, "shape": [...], "dtype": "<f4"}``
+    (``None`` stays ``None``: an output that was not asked for)."""
+    if array is None:
+        return None
+    return {"data": float32_block(array), "shape": list(array.shape), "dtype": "<f4"}
 
 
 def pack_msgpack(payload: dict[str, Any]) -> bytes:

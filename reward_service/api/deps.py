@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, Request
@@ -58,16 +57,21 @@ def validate(model: type[ModelT], data: Any, *, json: bool = False) -> ModelT:
         raise InvalidInputError(message, details=details) from exc
 
 
-async def parse_json(model: type[ModelT], body: bytes, *, max_values: int) -> ModelT:
-    """A JSON body validated against ``model``: bounded before parsing, big ones in a thread."""
+async def parse_json(
+    service: RewardService, model: type[ModelT], body: bytes, *, max_values: int
+) -> ModelT:
+    """A JSON body validated against ``model``: bounded before parsing, big ones on the
+    service's decoding threads (not asyncio's shared default executor)."""
     check_json_values(body, max_values)
     if len(body) <= INLINE_PARSE_BYTES:
         return validate(model, body, json=True)
-    return await asyncio.to_thread(validate, model, body, json=True)
+    return await service.in_decode_pool(validate, model, body, json=True)
 
 
-async def parse_msgpack(body: bytes, limits: MsgpackLimits) -> dict[str, Any]:
-    """A msgpack body unpacked within ``limits``, big ones in a thread."""
+async def parse_msgpack(
+    service: RewardService, body: bytes, limits: MsgpackLimits
+) -> dict[str, Any]:
+    """A msgpack body unpacked within ``limits``, big ones on the service's decoding threads."""
     if len(body) <= INLINE_PARSE_BYTES:
         return unpack_msgpack(body, limits)
-    return await asyncio.to_thread(unpack_msgpack, body, limits)
+    return await service.in_decode_pool(unpack_msgpack, body, limits)

@@ -7,8 +7,10 @@ error" and the request id — the traceback goes to the log).
 
 from __future__ import annotations
 
+import json
 import logging
 import math
+from collections.abc import Awaitable, Callable, MutableMapping, Sequence
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -88,6 +90,74 @@ def request_id(request: Request) -> str | None:
     return getattr(request.state, "request_id", None)
 
 
+def error_envelope(
+    code: str,
+    message: str,
+    details: dict[str, Any] | None = None,
+    request_id: str | None = None,
+) -> dict[str, Any]:
+    """The body of every non-2xx answer: ``{"error": {code, message, details, request_id}}``.
+
+    The one builder of the envelope: the exception handlers, the ASGI guards (which answer
+    before any route runs) and the connection layer (which answers before any request is
+    parsed) all call it.
+    """
+    return {
+        "error": {"code": code, "message": message, "details": details or {},
+                  "request_id": request_id}
+    }  # fmt: skip
+
+
+def error_json(
+    code: str,
+    message: str,
+    details: dict[str, Any] | None = None,
+    request_id: str | None = None,
+) -> bytes:
+    """:func:`error_envelope` serialised, for answers written below FastAPI."""
+    return json.dumps(error_envelope(code, message, details, request_id)).encode()
+
+
+def retry_after(code: str, retry_after_s: float = 1.0) -> str | None:
+    """The ``Retry-After`` of a refusal the caller should retry (overload, not ready)."""
+    if code == OverloadedError.code:
+        return str(max(1, math.ceil(retry_after_s)))
+    if code == NotReadyError.code:
+        return "1"
+    return None
+
+
+async def send_error(
+    scope: MutableMapping[str, Any],
+    send: Callable[[MutableMapping[str, Any]], Awaitable[None]],
+    code: str,
+    message: str,
+    details: dict[str, Any] | None = None,
+    *,
+    headers: Sequence[tuple[bytes, bytes]] = (),
+    close: bool = False,
+) -> None:
+    """Answer an ASGI request with the envelope directly (the route never runs).
+
+    ``close`` ends the connection after the answer (a body that stalled will never arrive, so
+    the connection cannot carry another request).
+    """
+    rid = scope.get("state", {}).get("request_id")
+    body = error_json(code, message, details, rid)
+    out = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]
+    if rid:
+        out.append((b"x-request-id", rid.encode()))
+    again = retry_after(code)
+    if again is not None:
+        out.append((b"retry-after", again.encode()))
+    if close:
+        out.append((b"connection", b"close"))
+    out.extend(headers)
+    status = STATUS_BY_CODE[code]
+    await send({"type": "http.response.start", "status": status, "headers": out})
+    await send({"type": "http.response.body", "body": body})
+
+
 def envelope(
     request: Request, status: int, code: str, message: str, details: dict[str, Any] | None = None
 ) -> JSONResponse:
@@ -95,9 +165,7 @@ def envelope(
     rid = request_id(request)
     if rid:
         headers["X-Request-ID"] = rid
-    body = {
-        "error": {"code": code, "message": message, "details": details or {}, "request_id": rid}
-    }
+    body = error_envelope(code, message, details, rid)
     return JSONResponse(body, status_code=status, headers=headers)
 
 
@@ -119,10 +187,9 @@ def render_domain_error(request: Request, exc: RewardServiceError) -> JSONRespon
     if status >= 500 and exc.code != OverloadedError.code and exc.code != NotReadyError.code:
         log.error("request %s failed: %s: %s", request_id(request), exc.code, exc.message)
     response = envelope(request, status, exc.code, exc.message, _json_safe(exc.details))
-    if isinstance(exc, OverloadedError):
-        response.headers["Retry-After"] = str(max(1, math.ceil(exc.retry_after_s)))
-    elif isinstance(exc, NotReadyError):
-        response.headers["Retry-After"] = "1"
+    again = retry_after(exc.code, getattr(exc, "retry_after_s", 1.0))
+    if again is not None:
+        response.headers["Retry-After"] = again
     return response
 
 

@@ -14,12 +14,11 @@ request is answered, because the route holds the body until then.
 from __future__ import annotations
 
 import asyncio
-import json
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 
 from .codecs import MEDIA_JSON, MSGPACK_ALIASES, media_type
-from .errors import STATUS_BY_CODE
+from .errors import send_error
 
 Scope = MutableMapping[str, Any]
 Message = MutableMapping[str, Any]
@@ -83,7 +82,7 @@ class RequestGuard:
         ctype = media_type(headers.get(b"content-type", b"").decode("latin-1"))
         if ctype not in ("", MEDIA_JSON) and ctype not in MSGPACK_ALIASES:
             reason = f"unsupported Content-Type {ctype!r}; use {MEDIA_JSON} or application/msgpack"
-            await _refuse(scope, send, "unsupported_media_type", reason, {"content_type": ctype})
+            await send_error(scope, send, "unsupported_media_type", reason, {"content_type": ctype})
             return
         declared = headers.get(b"content-length", b"").decode("latin-1")
         if declared.isdigit() and int(declared) > self.max_body_bytes:
@@ -121,7 +120,7 @@ class RequestGuard:
     async def _too_large(self, scope: Scope, send: Send, size: int) -> None:
         message = f"body is at least {size} bytes; at most {self.max_body_bytes} are allowed"
         details = {"bytes": size, "max": self.max_body_bytes}
-        await _refuse(scope, send, "payload_too_large", message, details)
+        await send_error(scope, send, "payload_too_large", message, details)
 
     async def _too_slow(self, scope: Scope, send: Send, received: int) -> None:
         message = (
@@ -129,7 +128,7 @@ class RequestGuard:
             f"({received} bytes received)"
         )
         details = {"bytes_received": received, "body_timeout_s": self.body_timeout_s}
-        await _refuse(scope, send, "request_timeout", message, details, close=True)
+        await send_error(scope, send, "request_timeout", message, details, close=True)
 
     async def _over_budget(self, scope: Scope, send: Send) -> None:
         message = (
@@ -140,7 +139,7 @@ class RequestGuard:
         # The connection stays open: the server reads and drops the rest of the body (a client
         # still sending would otherwise get a reset instead of this answer), within the
         # connection layer's header deadline.
-        await _refuse(scope, send, "overloaded", message, details)
+        await send_error(scope, send, "overloaded", message, details)
 
 
 def _replay(body: bytes, receive: Receive) -> Receive:
@@ -155,32 +154,3 @@ def _replay(body: bytes, receive: Receive) -> Receive:
         return await receive()
 
     return replay
-
-
-async def _refuse(
-    scope: Scope,
-    send: Send,
-    code: str,
-    message: str,
-    details: dict[str, Any],
-    *,
-    close: bool = False,
-) -> None:
-    """Answer with the error envelope directly (the route never runs).
-
-    ``close`` ends the connection after the answer: for a body that stalled, the rest is never
-    coming, so the connection cannot carry another request.
-    """
-    request_id = scope.get("state", {}).get("request_id")
-    error = {"code": code, "message": message, "details": details, "request_id": request_id}
-    body = json.dumps({"error": error}).encode()
-    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]
-    if request_id:
-        headers.append((b"x-request-id", request_id.encode()))
-    if code == "overloaded":
-        headers.append((b"retry-after", b"1"))
-    if close:
-        headers.append((b"connection", b"close"))
-    status = STATUS_BY_CODE[code]
-    await send({"type": "http.response.start", "status": status, "headers": headers})
-    await send({"type": "http.response.body", "body": body})

@@ -16,28 +16,25 @@ LATENCY_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 
 FRAME_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
 
 
-class _TextCacheCollector(Collector):
-    """Reads the engine's cache and the batcher's counters at scrape time (no locking on the
+class _ServiceCollector(Collector):
+    """Reads the service's text-cache and batcher counters at scrape time (no locking on the
     hot path)."""
 
     def __init__(self, service: RewardService | None) -> None:
         self.service = service
 
     def collect(self) -> Iterator[Metric]:
+        stats = self.service.stats() if self.service is not None else None
         family = CounterMetricFamily(
             "reward_text_cache_lookups",
             "text-feature lookups by where they were served from",
             labels=["cache", "source"],
         )
-        if self.service is not None:
-            for cache_name, cache in (
-                ("words", self.service.engine.word_features),
-                ("prompts", self.service.engine.prompt_embeddings),
-            ):
-                stats = cache.stats
-                family.add_metric([cache_name, "memory"], stats.memory_hits)
-                family.add_metric([cache_name, "disk"], stats.disk_hits)
-                family.add_metric([cache_name, "computed"], stats.computed)
+        if stats is not None:
+            for cache_name, cache in stats.text_caches.items():
+                family.add_metric([cache_name, "memory"], cache.memory_hits)
+                family.add_metric([cache_name, "disk"], cache.disk_hits)
+                family.add_metric([cache_name, "computed"], cache.computed)
         yield family
         batcher = CounterMetricFamily(
             "reward_batcher_events",
@@ -45,11 +42,10 @@ class _TextCacheCollector(Collector):
             "in the queue, never computed), failed batches",
             labels=["event"],
         )
-        if self.service is not None:
-            counts = self.service.batcher.stats
-            batcher.add_metric(["rejected"], counts.rejected)
-            batcher.add_metric(["expired"], counts.expired)
-            batcher.add_metric(["failed_batches"], counts.failed_batches)
+        if stats is not None:
+            batcher.add_metric(["rejected"], stats.batcher.rejected)
+            batcher.add_metric(["expired"], stats.batcher.expired)
+            batcher.add_metric(["failed_batches"], stats.batcher.failed_batches)
         yield batcher
 
 
@@ -88,16 +84,17 @@ class Metrics:
         self.in_flight = Gauge(
             "reward_in_flight_requests", "requests being served", registry=self.registry
         )
-        self._cache_collector = _TextCacheCollector(None)
-        self.registry.register(self._cache_collector)
+        self._service_collector = _ServiceCollector(None)
+        self.registry.register(self._service_collector)
 
     def attach(self, service: RewardService) -> None:
-        """Start observing a service's batches, queue and caches."""
-        self._cache_collector.service = service
-        self.queue_frames.set_function(lambda: service.batcher.queued_units)
-        service.batch_observers.append(self.observe_batch)
+        """Start reading a service's queue and counters (its batches arrive through
+        :meth:`observe_batch`, the service's ``on_batch`` observer)."""
+        self._service_collector.service = service
+        self.queue_frames.set_function(lambda: service.stats().queued_frames)
 
     def observe_batch(self, frames: int, seconds: float) -> None:
+        """The service's :data:`~reward_service.service.BatchObserver`: one model batch."""
         self.batch_frames.observe(frames)
         self.model_seconds.observe(seconds)
         self.frames.inc(frames)

@@ -23,7 +23,7 @@ from hypothesis.extra.numpy import array_shapes, arrays
 
 from reward_client import _wire
 from reward_service.api import codecs
-from reward_service.api.routes.rewards import msgpack_result
+from reward_service.api.convert import rewards_msgpack
 from reward_service.api.schemas import RewardsRequest, RewardsTask
 from reward_service.engine import RewardResult
 from reward_service.errors import InvalidInputError, PayloadTooLargeError
@@ -337,13 +337,6 @@ class _Info:
     synthetic: bool = True
 
 
-@dataclass(frozen=True)
-class _Engine:
-    """Only what the response encoder reads (``engine.info``)."""
-
-    info: _Info = _Info()
-
-
 @FAST
 @given(
     count=st.integers(1, 5),
@@ -363,7 +356,7 @@ def test_codecs_server_msgpack_results_decode_in_the_client(
     targets = data.draw(st.lists(st.text(max_size=10), min_size=count, max_size=count))
     result = RewardResult(rewards, maps, targets, embeddings, synthetic=True)
     task = RewardsTask(target="cow", options={"return_maps": return_maps})
-    payload = msgpack_result(result, task, _Engine(), {"total": 1.5})
+    payload = rewards_msgpack(result, task, _Info(), {"total": 1.5})
     decoded = _wire.decode_rewards_response(codecs.pack_msgpack(payload), codecs.MEDIA_MSGPACK)
     np.testing.assert_array_equal(decoded.rewards, rewards)
     if return_maps:

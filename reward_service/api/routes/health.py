@@ -26,10 +26,7 @@ async def ready(request: Request) -> HealthResponse:
     service = getattr(request.app.state, "service", None)
     if service is None:
         raise NotReadyError("the model is still loading")
-    if service.draining:
-        raise NotReadyError("the server is shutting down")
-    if not service.engine.ready:
-        raise NotReadyError("warming up the text-feature cache")
+    service.check_ready()
     return HealthResponse(status="ready")
 
 

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict
-
 from fastapi import APIRouter
 
+from ..convert import model_info_response
 from ..deps import ServiceDep
 from ..schemas import ModelInfoResponse
-from .common import synthetic_warning
 
 router = APIRouter(tags=["model"])
 
@@ -20,10 +18,4 @@ router = APIRouter(tags=["model"])
     response_model=ModelInfoResponse,
 )
 async def model(service: ServiceDep) -> ModelInfoResponse:
-    engine = service.engine
-    info = asdict(engine.info)
-    info["grid"] = list(info["grid"])
-    pad = engine.pad_embedding().tolist() if engine.ready else None
-    return ModelInfoResponse(
-        **info, warning=synthetic_warning(engine), ready=service.ready, pad_embedding=pad
-    )
+    return model_info_response(await service.info())

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request
 
+from ..convert import targets_response
 from ..deps import ServiceDep, parse_json
 from ..errors import ERROR_RESPONSES
 from ..schemas import TargetsRequest, TargetsResponse
@@ -23,10 +24,7 @@ router = APIRouter(tags=["targets"])
 async def targets(request: Request, service: ServiceDep) -> TargetsResponse:
     # Parsed here, not by FastAPI: a body padded with two million items is refused before it is
     # parsed, and a big one parses in a thread instead of on the event loop.
-    body = await parse_json(TargetsRequest, await request.body(), max_values=TARGETS_JSON_VALUES)
-    resolution = await service.resolve(body.instruction)
-    return TargetsResponse(
-        target=resolution.target,
-        object_centric=resolution.object_centric,
-        source=resolution.source,
+    body = await parse_json(
+        service, TargetsRequest, await request.body(), max_values=TARGETS_JSON_VALUES
     )
+    return targets_response(await service.resolve(body.instruction))

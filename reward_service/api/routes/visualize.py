@@ -6,11 +6,11 @@ from fastapi import APIRouter, Request, Response
 
 from ...overlay import encode_png, render_overlay
 from ..codecs import decode_frames
+from ..convert import model_headers, reward_options
 from ..deps import ServiceDep, SettingsDep, parse_json
 from ..errors import ERROR_RESPONSES
 from ..schemas import VisualizeRequest
-from .common import json_request_body, model_headers, rewards_json_values
-from .rewards import engine_options
+from .common import json_request_body, rewards_json_values
 
 router = APIRouter(tags=["rewards"])
 
@@ -33,7 +33,7 @@ async def visualize(request: Request, service: ServiceDep, settings: SettingsDep
     # Parsed here, not by FastAPI: the body is bounded before parsing and a big one parses in a
     # thread (FastAPI would parse any body on the event loop first).
     body = await parse_json(
-        VisualizeRequest, await request.body(), max_values=rewards_json_values(1)
+        service, VisualizeRequest, await request.body(), max_values=rewards_json_values(1)
     )
     limits = settings.limits
     # The frame is resized to the model input as it is decoded, so the overlay is drawn on what
@@ -50,7 +50,7 @@ async def visualize(request: Request, service: ServiceDep, settings: SettingsDep
         frames,
         targets=body.target,
         instructions=body.instruction,
-        options=engine_options(body.options),
+        options=reward_options(body.options),
     )
     result = outcome.result
     image = await service.in_decode_pool(
@@ -60,7 +60,6 @@ async def visualize(request: Request, service: ServiceDep, settings: SettingsDep
         target=result.targets[0],
         reward=float(result.rewards[0]),
         synthetic=result.synthetic,
+        map_scale=body.scale,
     )
-    return Response(
-        encode_png(image), media_type="image/png", headers=model_headers(service.engine)
-    )
+    return Response(encode_png(image), media_type="image/png", headers=model_headers(service.model))
