@@ -15,12 +15,25 @@ from typing import Any
 import httpx
 import numpy as np
 
-from ._errors import RewardClientError, UnavailableError, error_from_response
+from ._batches import Encoder, FramesCall, PreparedFrames, frames_per_request
+from ._errors import (
+    BadRequestError,
+    PayloadTooLargeError,
+    RewardClientError,
+    UnavailableError,
+    error_from_response,
+)
+from ._resize import downsize_frames as downsized
+from ._server import RequestLimits, ServerInfo
 from ._wire import (
+    EmbeddingsResult,
+    ModelSummary,
     RewardResult,
     as_frames,
+    decode_embeddings_response,
     decode_mineclip_response,
     decode_rewards_response,
+    encode_embeddings_request,
     encode_mineclip_request,
     encode_rewards_request,
     task_fields,
@@ -29,6 +42,7 @@ from ._wire import (
 log = logging.getLogger("reward_client")
 
 DEFAULT_TIMEOUT = httpx.Timeout(60.0, connect=5.0)
+PER_FRAME_TASKS = ("instructions", "targets")
 OPTION_NAMES = frozenset(
     {
         "kernel",
@@ -69,6 +83,11 @@ class RetryPolicy:
         return base * random.uniform(1.0 - self.jitter, 1.0 + self.jitter)
 
 
+# The implicit ``/v1/model`` read before a call's first frames: one attempt, so an unreachable
+# service costs the call's own retry budget only once.
+INFO_PROBE = RetryPolicy(max_attempts=1)
+
+
 def _retry_after(response: httpx.Response) -> float | None:
     value = response.headers.get("retry-after")
     try:
@@ -89,6 +108,7 @@ class BaseClient:
         retry: RetryPolicy | None = None,
         api_key: str | None = None,
         uds: str | None = None,
+        downsize_frames: bool = True,
     ) -> None:
         urls = [base_url] if isinstance(base_url, str) else list(base_url)
         if not urls:
@@ -105,8 +125,13 @@ class BaseClient:
             self._headers["Authorization"] = f"Bearer {api_key}"
         self._api_key = api_key
         self._next_url = 0
+        self.downsize_frames = downsize_frames
         self.requests_sent = 0
         self._warned_synthetic = False
+        self._server_info: ServerInfo | None = None
+        self._info_refused = False  # /v1/model answered 4xx: an old or foreign server
+        self._info_wanted = True  # False after a failed read, until the service answers again
+        self._warned_split = False
 
     def config(self) -> dict[str, Any]:
         """The constructor's arguments, to build an equal client: ``type(c)(**c.config())``.
@@ -122,6 +147,7 @@ class BaseClient:
             "retry": self.retry,
             "api_key": self._api_key,
             "uds": self.uds,
+            "downsize_frames": self.downsize_frames,
         }
 
     # --- URL rotation and retry decisions ------------------------------------------------
@@ -159,7 +185,114 @@ class BaseClient:
         message = f"{path} failed after {attempts} attempts: {error.message if error else '?'}"
         return UnavailableError(message, code=error.code if error else "unavailable")
 
+    # --- what the server said about itself ----------------------------------------------------
+
+    def _remember_model(self, model: Any) -> dict[str, Any]:
+        """Keep ``/v1/model``'s grid, input size and limits for shaping later calls."""
+        try:
+            self._server_info = ServerInfo.from_json(model)
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise ValueError(f"/v1/model does not describe a model: {exc!r}") from exc
+        return model
+
+    def _needs_info(self) -> bool:
+        return self._server_info is None and not self._info_refused and self._info_wanted
+
+    def _on_info_error(self, error: Exception) -> None:
+        """A failed read of ``/v1/model``: the call goes on without it (frames as they are).
+
+        A 4xx or an answer without a grid means this server will never say: stop asking. An
+        unreachable one is asked again after it next answers a call, not before every call of
+        an outage (each would cost an extra connection attempt).
+        """
+        if isinstance(error, BadRequestError | ValueError):
+            self._info_refused = True
+        else:
+            self._info_wanted = False
+        message = error.message if isinstance(error, RewardClientError) else repr(error)
+        log.info("reward service %s: no /v1/model (%s)", self.base_urls[0], message)
+
+    def _answered(self) -> None:
+        """A frames request was answered: ask ``/v1/model`` again if reading it failed."""
+        self._info_wanted = True
+
+    def _on_split(self, count: int, error: PayloadTooLargeError) -> None:
+        if not self._warned_split:  # once per client: the service's limits do not change
+            self._warned_split = True
+            log.warning(
+                "a request of %d frames is over the service's limits (%s): splitting it; "
+                "every call this large will be",
+                count,
+                error.message,
+            )
+
+    def _known_info(self) -> ServerInfo:
+        if self._server_info is None:
+            raise RewardClientError(
+                f"{self.base_urls[0]}/v1/model does not describe the model (no grid)",
+                code="no_model_info",
+            )
+        return self._server_info
+
+    def _limits(self) -> RequestLimits:
+        return self._server_info.limits if self._server_info is not None else RequestLimits()
+
     # --- request builders and parsers ---------------------------------------------------------
+
+    def _frames_call(
+        self,
+        frames: Any,
+        per_frame: dict[str, list[Any]],
+        encode: Encoder,
+        *,
+        fixed_bytes: int = 0,
+        per_frame_bytes: int = 0,
+    ) -> PreparedFrames:
+        """A call's checked frames and fields; planned into requests once the limits are known."""
+        array = as_frames(frames)
+        for name, values in per_frame.items():
+            if len(values) != len(array):
+                raise ValueError(f"got {len(values)} {name} for {len(array)} frames")
+        return PreparedFrames(array, per_frame, encode, fixed_bytes, per_frame_bytes)
+
+    def _plan(self, prepared: PreparedFrames) -> FramesCall[Any]:
+        """Downsize the frames to the model input and plan requests within the limits."""
+        array, info, resized = prepared.frames, self._server_info, False
+        if self.downsize_frames and info is not None and info.input_size is not None:
+            fitted = downsized(array, info.input_size)
+            resized, array = fitted is not array, fitted
+        limits = self._limits()
+        chunk_size = frames_per_request(
+            (array.shape[1], array.shape[2], array.shape[3]),
+            limits,
+            json_body=self.encoding == "json",
+            fixed_bytes=prepared.fixed_bytes,
+            per_frame_bytes=prepared.per_frame_bytes,
+        )
+        hint = self._too_large_hint(resized)
+        return FramesCall(
+            array, prepared.per_frame, prepared.encode, limits, chunk_size, hint, self._on_split
+        )
+
+    def _too_large_hint(self, resized: bool) -> str:
+        info = self._server_info
+        size = info.input_size if info is not None else None
+        model = f"{size[0]}×{size[1]}" if size else "its model input size"
+        if resized:
+            return (
+                f"even downsized to the model input ({model}) the frame is refused: raise the "
+                "service's limits (limits.max_body_bytes, limits.max_image_pixels)"
+            )
+        fix = (
+            "create the client with downsize_frames=True (the default) so it downsizes frames "
+            "to the model input"
+            if not self.downsize_frames
+            else "send smaller frames"
+        )
+        return (
+            f"{fix} ({model}: the service resizes every frame to it anyway), or raise the "
+            "service's limits (limits.max_body_bytes, limits.max_image_pixels)"
+        )
 
     def _rewards_call(
         self,
@@ -169,7 +302,7 @@ class BaseClient:
         target: str | None,
         targets: Sequence[str] | None,
         options: dict[str, Any],
-    ) -> tuple[bytes, dict[str, str]]:
+    ) -> PreparedFrames:
         unknown = set(options) - OPTION_NAMES
         if unknown:
             raise TypeError(f"unknown reward options: {sorted(unknown)}")
@@ -183,18 +316,49 @@ class BaseClient:
             list(targets) if targets is not None else None,
         )
         clean = {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()}
-        return encode_rewards_request(as_frames(frames), task, clean, self.encoding)
+        per_frame = {k: v for k, v in task.items() if k in PER_FRAME_TASKS}
+        shared = {k: v for k, v in task.items() if k not in PER_FRAME_TASKS}
+        encoding = self.encoding
 
-    def _rewards_result(self, response: httpx.Response) -> RewardResult:
-        result = decode_rewards_response(response.content, response.headers.get("content-type", ""))
-        if result.synthetic and not self._warned_synthetic:
+        def encode(chunk: np.ndarray, fields: dict[str, Any]) -> tuple[bytes, dict[str, str]]:
+            return encode_rewards_request(chunk, {**shared, **fields}, clean, encoding)
+
+        texts = [str(v) for values in per_frame.values() for v in values]
+        return self._frames_call(
+            frames,
+            per_frame,
+            encode,
+            fixed_bytes=len(repr(clean)) + len(repr(shared)),
+            per_frame_bytes=max(map(len, texts), default=0) + 8,
+        )
+
+    def _embeddings_call(self, frames: Any) -> PreparedFrames:
+        encoding = self.encoding
+
+        def encode(chunk: np.ndarray, _fields: dict[str, Any]) -> tuple[bytes, dict[str, str]]:
+            return encode_embeddings_request(chunk, encoding)
+
+        return self._frames_call(frames, {}, encode)
+
+    def _warn_synthetic(self, model: ModelSummary) -> None:
+        if model.synthetic and not self._warned_synthetic:
             self._warned_synthetic = True  # once per client: a run can't miss it, nor drown in it
             log.warning(
                 "reward service %s runs SYNTHETIC (untrained) weights %s: its rewards are "
                 "meaningless noise",
                 self.base_urls[0],
-                result.model.fingerprint,
+                model.fingerprint,
             )
+
+    def _rewards_result(self, response: httpx.Response) -> RewardResult:
+        result = decode_rewards_response(response.content, response.headers.get("content-type", ""))
+        self._warn_synthetic(result.model)
+        return result
+
+    def _embeddings_result(self, response: httpx.Response) -> EmbeddingsResult:
+        content_type = response.headers.get("content-type", "")
+        result = decode_embeddings_response(response.content, content_type)
+        self._warn_synthetic(result.model)
         return result
 
     @staticmethod

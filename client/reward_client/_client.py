@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import httpx
 import numpy as np
 
-from ._base import BaseClient, RetryPolicy
-from ._errors import RewardClientError
-from ._wire import RewardResult
+from ._base import INFO_PROBE, BaseClient, RetryPolicy
+from ._batches import FramesCall, PreparedFrames, R
+from ._errors import PayloadTooLargeError, RewardClientError
+from ._server import ServerInfo
+from ._wire import EmbeddingsResult, RewardResult, joined_embeddings, joined_rewards
 
 
 class RewardClient(BaseClient):
@@ -23,6 +25,11 @@ class RewardClient(BaseClient):
         >>> result = client.rewards(frames, instruction="hunt a cow")  # doctest: +SKIP
         >>> result.rewards.shape, result.maps.shape                    # doctest: +SKIP
         ((4,), (4, 10, 16))
+
+    Frames larger than the model's input (``/v1/model``'s ``input_size``, read once before the
+    first frames are sent) are downsized to it here, with the service's own filter, unless
+    ``downsize_frames=False``; a call is split into requests within the service's advertised
+    limits, and the maps have the service's grid (10×16 for MineCLIP).
     """
 
     def __init__(self, *args: Any, transport: httpx.BaseTransport | None = None, **kwargs: Any):
@@ -80,11 +87,42 @@ class RewardClient(BaseClient):
 
         ``retry`` overrides the client's policy for this call (a probe sends one attempt).
         """
-        body, headers = self._rewards_call(
-            frames, instruction, instructions, target, targets, options
-        )
-        response = self._request("POST", "/v1/rewards", body, headers, retry)
-        return self._rewards_result(response)
+        prepared = self._rewards_call(frames, instruction, instructions, target, targets, options)
+        parts = self._send_frames(prepared, "/v1/rewards", self._rewards_result, retry)
+        return joined_rewards(parts)
+
+    def embeddings(self, frames: Any, *, retry: RetryPolicy | None = None) -> EmbeddingsResult:
+        """CLS image embeddings of uint8 RGB frames [N, H, W, 3] → float32 [N, E].
+
+        They depend on the frames only (no target, no vocabulary): the MineCLIP video reward
+        (:meth:`mineclip_rewards`) takes windows of them.
+        """
+        prepared = self._embeddings_call(frames)
+        parts = self._send_frames(prepared, "/v1/embeddings", self._embeddings_result, retry)
+        return joined_embeddings(parts)
+
+    def _send_frames(
+        self,
+        prepared: PreparedFrames,
+        path: str,
+        parse: Callable[[httpx.Response], R],
+        retry: RetryPolicy | None,
+    ) -> list[R]:
+        if self._needs_info():
+            try:
+                self.model(retry=INFO_PROBE)
+            except (RewardClientError, ValueError) as exc:
+                self._on_info_error(exc)
+        call: FramesCall[R] = self._plan(prepared)
+        while (chunk := call.next()) is not None:
+            try:
+                response = self._request("POST", path, chunk.body, chunk.headers, retry)
+            except PayloadTooLargeError as exc:
+                call.too_large(chunk, exc)
+                continue
+            self._answered()
+            call.answered(parse(response))
+        return call.results
 
     def targets(self, instruction: str) -> dict[str, Any]:
         """``{"target", "object_centric", "source"}`` for an instruction."""
@@ -97,9 +135,15 @@ class RewardClient(BaseClient):
         body, headers = self._mineclip_call(embeddings, prompt, negative_prompts)
         return self._mineclip_result(self._request("POST", "/v1/mineclip-rewards", body, headers))
 
-    def model(self) -> dict[str, Any]:
+    def model(self, *, retry: RetryPolicy | None = None) -> dict[str, Any]:
         """What the service has loaded (``synthetic`` true = untrained weights)."""
-        return self._request("GET", "/v1/model").json()
+        return self._remember_model(self._request("GET", "/v1/model", retry=retry).json())
+
+    def server_info(self) -> ServerInfo:
+        """Grid, input size and limits of the service (``/v1/model``, read once and kept)."""
+        if self._server_info is None:
+            self.model()
+        return self._known_info()
 
     def health(self) -> bool:
         """True when the service is ready (``/readyz``), without retrying."""
@@ -169,11 +213,39 @@ class AsyncRewardClient(BaseClient):
         retry: RetryPolicy | None = None,
         **options: Any,
     ) -> RewardResult:
-        body, headers = self._rewards_call(
-            frames, instruction, instructions, target, targets, options
-        )
-        response = await self._request("POST", "/v1/rewards", body, headers, retry)
-        return self._rewards_result(response)
+        prepared = self._rewards_call(frames, instruction, instructions, target, targets, options)
+        parts = await self._send_frames(prepared, "/v1/rewards", self._rewards_result, retry)
+        return joined_rewards(parts)
+
+    async def embeddings(
+        self, frames: Any, *, retry: RetryPolicy | None = None
+    ) -> EmbeddingsResult:
+        prepared = self._embeddings_call(frames)
+        parts = await self._send_frames(prepared, "/v1/embeddings", self._embeddings_result, retry)
+        return joined_embeddings(parts)
+
+    async def _send_frames(
+        self,
+        prepared: PreparedFrames,
+        path: str,
+        parse: Callable[[httpx.Response], R],
+        retry: RetryPolicy | None,
+    ) -> list[R]:
+        if self._needs_info():
+            try:
+                await self.model(retry=INFO_PROBE)
+            except (RewardClientError, ValueError) as exc:
+                self._on_info_error(exc)
+        call: FramesCall[R] = self._plan(prepared)
+        while (chunk := call.next()) is not None:
+            try:
+                response = await self._request("POST", path, chunk.body, chunk.headers, retry)
+            except PayloadTooLargeError as exc:
+                call.too_large(chunk, exc)
+                continue
+            self._answered()
+            call.answered(parse(response))
+        return call.results
 
     async def targets(self, instruction: str) -> dict[str, Any]:
         response = await self._request("POST", "/v1/targets", *_json({"instruction": instruction}))
@@ -186,8 +258,13 @@ class AsyncRewardClient(BaseClient):
         response = await self._request("POST", "/v1/mineclip-rewards", body, headers)
         return self._mineclip_result(response)
 
-    async def model(self) -> dict[str, Any]:
-        return (await self._request("GET", "/v1/model")).json()
+    async def model(self, *, retry: RetryPolicy | None = None) -> dict[str, Any]:
+        return self._remember_model((await self._request("GET", "/v1/model", retry=retry)).json())
+
+    async def server_info(self) -> ServerInfo:
+        if self._server_info is None:
+            await self.model()
+        return self._known_info()
 
     async def health(self) -> bool:
         try:

@@ -23,7 +23,7 @@ import numpy as np
 from ._base import RetryPolicy
 from ._breaker import CircuitBreaker, Gate
 from ._client import RewardClient
-from ._errors import PayloadTooLargeError, UnavailableError
+from ._errors import UnavailableError
 from ._tasks import TaskList
 from ._timings import RollingTimings
 from ._wire import RewardResult
@@ -45,8 +45,7 @@ def own_client(client: ClientLike) -> tuple[RewardClient, dict[str, Any]]:
 
 def model_grid(client: RewardClient) -> tuple[int, int]:
     """The server's patch grid (rows, columns) of its confidence maps, from ``/v1/model``."""
-    rows, columns = client.model()["grid"]
-    return int(rows), int(columns)
+    return client.server_info().grid
 
 
 @dataclass
@@ -94,8 +93,6 @@ class FocalScorer:
         self.timings = RollingTimings()
         self.synthetic = False
         self.missing_steps = 0
-        self.requests = 0  # HTTP requests asked for (a split step asks for several)
-        self._warned_split = False
 
     def score(self, frames: Sequence[np.ndarray], env_indices: Sequence[int]) -> FocalScore:
         """Score ``frames[k]`` with the task of sub-env ``env_indices[k]``, in ONE request."""
@@ -137,37 +134,8 @@ class FocalScorer:
     def _rewards(
         self, frames: np.ndarray, targets: list[str], retry: RetryPolicy | None
     ) -> RewardResult:
-        """One request, or — when the service refuses it as too large — halves, recursively
-        (results do not depend on how frames are batched). A single frame too large raises."""
-        self.requests += 1
-        try:
-            return self.client.rewards(frames, targets=targets, retry=retry, **self.options)
-        except PayloadTooLargeError as exc:
-            count = len(frames)
-            if count == 1:
-                raise PayloadTooLargeError(
-                    f"{exc.message}; one {frames.shape[1]}×{frames.shape[2]} frame is over the "
-                    "service's limits: send smaller frames (it resizes every frame to its model "
-                    "input anyway) or raise its limits",
-                    code=exc.code,
-                    status=exc.status,
-                    details=exc.details,
-                    request_id=exc.request_id,
-                ) from exc
-            if not self._warned_split:
-                self._warned_split = True
-                log.warning(
-                    "a request of %d frames is over the service's limits (%s): splitting it; "
-                    "smaller frames would need fewer requests",
-                    count,
-                    exc.message,
-                )
-            half = count // 2
-            parts = [
-                self._rewards(frames[:half], targets[:half], retry),
-                self._rewards(frames[half:], targets[half:], retry),
-            ]
-        return _joined(parts)
+        """One call: the client downsizes the frames and splits it within the service's limits."""
+        return self.client.rewards(frames, targets=targets, retry=retry, **self.options)
 
     def _missing(self, count: int) -> FocalScore:
         self.missing_steps += 1
@@ -175,23 +143,6 @@ class FocalScorer:
         zeros = np.zeros((count, *self.grid), np.float32)
         missing_s = self.breaker.missing_s()
         return FocalScore(np.zeros(count, np.float32), zeros, True, missing_s, self.synthetic)
-
-
-def _joined(parts: list[RewardResult]) -> RewardResult:
-    """The results of consecutive chunks of one batch as one result (server timings summed)."""
-    maps = [p.maps for p in parts if p.maps is not None]
-    timings: dict[str, float] = {}
-    for part in parts:
-        for key, value in part.timings_ms.items():
-            timings[key] = timings.get(key, 0.0) + float(value)
-    return RewardResult(
-        rewards=np.concatenate([p.rewards for p in parts]),
-        maps=np.concatenate(maps) if len(maps) == len(parts) else None,
-        targets=[t for p in parts for t in p.targets],
-        embeddings=None,
-        model=parts[0].model,
-        timings_ms=timings,
-    )
 
 
 class IntrinsicReward:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,9 +31,10 @@ class RewardResult:
 
     Attributes:
         rewards: float32 [N] focal rewards.
-        maps: float32 [N, 10, 16] target probabilities, or ``None`` if not requested.
+        maps: float32 [N, rows, columns] target probabilities (the server's patch grid, 10×16
+            for MineCLIP), or ``None`` if not requested.
         targets: the resolved target of each frame.
-        embeddings: float32 [N, 512] CLS embeddings when ``return_embeddings=True``.
+        embeddings: float32 [N, E] CLS embeddings when ``return_embeddings=True``.
         model: the weights that produced them.
         timings_ms: server-side timings.
     """
@@ -41,6 +43,25 @@ class RewardResult:
     maps: np.ndarray | None
     targets: list[str]
     embeddings: np.ndarray | None
+    model: ModelSummary
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def synthetic(self) -> bool:
+        return self.model.synthetic
+
+
+@dataclass(frozen=True)
+class EmbeddingsResult:
+    """CLS image embeddings of frames, in frame order.
+
+    Attributes:
+        embeddings: float32 [N, E] (E = ``embed_dim`` of ``/v1/model``; 512 for MineCLIP).
+        model: the weights that produced them.
+        timings_ms: server-side timings.
+    """
+
+    embeddings: np.ndarray
     model: ModelSummary
     timings_ms: dict[str, float] = field(default_factory=dict)
 
@@ -81,25 +102,31 @@ def task_fields(
     return {k: list(v) if isinstance(v, list | tuple) else v for k, v in chosen.items()}
 
 
+def _frames_field(frames: np.ndarray, fmt: str) -> Any:
+    """Frames as the request's ``frames`` field: one raw block (msgpack) or base64 raw frames."""
+    if fmt == "msgpack":
+        return {"data": frames.tobytes(), "shape": list(frames.shape)}
+    shape = list(frames.shape[1:])
+    return [{"raw": base64.b64encode(f.tobytes()).decode(), "shape": shape} for f in frames]
+
+
+def _body(payload: dict[str, Any], fmt: str) -> tuple[bytes, dict[str, str]]:
+    if fmt == "msgpack":
+        body = msgpack.packb(payload, use_bin_type=True)
+        return body, {"Content-Type": MSGPACK, "Accept": MSGPACK}
+    return json.dumps(payload).encode(), {"Content-Type": JSON, "Accept": JSON}
+
+
 def encode_rewards_request(
     frames: np.ndarray, task: dict[str, Any], options: dict[str, Any], fmt: str
 ) -> tuple[bytes, dict[str, str]]:
     """Body and headers of a /v1/rewards request."""
-    if fmt == "msgpack":
-        payload = {
-            "frames": {"data": frames.tobytes(), "shape": list(frames.shape)},
-            **task,
-            "options": options,
-        }
-        body = msgpack.packb(payload, use_bin_type=True)
-        return body, {"Content-Type": MSGPACK, "Accept": MSGPACK}
-    shape = list(frames.shape[1:])
-    payload = {
-        "frames": [{"raw": base64.b64encode(f.tobytes()).decode(), "shape": shape} for f in frames],
-        **task,
-        "options": options,
-    }
-    return json.dumps(payload).encode(), {"Content-Type": JSON, "Accept": JSON}
+    return _body({"frames": _frames_field(frames, fmt), **task, "options": options}, fmt)
+
+
+def encode_embeddings_request(frames: np.ndarray, fmt: str) -> tuple[bytes, dict[str, str]]:
+    """Body and headers of a /v1/embeddings request."""
+    return _body({"frames": _frames_field(frames, fmt)}, fmt)
 
 
 def _block(value: Any) -> np.ndarray | None:
@@ -143,6 +170,50 @@ def decode_rewards_response(content: bytes, content_type: str) -> RewardResult:
         ),
         model=_summary(data["model"]),
         timings_ms=data.get("timings_ms", {}),
+    )
+
+
+def decode_embeddings_response(content: bytes, content_type: str) -> EmbeddingsResult:
+    if content_type.startswith(MSGPACK):
+        data = msgpack.unpackb(content, raw=False)
+        embeddings = _block(data["embeddings"])
+    else:
+        data = json.loads(content)
+        embeddings = np.asarray(data["embeddings"], dtype=np.float32)
+    assert embeddings is not None
+    return EmbeddingsResult(embeddings, _summary(data["model"]), data.get("timings_ms", {}))
+
+
+def _summed_timings(parts: Sequence[RewardResult | EmbeddingsResult]) -> dict[str, float]:
+    timings: dict[str, float] = {}
+    for part in parts:
+        for key, value in part.timings_ms.items():
+            timings[key] = timings.get(key, 0.0) + float(value)
+    return timings
+
+
+def joined_rewards(parts: Sequence[RewardResult]) -> RewardResult:
+    """The results of consecutive chunks of one call as one result (server timings summed)."""
+    if len(parts) == 1:
+        return parts[0]
+    maps = [p.maps for p in parts if p.maps is not None]
+    embeddings = [p.embeddings for p in parts if p.embeddings is not None]
+    return RewardResult(
+        rewards=np.concatenate([p.rewards for p in parts]),
+        maps=np.concatenate(maps) if len(maps) == len(parts) else None,
+        targets=[t for p in parts for t in p.targets],
+        embeddings=np.concatenate(embeddings) if len(embeddings) == len(parts) else None,
+        model=parts[0].model,
+        timings_ms=_summed_timings(parts),
+    )
+
+
+def joined_embeddings(parts: Sequence[EmbeddingsResult]) -> EmbeddingsResult:
+    """The embeddings of consecutive chunks of one call as one result."""
+    if len(parts) == 1:
+        return parts[0]
+    return EmbeddingsResult(
+        np.concatenate([p.embeddings for p in parts]), parts[0].model, _summed_timings(parts)
     )
 
 

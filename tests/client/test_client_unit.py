@@ -79,14 +79,28 @@ def error_response(
 
 
 class Recorder:
-    """A MockTransport handler that answers from a script and remembers every request."""
+    """A MockTransport handler that answers from a script and remembers every request.
 
-    def __init__(self, *answers: httpx.Response | Exception | Handler) -> None:
+    ``GET /v1/model`` (which the client reads once before its first frames) is answered aside
+    from the script — by ``model`` when given, else with a 404 as a server that describes no
+    limits — and kept in ``model_requests``, not ``requests``.
+    """
+
+    def __init__(
+        self, *answers: httpx.Response | Exception | Handler, model: dict | None = None
+    ) -> None:
         self.answers = list(answers)
+        self.model = model
         self.requests: list[httpx.Request] = []
+        self.model_requests: list[httpx.Request] = []
         self.times: list[float] = []
 
     def __call__(self, request: httpx.Request) -> httpx.Response:
+        if request.url.path == "/v1/model":
+            self.model_requests.append(request)
+            if self.model is None:
+                return error_response(404, "not_found", "no such route")
+            return httpx.Response(200, json=self.model)
         self.requests.append(request)
         self.times.append(time.monotonic())
         index = min(len(self.requests), len(self.answers)) - 1
@@ -143,7 +157,7 @@ def test_rewards_retries_503_and_honours_retry_after():
     with make_client(handler, retry=policy) as client:
         result = client.rewards(frames(), target="cow")
     assert len(handler.requests) == 3
-    assert client.requests_sent == 3
+    assert client.requests_sent == 1 + 3  # /v1/model once, then three tries
     assert result.rewards.tolist() == pytest.approx([0.0, 0.1])
     # Retry-After (30 ms) wins over the 1-2 ms exponential backoff.
     assert all(gap >= 0.029 for gap in handler.gaps()), handler.gaps()
@@ -189,7 +203,7 @@ def test_rewards_gives_up_after_max_attempts_on_connection_errors():
     with make_client(handler) as client, pytest.raises(UnavailableError) as caught:
         client.rewards(frames(), target="cow")
     assert len(handler.requests) == FAST.max_attempts
-    assert client.requests_sent == FAST.max_attempts
+    assert client.requests_sent == 1 + FAST.max_attempts  # /v1/model once (404), then the tries
     assert caught.value.code == "unreachable"
 
 
@@ -233,9 +247,9 @@ def test_rewards_422_is_bad_request_without_retry():
     ],
 )
 def test_rewards_maps_envelope_to_exception(status, code, expected):
-    handler = Recorder(error_response(status, code), ok_response())
+    handler = Recorder(error_response(status, code), ok_response(1))
     with make_client(handler) as client, pytest.raises(RewardClientError) as caught:
-        client.rewards(frames(), target="cow")
+        client.rewards(frames(1), target="cow")  # one frame: a 413 of several is split
     assert type(caught.value) is expected
     assert (caught.value.status, caught.value.code, caught.value.request_id) == (
         status,
@@ -270,6 +284,8 @@ def test_rewards_fails_over_from_dead_to_live_url():
     hosts: list[str] = []
 
     def handler(request: httpx.Request) -> httpx.Response:
+        if request.url.path == "/v1/model":
+            return error_response(404, "not_found")
         hosts.append(request.url.host)
         if request.url.host == "dead.test":
             raise refused()
@@ -286,6 +302,8 @@ def test_rewards_round_robins_across_live_urls():
     hosts: list[str] = []
 
     def handler(request: httpx.Request) -> httpx.Response:
+        if request.url.path == "/v1/model":
+            return error_response(404, "not_found")
         hosts.append(request.url.host)
         return ok_response()
 
@@ -473,7 +491,7 @@ def test_async_rewards_retries_503_and_connection_errors():
             return result.rewards, client.requests_sent
 
     rewards, sent = asyncio.run(main())
-    assert sent == 3 and len(handler.requests) == 3
+    assert sent == 1 + 3 and len(handler.requests) == 3  # /v1/model once, then three tries
     assert rewards.tolist() == pytest.approx([0.0, 0.1])
     assert handler.gaps()[0] >= 0.019  # the 503's Retry-After
 
@@ -488,7 +506,7 @@ def test_async_rewards_gives_up_and_does_not_retry_4xx():
         bad = Recorder(error_response(413, "payload_too_large"))
         async with AsyncRewardClient(URL, transport=httpx.MockTransport(bad), retry=FAST) as c:
             with pytest.raises(PayloadTooLargeError):
-                await c.rewards(frames(), target="cow")
+                await c.rewards(frames(1), target="cow")
         assert len(bad.requests) == 1
 
     asyncio.run(main())

@@ -46,10 +46,19 @@ def block(array: np.ndarray) -> dict[str, Any]:
 
 
 class FakeService:
-    """Plays /v1/model, /v1/targets and /v1/rewards; ``down`` refuses connections."""
+    """Plays /v1/model, /v1/targets, /v1/rewards and /v1/embeddings; ``down`` refuses
+    connections. ``grid`` is the maps' shape; an embedding is ``embed_dim`` copies of the
+    frame's brightness."""
 
-    def __init__(self, synthetic: bool = False, max_frames: int | None = None) -> None:
+    def __init__(
+        self,
+        synthetic: bool = False,
+        max_frames: int | None = None,
+        grid: tuple[int, int] = GRID,
+        embed_dim: int = 5,
+    ) -> None:
         self.synthetic, self.max_frames = synthetic, max_frames
+        self.grid, self.embed_dim = grid, embed_dim
         self.down = False
         self.paths: list[str] = []
         self.sent_targets: list[list[str]] = []
@@ -60,7 +69,8 @@ class FakeService:
         if self.down:
             raise httpx.ConnectError("connection refused")
         if request.url.path == "/v1/model":
-            return httpx.Response(200, json={"grid": list(GRID), "synthetic": self.synthetic})
+            model = {"grid": list(self.grid), "synthetic": self.synthetic, "pad_embedding": None}
+            return httpx.Response(200, json=model)
         if request.url.path == "/v1/targets":
             target = TARGETS.get(json.loads(request.content)["instruction"])
             body = {"target": target, "object_centric": target is not None, "source": "rules"}
@@ -68,6 +78,16 @@ class FakeService:
         payload = msgpack.unpackb(request.content)
         shape = payload["frames"]["shape"]
         frames = np.frombuffer(payload["frames"]["data"], np.uint8).reshape(shape)
+        fingerprint = "synthetic:0" if self.synthetic else "official"
+        model = {"name": "m", "fingerprint": fingerprint, "synthetic": self.synthetic}
+        if request.url.path == "/v1/embeddings":
+            self.sent_frames.append(frames.copy())
+            brightness = frames.reshape(len(frames), -1).mean(axis=1) / 255.0
+            embeddings = np.repeat(brightness[:, None], self.embed_dim, axis=1)
+            answer = {"embeddings": block(embeddings), "model": model, "timings_ms": {}}
+            return httpx.Response(
+                200, content=msgpack.packb(answer), headers={"Content-Type": MSGPACK}
+            )
         targets = payload["targets"]
         if self.max_frames is not None and len(frames) > self.max_frames:
             error = {"code": "payload_too_large", "message": f"over {self.max_frames} frames"}
@@ -75,14 +95,13 @@ class FakeService:
         self.sent_frames.append(frames.copy())
         self.sent_targets.append(list(targets))
         rewards = np.array([focal_of(f, t) for f, t in zip(frames, targets, strict=True)])
-        maps = np.broadcast_to(rewards[:, None, None], (len(frames), *GRID))
-        fingerprint = "synthetic:0" if self.synthetic else "official"
+        maps = np.broadcast_to(rewards[:, None, None], (len(frames), *self.grid))
         answer = {
             "rewards": block(rewards),
             "maps": block(maps) if payload["options"].get("return_maps", True) else None,
             "embeddings": None,
             "targets": targets,
-            "model": {"name": "m", "fingerprint": fingerprint, "synthetic": self.synthetic},
+            "model": model,
             "timings_ms": {"total": 2.5, "model": 2.0},
         }
         return httpx.Response(200, content=msgpack.packb(answer), headers={"Content-Type": MSGPACK})
@@ -247,6 +266,50 @@ def test_wrapper_map_space_is_the_server_grid():
     assert obs["confidence_map"].shape == GRID and wrapped.observation_space.contains(obs)
 
 
+OTHER_GRID = (15, 20)  # an OpenCLIP ViT-B/16 at 240×320: nothing may assume MineCLIP's 10×16
+
+
+def test_every_wrapper_takes_its_map_shape_and_space_from_the_server_grid():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from reward_client.sb3 import FocalRewardVecEnv
+
+    service = FakeService(grid=OTHER_GRID)
+    single = FocalRewardWrapper(FrameEnv(), client_for(service), target="cow")
+    vector = VectorFocalRewardWrapper(
+        SyncVectorEnv([FrameEnv] * 3), client_for(service), target="cow"
+    )
+    sb3 = FocalRewardVecEnv(DummyVecEnv([FrameEnv] * 2), client_for(service), target="cow")
+    obs_single, _ = single.reset(seed=0)
+    obs_vector, _ = vector.reset(seed=0)
+    obs_sb3 = sb3.reset()
+    step_single = single.step(0)[0]
+    step_vector = vector.step(np.zeros(3, np.int64))[0]
+    step_sb3 = sb3.step(np.zeros(2, np.int64))[0]
+    for wrapper in (single, vector, sb3):
+        wrapper.close()
+    box = spaces.Box(0.0, 1.0, OTHER_GRID, np.float32)
+    assert single.observation_space["confidence_map"] == box
+    assert vector.single_observation_space["confidence_map"] == box
+    assert vector.observation_space["confidence_map"].shape == (3, *OTHER_GRID)
+    assert sb3.observation_space["confidence_map"] == box
+    assert obs_single["confidence_map"].shape == step_single["confidence_map"].shape == OTHER_GRID
+    assert obs_vector["confidence_map"].shape == step_vector["confidence_map"].shape
+    assert step_vector["confidence_map"].shape == (3, *OTHER_GRID)
+    assert obs_sb3["confidence_map"].shape == step_sb3["confidence_map"].shape == (2, *OTHER_GRID)
+    assert single.observation_space.contains(step_single)
+
+
+def test_scorer_degraded_maps_have_the_server_grid():
+    service = FakeService(grid=OTHER_GRID)
+    client = client_for(service)
+    wrapped = FocalRewardWrapper(FrameEnv(), client, target="cow", degrade=True)
+    service.down = True
+    obs, _ = wrapped.reset(seed=0)  # no answer: zeros, in the grid's shape
+    wrapped.close()
+    assert obs["confidence_map"].shape == OTHER_GRID and not obs["confidence_map"].any()
+
+
 # --------------------------------------------------------------------------- circuit breaker
 
 
@@ -260,15 +323,15 @@ def test_scorer_breaker_fails_fast_after_one_budget_then_probes_once(caplog):
     service.down = True
     with caplog.at_level(logging.INFO, logger="reward_client"):
         first = scorer.score(frames, [0, 1])
-        attempts = len(service.paths)
+        attempts = service.rewards_requests()
         clock.now += 10.0
         fast = [scorer.score(frames, [0, 1]) for _ in range(50)]
-        assert len(service.paths) == attempts  # cooling down: no request at all
+        assert service.rewards_requests() == attempts  # cooling down: no request at all
         clock.now += 25.0  # cooldown over: one probe, one attempt, fails
         probe = scorer.score(frames, [0, 1])
-        assert len(service.paths) == attempts + 1
+        assert service.rewards_requests() == attempts + 1
         assert scorer.score(frames, [0, 1]).missing  # cooling down again
-        assert len(service.paths) == attempts + 1
+        assert service.rewards_requests() == attempts + 1
         service.down = False
         clock.now += 30.0
         back = scorer.score(frames, [0, 1])
@@ -290,7 +353,7 @@ def test_scorer_without_degrade_raises_every_time_with_a_full_budget():
     for _ in range(2):
         with pytest.raises(Exception, match="failed after 3 attempts"):
             scorer.score([np.zeros(SHAPE, np.uint8)], [0])
-    assert len(service.paths) == 2 * BUDGET.max_attempts
+    assert service.rewards_requests() == 2 * BUDGET.max_attempts
 
 
 def test_intrinsic_reward_missing_episode_start_gives_no_full_focal_value():
@@ -331,7 +394,7 @@ def test_vector_wrapper_splits_a_request_the_service_refuses_as_too_large(caplog
     wrapped.close()
     # 5 refused → 2 + 3; 3 refused → 1 + 2: five attempts, three answers, per call.
     assert [len(t) for t in service.sent_targets] == [2, 1, 2, 2, 1, 2]
-    assert service.rewards_requests() == 10 and wrapped.scorer.requests == 10
+    assert service.rewards_requests() == 10
     np.testing.assert_allclose(info["focal_reward"], 20 / 255 + 0.03, atol=1e-6)
     assert obs["confidence_map"].shape == (5, *GRID)
     split = [r for r in caplog.records if "splitting" in r.getMessage()]
@@ -340,7 +403,7 @@ def test_vector_wrapper_splits_a_request_the_service_refuses_as_too_large(caplog
 
 def test_wrapper_single_frame_too_large_says_what_to_do():
     wrapped = FocalRewardWrapper(FrameEnv(), client_for(FakeService(max_frames=0)), target="cow")
-    with pytest.raises(PayloadTooLargeError, match=r"one 8×10 frame .* send smaller frames"):
+    with pytest.raises(PayloadTooLargeError, match=r"one 8×10 frame .*: send smaller frames"):
         wrapped.reset(seed=0)
     wrapped.close()
 
