@@ -62,7 +62,7 @@ def render(report: dict, source: str) -> str:
     return f"""{START}
 One run of `python -m bench.run` (rendered by `python -m bench.report --readme README.md`) on this
 2-core CPU (AMX/AVX-512-BF16), full-size MineCLIP with `synthetic:0` weights (weights do not change
-speed). Throughput on this VM drifts by up to ~25 % over minutes (PERF_NOTES), so every ratio
+speed). Throughput on this VM drifts by up to ~25 % over minutes, so every ratio
 compares configurations measured **in alternating rounds** (one call of each per round, for
 several seconds): fp32 against bf16 against the naive loop in-process, and each HTTP figure against
 the in-process engine timed in the same rounds. The benchmark's clients run on the same 2 cores as
@@ -119,7 +119,7 @@ process). Server side: msgpack frames without base64, every torch op on one thre
 thread teams on 2 cores made the encoder ~45 % slower), a plain ASGI request observer instead of
 Starlette's `BaseHTTPMiddleware`, no thread-pool hops for dependencies, raw frames or explicit
 targets (single-frame request overhead 3.1 → 1.8 ms). torch.compile is not used: in fp32 it gave
-nothing (PERF_NOTES); in bf16 (inductor, with or without freezing) it took 16–31 s per batch size
+nothing; in bf16 (inductor, with or without freezing) it took 16–31 s per batch size
 to compile and then ran about as fast as the packed eager path, which needs no compiling (and
 inductor cannot lower the packed weights). The bf16 precision bound is tested against the goldens.
 

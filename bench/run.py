@@ -1,6 +1,6 @@
 """One benchmark run, every figure side by side on the same machine, reported as ratios.
 
-    python -m bench.run                      # full run (~13 min on 2 cores), writes bench/results/
+    python -m bench.run                      # full run (minutes), writes bench/results/
     python -m bench.run --quick              # shorter timings, smaller batches
 
 Measures: the matmul peak (roofline), the naive COPL loop, the in-process RewardEngine in float32
@@ -39,8 +39,9 @@ from reward_service.vocabulary import default_vocabulary
 
 RESULTS = Path(__file__).parent / "results"
 FRAMES_DIR = Path(__file__).resolve().parents[1] / "tests" / "data" / "frames"  # read as data
-IMAGE_GFLOP_PER_FRAME = 28.49  # ViT-B/16 at 160×256 (PERF_NOTES §1)
-DENSE_GFLOP_PER_FRAME = 33.97 - 1.1  # COPL dense path minus the work we skip exactly (§4)
+# The roofline's denominator: COPL's dense path per frame (bench/naive_copl.py), counted by hand at
+# 2 FLOP per multiply-add, less the 1.1 GFLOP of its wasted passes that ours skips exactly.
+DENSE_GFLOP_PER_FRAME = 33.97 - 1.1
 FRAME_NAMES = ["pig_hunt/000.png", "pig_hunt/030.png", "cow_hunt/040.png", "cow_hunt/120.png"]
 
 
@@ -62,8 +63,8 @@ def interleaved(
     """Per-call wall times of several configurations measured in alternating rounds.
 
     One warm-up call of each, then rounds of one call of each (the order rotating), until
-    ``seconds`` have passed and at least ``min_rounds`` rounds ran. Throughput on this VM drifts by
-    up to ~25 % over minutes; measured this way the drift hits every configuration alike, so their
+    ``seconds`` have passed and at least ``min_rounds`` rounds ran. Throughput on a shared VM
+    drifts over minutes; measured this way the drift hits every configuration alike, so their
     ratios hold even when the absolute figures move.
     """
     for fn in fns.values():
