@@ -1,0 +1,445 @@
+// The episode inspector: frames in, per-frame focal maps and rewards out, over the public /v1 API
+// only (what any client can do, this page does). No framework, no build step, no CDN.
+
+import { drawCurve } from "/inspector/charts.js";
+import { INFERNO } from "/inspector/colormap.js";
+
+const CELL_PX = 32; // one patch on the canvas
+const FRAMES_PER_REQUEST = 32;
+const WINDOWS_PER_REQUEST = 16;
+const VIDEO_WINDOW = 16; // COPL's MineCLIP reward window
+const VIDEO_FPS = 4; // frames sampled from a video file
+const MAX_FRAMES = 512;
+
+const $ = (id) => document.getElementById(id);
+const state = {
+  apiKey: sessionStorage.getItem("reward-service-api-key"),
+  model: null,
+  frames: [], // {name, key: "png"|"jpeg", base64, bitmap}
+  results: [], // {reward, target, map, embedding}
+  mineclip: [], // number|null per frame
+  request: null, // what the results were computed for (exported with them)
+  current: 0,
+};
+
+// ------------------------------------------------------------------------------------- API
+
+let keyWaiters = [];
+
+function askForKey() {
+  $("api-key-form").hidden = false;
+  $("api-key-input").focus();
+  return new Promise((resolve) => keyWaiters.push(resolve));
+}
+
+$("api-key-form").addEventListener("submit", (event) => {
+  event.preventDefault();
+  state.apiKey = $("api-key-input").value.trim();
+  sessionStorage.setItem("reward-service-api-key", state.apiKey);
+  $("api-key-form").hidden = true;
+  const waiters = keyWaiters;
+  keyWaiters = [];
+  waiters.forEach((resolve) => resolve());
+});
+
+async function api(path, body) {
+  for (;;) {
+    const headers = { Accept: "application/json" };
+    if (body !== undefined) headers["Content-Type"] = "application/json";
+    if (state.apiKey) headers.Authorization = `Bearer ${state.apiKey}`;
+    const response = await fetch(path, {
+      method: body === undefined ? "GET" : "POST",
+      headers,
+      body: body === undefined ? undefined : JSON.stringify(body),
+    });
+    if (response.status === 401) {
+      await askForKey();
+      continue;
+    }
+    const payload = await response.json().catch(() => ({}));
+    if (!response.ok) {
+      const message = payload.error ? payload.error.message : response.statusText;
+      throw new Error(`${path}: ${response.status} ${message}`);
+    }
+    return payload;
+  }
+}
+
+function setStatus(text, isError = false) {
+  $("status").textContent = text;
+  $("status").classList.toggle("error", isError);
+}
+
+// ---------------------------------------------------------------------------------- frames
+
+function toBase64(buffer) {
+  const bytes = new Uint8Array(buffer);
+  let text = "";
+  for (let i = 0; i < bytes.length; i += 0x8000) {
+    text += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
+  }
+  return btoa(text);
+}
+
+async function canvasFrame(canvas, name) {
+  const blob = await new Promise((resolve) => canvas.toBlob(resolve, "image/png"));
+  const base64 = toBase64(await blob.arrayBuffer());
+  return { name, key: "png", base64, bitmap: await createImageBitmap(blob) };
+}
+
+async function imageFrames(file) {
+  const key = file.type === "image/jpeg" ? "jpeg" : "png";
+  const base64 = toBase64(await file.arrayBuffer());
+  return [{ name: file.name, key, base64, bitmap: await createImageBitmap(file) }];
+}
+
+// Animated GIFs: every frame, through the browser's own decoder (WebCodecs' ImageDecoder).
+async function gifFrames(file) {
+  if (typeof ImageDecoder === "undefined") return imageFrames(file); // first frame only
+  const decoder = new ImageDecoder({ data: file.stream(), type: "image/gif" });
+  await decoder.tracks.ready;
+  const count = Math.min(decoder.tracks.selectedTrack.frameCount, MAX_FRAMES);
+  const out = [];
+  for (let i = 0; i < count; i++) {
+    const { image } = await decoder.decode({ frameIndex: i });
+    const canvas = document.createElement("canvas");
+    canvas.width = image.displayWidth;
+    canvas.height = image.displayHeight;
+    canvas.getContext("2d").drawImage(image, 0, 0);
+    image.close();
+    out.push(await canvasFrame(canvas, `${file.name}#${i}`));
+  }
+  return out;
+}
+
+// Videos: sampled at VIDEO_FPS by seeking a <video> element (whatever codecs the browser has).
+async function videoFrames(file) {
+  const video = document.createElement("video");
+  video.muted = true;
+  video.src = URL.createObjectURL(file);
+  await new Promise((resolve, reject) => {
+    video.onloadeddata = resolve;
+    video.onerror = () => reject(new Error(`this browser cannot decode ${file.name}`));
+  });
+  const canvas = document.createElement("canvas");
+  canvas.width = video.videoWidth;
+  canvas.height = video.videoHeight;
+  const out = [];
+  for (let t = 0; t < video.duration && out.length < MAX_FRAMES; t += 1 / VIDEO_FPS) {
+    video.currentTime = t;
+    await new Promise((resolve) => (video.onseeked = resolve));
+    canvas.getContext("2d").drawImage(video, 0, 0);
+    out.push(await canvasFrame(canvas, `${file.name}@${t.toFixed(2)}s`));
+  }
+  URL.revokeObjectURL(video.src);
+  return out;
+}
+
+async function loadFiles(files) {
+  const sorted = [...files].sort((a, b) => a.name.localeCompare(b.name, undefined, { numeric: true }));
+  setStatus(`reading ${sorted.length} file(s)…`);
+  const frames = [];
+  try {
+    for (const file of sorted) {
+      if (file.type === "image/gif") frames.push(...(await gifFrames(file)));
+      else if (file.type.startsWith("video/")) frames.push(...(await videoFrames(file)));
+      else if (file.type === "image/png" || file.type === "image/jpeg") {
+        frames.push(...(await imageFrames(file)));
+      } else throw new Error(`${file.name}: not a PNG, JPEG, GIF or video file`);
+    }
+  } catch (error) {
+    setStatus(error.message, true);
+    return;
+  }
+  state.frames = frames.slice(0, MAX_FRAMES);
+  state.results = [];
+  state.mineclip = [];
+  state.current = 0;
+  $("scrubber").max = String(Math.max(0, state.frames.length - 1));
+  $("scrubber").value = "0";
+  $("scrubber").disabled = state.frames.length === 0;
+  $("score-button").disabled = state.frames.length === 0;
+  setStatus(`${state.frames.length} frame(s) loaded; press "Score episode"`);
+  render();
+}
+
+$("frames-input").addEventListener("change", (event) => loadFiles(event.target.files));
+const dropZone = $("drop-zone");
+dropZone.addEventListener("dragover", (event) => {
+  event.preventDefault();
+  dropZone.classList.add("over");
+});
+dropZone.addEventListener("dragleave", () => dropZone.classList.remove("over"));
+dropZone.addEventListener("drop", (event) => {
+  event.preventDefault();
+  dropZone.classList.remove("over");
+  loadFiles(event.dataTransfer.files);
+});
+
+// ---------------------------------------------------------------------------- the task
+
+let resolveTimer = null;
+
+async function showResolution() {
+  const instruction = $("instruction").value.trim();
+  const box = $("resolved");
+  box.classList.remove("not-centric");
+  if (!instruction || $("target").value.trim()) {
+    box.textContent = $("target").value.trim() ? `target: ${$("target").value.trim()} (given)` : "";
+    return;
+  }
+  try {
+    const answer = await api("/v1/targets", { instruction });
+    if (answer.object_centric) {
+      box.textContent = `target: ${answer.target} (object-centric, via ${answer.source})`;
+    } else {
+      box.textContent = "not object-centric: no focal reward for this instruction";
+      box.classList.add("not-centric");
+    }
+  } catch (error) {
+    box.textContent = error.message;
+  }
+}
+
+for (const id of ["instruction", "target"]) {
+  $(id).addEventListener("input", () => {
+    clearTimeout(resolveTimer);
+    resolveTimer = setTimeout(showResolution, 300);
+  });
+}
+
+function optionalNumber(id) {
+  const text = $(id).value.trim();
+  return text === "" ? null : Number(text);
+}
+
+function task() {
+  const target = $("target").value.trim();
+  const instruction = $("instruction").value.trim();
+  if (!target && !instruction) throw new Error("type an instruction or a target first");
+  const extra = $("extra-words").value.split(",").map((w) => w.trim()).filter(Boolean);
+  return {
+    ...(target ? { target } : { instruction }),
+    options: {
+      kernel: $("kernel").value,
+      argmax_mask: $("argmax").checked,
+      binarize: optionalNumber("binarize"),
+      denoise: optionalNumber("denoise"),
+      extra_words: extra,
+      return_maps: true,
+      return_embeddings: true,
+    },
+  };
+}
+
+// ------------------------------------------------------------------------------ scoring
+
+async function scoreEpisode() {
+  let request;
+  try {
+    request = task();
+  } catch (error) {
+    setStatus(error.message, true);
+    return;
+  }
+  $("score-button").disabled = true;
+  const results = [];
+  try {
+    for (let start = 0; start < state.frames.length; start += FRAMES_PER_REQUEST) {
+      setStatus(`scoring frames ${start + 1}–${Math.min(start + FRAMES_PER_REQUEST, state.frames.length)} of ${state.frames.length}…`);
+      const chunk = state.frames.slice(start, start + FRAMES_PER_REQUEST);
+      const frames = chunk.map((frame) => ({ [frame.key]: frame.base64 }));
+      const answer = await api("/v1/rewards", { ...request, frames });
+      results.push(...answer.results);
+    }
+    state.results = results;
+    state.request = request;
+    state.mineclip = state.frames.map(() => null);
+    render();
+    setStatus("computing the MineCLIP video reward…");
+    state.mineclip = await videoRewards(request.instruction || request.target, results);
+    setStatus(`scored ${results.length} frame(s) for target "${results[0].target}"`);
+  } catch (error) {
+    setStatus(error.message, true);
+  } finally {
+    $("score-button").disabled = false;
+    render();
+  }
+}
+
+// The video reward of frame i is MineCLIP's over the window ending at i; windows shorter than
+// 16 frames are padded in front with the black-frame embedding, as COPL does.
+async function videoRewards(prompt, results) {
+  const pad = state.model && state.model.pad_embedding;
+  const embeddings = results.map((r) => r.embedding);
+  const windows = embeddings.map((_, i) => {
+    const window = embeddings.slice(Math.max(0, i - VIDEO_WINDOW + 1), i + 1);
+    while (pad && window.length < VIDEO_WINDOW) window.unshift(pad);
+    return window;
+  });
+  const rewards = new Array(windows.length).fill(null);
+  // without a pad embedding windows differ in length: one request per length
+  const groups = new Map();
+  windows.forEach((window, i) => {
+    if (!groups.has(window.length)) groups.set(window.length, []);
+    groups.get(window.length).push(i);
+  });
+  for (const indices of groups.values()) {
+    for (let start = 0; start < indices.length; start += WINDOWS_PER_REQUEST) {
+      const part = indices.slice(start, start + WINDOWS_PER_REQUEST);
+      const answer = await api("/v1/mineclip-rewards", {
+        prompt,
+        embeddings: part.map((i) => windows[i]),
+      });
+      part.forEach((i, k) => (rewards[i] = answer.rewards[k]));
+    }
+  }
+  return rewards;
+}
+
+$("score-button").addEventListener("click", scoreEpisode);
+
+// ------------------------------------------------------------------------------ drawing
+
+function mapRange(map) {
+  if ($("scale").value === "absolute") return [0, 1];
+  const values = map.flat();
+  return [Math.min(...values), Math.max(...values)];
+}
+
+function colour(unit) {
+  const [r, g, b] = INFERNO[Math.round(Math.min(1, Math.max(0, unit)) * 255)];
+  return `rgb(${r},${g},${b})`;
+}
+
+function tick(value) {
+  return value === 0 || value === 1 ? String(value) : value.toPrecision(2);
+}
+
+function drawColorbar(low, high) {
+  const bar = $("colorbar");
+  const context = bar.getContext("2d");
+  for (let y = 0; y < bar.height; y++) {
+    context.fillStyle = colour(1 - y / (bar.height - 1));
+    context.fillRect(0, y, bar.width, 1);
+  }
+  const auto = $("scale").value === "auto";
+  $("colorbar-high").textContent = tick(high);
+  $("colorbar-low").textContent = (auto ? "auto " : "") + tick(low);
+}
+
+function render() {
+  const [rows, cols] = state.model ? state.model.grid : [10, 16];
+  const view = $("view");
+  view.width = cols * CELL_PX;
+  view.height = rows * CELL_PX;
+  $("colorbar").height = view.height;
+  const context = view.getContext("2d");
+  context.fillStyle = "#000";
+  context.fillRect(0, 0, view.width, view.height);
+  const frame = state.frames[state.current];
+  const result = state.results[state.current];
+  view.dataset.frame = String(state.current);
+  if (frame) context.drawImage(frame.bitmap, 0, 0, view.width, view.height);
+  let [low, high] = [0, 1];
+  if (result && result.map) {
+    [low, high] = mapRange(result.map);
+    const span = high - low > 1e-12 ? high - low : 1;
+    context.globalAlpha = Number($("opacity").value);
+    result.map.forEach((row, r) =>
+      row.forEach((p, c) => {
+        context.fillStyle = colour((p - low) / span);
+        context.fillRect(c * CELL_PX, r * CELL_PX, CELL_PX, CELL_PX);
+      }),
+    );
+    context.globalAlpha = 1;
+  }
+  drawColorbar(low, high);
+  $("frame-label").textContent = frame
+    ? `${state.current + 1} / ${state.frames.length}: ${frame.name}` +
+      (result ? ` — focal reward ${result.reward.toFixed(4)}` : "")
+    : "no frames";
+  const count = state.results.length ? state.frames.length : 0;
+  drawCurve($("focal-curve"), state.results.slice(0, count).map((r) => r.reward), state.current);
+  drawCurve($("mineclip-curve"), state.mineclip.slice(0, count), state.current);
+  const done = state.results.length > 0;
+  $("export-csv").disabled = !done;
+  $("export-json").disabled = !done;
+  document.body.dataset.scored = String(done);
+}
+
+$("scrubber").addEventListener("input", (event) => {
+  state.current = Number(event.target.value);
+  render();
+});
+for (const id of ["opacity", "scale"]) $(id).addEventListener("input", render);
+
+$("view").addEventListener("mousemove", (event) => {
+  const result = state.results[state.current];
+  if (!result || !result.map) return;
+  const bounds = event.target.getBoundingClientRect();
+  const col = Math.floor(((event.clientX - bounds.left) / bounds.width) * result.map[0].length);
+  const row = Math.floor(((event.clientY - bounds.top) / bounds.height) * result.map.length);
+  if (row < 0 || col < 0 || row >= result.map.length || col >= result.map[0].length) return;
+  const p = result.map[row][col];
+  $("hover-info").textContent = `patch (${row}, ${col}): p(${result.target}) = ${p.toFixed(4)}`;
+});
+
+// ------------------------------------------------------------------------------ exports
+
+function perFrame() {
+  return state.results.map((r, i) => ({
+    frame: i,
+    name: state.frames[i].name,
+    target: r.target,
+    focal_reward: r.reward,
+    mineclip_reward: state.mineclip[i],
+    max_prob: Math.max(...r.map.flat()),
+  }));
+}
+
+function download(name, type, text) {
+  const link = document.createElement("a");
+  link.href = URL.createObjectURL(new Blob([text], { type }));
+  link.download = name;
+  link.click();
+  setTimeout(() => URL.revokeObjectURL(link.href), 1000);
+}
+
+$("export-csv").addEventListener("click", () => {
+  const rows = perFrame();
+  const quote = (v) => (typeof v === "string" ? `"${v.replaceAll('"', '""')}"` : v === null ? "" : v);
+  const header = Object.keys(rows[0]);
+  const lines = [header.join(","), ...rows.map((row) => header.map((k) => quote(row[k])).join(","))];
+  download("rewards.csv", "text/csv", lines.join("\n") + "\n");
+});
+
+$("export-json").addEventListener("click", () => {
+  const model = state.model || {};
+  const report = {
+    model: { name: model.name, fingerprint: model.fingerprint, weights: model.weights,
+      synthetic: model.synthetic },
+    request: state.request,
+    frames: perFrame(),
+  };
+  download("rewards.json", "application/json", JSON.stringify(report, null, 2));
+});
+
+// ------------------------------------------------------------------------------ start
+
+async function start() {
+  try {
+    state.model = await api("/v1/model");
+  } catch (error) {
+    $("model-info").textContent = error.message;
+    return;
+  }
+  const m = state.model;
+  $("model-info").textContent = `${m.name} · weights ${m.weights} · ${m.device}/${m.dtype} · grid ${m.grid.join("×")}`;
+  $("synthetic-banner").hidden = !m.synthetic;
+  document.body.dataset.ready = "true";
+  render();
+}
+
+render();
+start();

@@ -1,0 +1,251 @@
+"""The inspector page (``GET /``) and Swagger UI (``/docs``) in a real headless Chromium.
+
+A real ``reward-service serve`` (tiny synthetic model) serves the page; Playwright drives Debian's
+``chromium`` (it cannot download its own browser here). The page uploads real episode frames,
+scores them over the public API, and the test reads what a person would see: the curve's points,
+the colour bar, the overlay's pixels as the scrubber moves, the synthetic banner, and the
+exported CSV (checked against the API's own answer). It also renders ``docs/inspector.png``,
+the README's screenshot.
+
+Without Chromium or Playwright the module is skipped, except in CI (``CI`` set), where it fails.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import io
+import os
+import re
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from urllib.parse import urlparse
+
+import cv2
+import httpx
+import numpy as np
+import pytest
+
+from tests.servers import REPO, ServerProcess
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+CHROMIUM = os.environ.get("CHROMIUM", "/usr/bin/chromium")
+FRAMES = sorted((REPO / "tests/data/frames/cow_hunt").glob("1*.png"))[:6]
+SCREENSHOT = REPO / "docs/inspector.png"
+API_KEY = "inspector-test-key"
+READY_TIMEOUT_S = 600.0  # the warm-up of a cold text cache, on a loaded CI machine
+
+
+def _browser_missing() -> str | None:
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        return "the playwright package is not installed (test extra)"
+    if not (os.path.exists(CHROMIUM) or shutil.which(CHROMIUM)):
+        return f"no Chromium at {CHROMIUM} (Debian package chromium)"
+    return None
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[object]:
+    reason = _browser_missing()
+    if reason:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI must run the browser tests, but {reason}")
+        pytest.skip(reason)
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        launched = playwright.chromium.launch(
+            executable_path=CHROMIUM, args=["--no-sandbox", "--disable-gpu"]
+        )
+        yield launched
+        launched.close()
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One text-feature cache for this module's servers: the second skips the warm-up."""
+    return tmp_path_factory.mktemp("inspector-cache")
+
+
+@pytest.fixture(scope="module")
+def server(cache_dir: Path) -> Iterator[ServerProcess]:
+    running = ServerProcess(cache_dir).start(timeout_s=READY_TIMEOUT_S)
+    try:
+        yield running
+    finally:
+        running.stop()
+
+
+def offline_page(browser, external: list[str]):  # type: ignore[no-untyped-def]
+    """A page that may reach only 127.0.0.1: anything else is recorded and refused."""
+    page = browser.new_page(viewport={"width": 1280, "height": 900}, accept_downloads=True)
+
+    def guard(route) -> None:  # type: ignore[no-untyped-def]
+        host = urlparse(route.request.url).hostname
+        if host in ("127.0.0.1", "localhost"):
+            route.continue_()
+        else:
+            external.append(route.request.url)
+            route.abort()
+
+    page.route("**/*", guard)
+    return page
+
+
+def canvas_pixels(page, selector: str) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """The canvas's pixels as uint8 RGB, read back through a PNG data URL."""
+    url = page.eval_on_selector(selector, "c => c.toDataURL('image/png')")
+    data = np.frombuffer(base64.b64decode(url.split(",", 1)[1]), np.uint8)
+    return cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
+def scrub_to(page, index: int) -> None:  # type: ignore[no-untyped-def]
+    page.eval_on_selector(
+        "#scrubber",
+        "(s, i) => { s.value = String(i); s.dispatchEvent(new Event('input')); }",
+        index,
+    )
+
+
+def api_rewards(server: ServerProcess, target: str) -> list[float]:
+    frames = [{"png": base64.b64encode(path.read_bytes()).decode()} for path in FRAMES]
+    response = httpx.post(
+        server.url + "/v1/rewards",
+        json={"frames": frames, "target": target, "options": {"return_maps": False}},
+        timeout=60,
+    )
+    response.raise_for_status()
+    return [result["reward"] for result in response.json()["results"]]
+
+
+def test_inspector_scores_an_episode_and_shows_it(browser, server: ServerProcess) -> None:
+    external: list[str] = []
+    page = offline_page(browser, external)
+    page.goto(server.url + "/")
+    page.wait_for_selector("body[data-ready='true']")
+    assert page.is_visible("#synthetic-banner")
+    assert "SYNTHETIC" in page.inner_text("#synthetic-banner")
+    assert "synthetic" in page.inner_text("#model-info")
+
+    # the instruction is resolved through /v1/targets, and a non-object task is named as such
+    page.fill("#instruction", "hunt a cow")
+    page.wait_for_function("document.getElementById('resolved').textContent.includes('cow')")
+    assert "object-centric" in page.inner_text("#resolved")
+    page.fill("#instruction", "craft a wooden sword")
+    page.wait_for_function(
+        "document.getElementById('resolved').textContent.includes('not object-centric')"
+    )
+    page.fill("#instruction", "hunt a cow")
+
+    page.set_input_files("#frames-input", [str(path) for path in FRAMES])
+    page.wait_for_function("!document.getElementById('score-button').disabled")
+    before_scoring = canvas_pixels(page, "#view")
+    page.click("#score-button")
+    page.wait_for_selector("body[data-scored='true']")
+    page.wait_for_function(
+        f"document.querySelectorAll('#mineclip-curve circle.point').length === {len(FRAMES)}",
+        timeout=60_000,
+    )
+    assert "error" not in (page.get_attribute("#status", "class") or ""), page.inner_text("#status")
+    assert page.locator("#focal-curve circle.point").count() == len(FRAMES)
+    assert page.locator("#focal-curve line.marker").count() == 1
+
+    # the overlay is drawn: scoring changed the frame's pixels, and each frame has its own map
+    first = canvas_pixels(page, "#view")
+    assert first.shape == (320, 512, 3)
+    assert (first != before_scoring).any(axis=-1).mean() > 0.5
+    marker_at_first = page.get_attribute("#focal-curve line.marker", "x1")
+    scrub_to(page, 3)
+    fourth = canvas_pixels(page, "#view")
+    assert (first != fourth).any(axis=-1).mean() > 0.2
+    assert page.get_attribute("#view", "data-frame") == "3"
+    assert page.get_attribute("#focal-curve line.marker", "x1") != marker_at_first
+    assert page.inner_text("#frame-label").startswith("4 / 6")
+
+    # opacity and scale act on the overlay; the colour bar is a gradient whose labels follow
+    page.eval_on_selector(
+        "#opacity", "o => { o.value = '0'; o.dispatchEvent(new Event('input')); }"
+    )
+    bare = canvas_pixels(page, "#view")
+    assert (bare != fourth).any(axis=-1).mean() > 0.5
+    page.eval_on_selector(
+        "#opacity", "o => { o.value = '0.6'; o.dispatchEvent(new Event('input')); }"
+    )
+    bar = canvas_pixels(page, "#colorbar").astype(np.int64)
+    column = bar[:, bar.shape[1] // 2].sum(axis=-1)
+    assert column[0] > column[-1] + 300  # bright at the top (high), dark at the bottom
+    assert page.inner_text("#colorbar-low") == "0" and page.inner_text("#colorbar-high") == "1"
+    absolute = canvas_pixels(page, "#view")
+    page.select_option("#scale", "auto")
+    auto = canvas_pixels(page, "#view")
+    assert (absolute != auto).any(axis=-1).mean() > 0.2
+    assert page.inner_text("#colorbar-low").startswith("auto ")
+    assert page.inner_text("#colorbar-high") != "1"
+
+    # hovering a patch names its probability of the target
+    box = page.locator("#view").bounding_box()
+    assert box is not None
+    page.mouse.move(box["x"] + box["width"] * 0.5 + 4, box["y"] + box["height"] * 0.5 + 4)
+    assert re.fullmatch(r"patch \(5, 8\): p\(cow\) = 0\.\d{4}", page.inner_text("#hover-info"))
+
+    # the exported CSV holds the rewards the API gives for the same frames, in frame order
+    with page.expect_download() as download_info:
+        page.click("#export-csv")
+    rows = list(csv.DictReader(io.StringIO(Path(download_info.value.path()).read_text())))
+    assert [row["name"] for row in rows] == [path.name for path in FRAMES]
+    expected = api_rewards(server, "cow")
+    assert len(set(expected)) == len(FRAMES)  # a shuffled row would show
+    assert [float(row["focal_reward"]) for row in rows] == pytest.approx(expected, abs=1e-6)
+    assert all(row["mineclip_reward"] != "" for row in rows)
+
+    # a screenshot of the whole page on the shipped frames: not blank, and the README's picture
+    scrub_to(page, 2)  # auto scale: the untrained tiny model's maps are faint
+    shot = page.screenshot(full_page=True)
+    image = cv2.imdecode(np.frombuffer(shot, np.uint8), cv2.IMREAD_COLOR)
+    assert image is not None and image.shape[0] > 400 and image.std() > 20
+    assert len(np.unique(image.reshape(-1, 3), axis=0)) > 500
+    SCREENSHOT.parent.mkdir(exist_ok=True)
+    SCREENSHOT.write_bytes(shot)
+    assert external == []
+    page.close()
+
+
+def test_inspector_asks_for_the_api_key(browser, cache_dir: Path) -> None:
+    locked = ServerProcess(cache_dir, args=("--auth-api-keys", API_KEY))
+    locked.start(timeout_s=READY_TIMEOUT_S)
+    try:
+        external: list[str] = []
+        page = offline_page(browser, external)
+        page.goto(locked.url + "/")
+        page.wait_for_selector("#api-key-form", state="visible")
+        assert page.get_attribute("body", "data-ready") is None  # the model is not shown yet
+        page.fill("#api-key-input", API_KEY)
+        page.click("#api-key-save")
+        page.wait_for_selector("body[data-ready='true']")
+        assert page.is_hidden("#api-key-form")
+        assert page.is_visible("#synthetic-banner")
+        assert external == []
+        page.close()
+    finally:
+        locked.stop()
+
+
+def test_swagger_docs_work_offline_and_are_routes(browser, server: ServerProcess) -> None:
+    external: list[str] = []
+    page = offline_page(browser, external)
+    page.goto(server.url + "/docs")
+    page.wait_for_selector(".swagger-ui .info .title", timeout=30_000)
+    assert "reward-service" in page.inner_text(".swagger-ui .info .title")
+    page.get_by_text("/v1/rewards", exact=True).first.wait_for()
+    assert external == []
+    page.close()
+    for path in ("/", "/inspector/inspector.js"):
+        assert httpx.get(server.url + path, timeout=10).status_code == 200, path
+    metrics = httpx.get(server.url + "/metrics", timeout=10).text
+    for route in ("/docs", "/docs/assets/{name}", "/openapi.json", "/", "/inspector/{name}"):
+        assert f'route="{route}"' in metrics, route
+    assert 'route="unmatched"' not in metrics
