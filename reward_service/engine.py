@@ -85,6 +85,7 @@ class ModelInfo:
     templates: int
     device: str
     dtype: str
+    input_size: tuple[int, int]  # (H, W) every frame is resized to
 
 
 @dataclass(frozen=True)
@@ -120,6 +121,11 @@ class RewardEngine:
         text_cache_size: memory LRU bound of each text cache (entries).
         text_cache_disk_bytes: disk bound of each text cache (``None`` = unbounded).
         max_frames_per_forward: frames one backend call gets at most (bounds peak memory).
+        batch_invariant: encode every frame in its own backend call, so a frame's features are
+            bit-identical whatever else shares its batch, in every precision. Off (the default),
+            the image encoder sees whole chunks: faster, but its kernels are chosen by the
+            chunk's row count, and reduced precision then rounds differently (README,
+            "Batch invariance").
         max_concurrent_encodes: word ensembles computed at once.
         progress: a progress bar on stderr while several words are computed.
 
@@ -146,6 +152,7 @@ class RewardEngine:
         max_frames_per_forward: int = 32,
         max_concurrent_encodes: int = 2,
         progress: bool = False,
+        batch_invariant: bool = False,
     ) -> None:
         if isinstance(backend, LoadedModel):
             placed, concrete = resolve_precision(device, dtype)
@@ -158,7 +165,8 @@ class RewardEngine:
             raise InvalidInputError("max_frames_per_forward must be >= 1")
         self.backend: VisionLanguageBackend = backend
         self.resolver = resolver or TargetResolver()
-        self.max_frames_per_forward = max_frames_per_forward
+        self.max_frames_per_forward = 1 if batch_invariant else max_frames_per_forward
+        self.batch_invariant = batch_invariant
         info = backend.info
         self.text = TextFeatures(
             backend.encode_texts,
@@ -283,6 +291,7 @@ class RewardEngine:
             templates=len(backend.prompt_templates),
             device=info.device,
             dtype=info.dtype,
+            input_size=backend.input_size,
         )
 
     @property

@@ -143,3 +143,24 @@ def test_backends_mineclip_backend_members() -> None:
     texts = backend.encode_texts(["a cow", "a pig"])
     assert texts.shape == (2, 32) and texts.device.type == "cpu"
     assert backend.video_logits(features.cls_embeddings[None], texts).shape == (1, 2)
+
+
+class BatchSensitiveBackend(ColourBackend):
+    """Like a reduced-precision encoder whose kernels depend on the row count: the CLS
+    embedding gets a tiny offset that grows with the number of frames in the call."""
+
+    def encode_frames(self, frames: torch.Tensor) -> FrameFeatures:
+        features = super().encode_frames(frames)
+        return FrameFeatures(features.patch_features, features.cls_embeddings + 1e-3 * len(frames))
+
+
+def test_backends_batch_invariant_engine_gives_each_frame_its_lone_result() -> None:
+    frames = colour_frames()
+    default = RewardEngine(BatchSensitiveBackend())
+    invariant = RewardEngine(BatchSensitiveBackend(), batch_invariant=True)
+    for engine, exact in ((default, False), (invariant, True)):
+        batch = engine.encode_frames(frames).cls_embeddings
+        alone = torch.cat(
+            [engine.encode_frames(frames[i : i + 1]).cls_embeddings for i in range(2)]
+        )
+        assert torch.equal(batch, alone) is exact

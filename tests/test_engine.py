@@ -455,6 +455,19 @@ def test_engine_cuda_without_cuda_raises(engine):
         RewardEngine(engine.loaded, device="cuda")
 
 
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+def test_engine_batch_invariant_results_equal_each_frame_alone(engine, frames, dtype):
+    """``batch_invariant=True``: bit-identical maps, rewards and embeddings alone or in a
+    batch, in float32 and in bf16 (whose default chunked path may differ by a rounding)."""
+    invariant = RewardEngine(engine.loaded, dtype=dtype, batch_invariant=True)
+    batch = invariant.rewards(frames, targets="pig", return_embeddings=True)
+    for index in range(len(frames)):
+        alone = invariant.rewards(frames[index : index + 1], targets="pig", return_embeddings=True)
+        np.testing.assert_array_equal(alone.maps[0], batch.maps[index])
+        np.testing.assert_array_equal(alone.rewards[0], batch.rewards[index])
+        np.testing.assert_array_equal(alone.embeddings[0], batch.embeddings[index])
+
+
 # ------------------------------------------------------------- in-process defaults
 
 
