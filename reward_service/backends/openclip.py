@@ -1,0 +1,274 @@
+"""Any OpenCLIP ViT as a :class:`~reward_service.backends.VisionLanguageBackend` (issue 17).
+
+COPL's dense focal reward is not Minecraft-specific: the MaskCLIP-style value path of a CLIP ViT's
+last block gives one feature per patch in the joint image/text space. This backend builds the
+model with open_clip itself (``open_clip.create_model``: no ViT of ours) and runs open_clip's own
+modules for every step (``conv1``, ``class_embedding``, ``ln_pre``, the residual blocks,
+``ln_post``, ``proj``, ``encode_text``, the tokenizer), as the reference of
+``tests/data/openclip_reference/README.md`` specifies:
+
+* frames at the **input size** (default: the model's native one), normalised with OpenAI CLIP's
+  mean/std; a grid other than the native one gets its patch position embeddings resized bicubic
+  (the CLS position embedding unchanged), so 160×256 frames give a 10×16 map;
+* the CLS embedding is open_clip's own path (equal to ``model.encode_image`` at the native size);
+* dense features: the last block's value rows of ``in_proj``, ``out_proj``, the residual and MLP,
+  ``ln_post``, ``proj``, L2-normalised (no temporal encoder: that is MineCLIP's);
+* texts: the arch's tokenizer and ``encode_text``; the prompt ensemble is open_clip's 80
+  OpenAI ImageNet templates.
+
+Weights: ``synthetic:<seed>`` (``torch.manual_seed(seed)`` then ``create_model(arch,
+pretrained=None)``: untrained, for tests and goldens), a local open_clip checkpoint file, or
+``pretrained:<tag>`` (open_clip downloads it; offline this fails with a clear error).
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+
+from ..errors import CheckpointError, InvalidInputError
+from ..models.digest import file_md5
+from ..options import WeightsKind
+from . import BackendInfo, FrameFeatures
+from .openclip_import import import_open_clip
+
+__all__ = [
+    "DEFAULT_VOCABULARY",
+    "TINY_ARCH",
+    "LoadedOpenCLIP",
+    "OpenCLIPBackend",
+    "dense_features",
+    "load_openclip",
+    "parse_input_size",
+    "resize_position_embedding",
+]
+
+DEFAULT_VOCABULARY: tuple[str, ...] = (
+    "wall", "floor", "ceiling", "sky", "grass", "water",
+    "tree", "door", "monster", "person", "weapon", "light",
+)  # fmt: skip
+"""Words a target competes with by default: the scenery and things of first-person games, no
+Minecraft vocabulary (the reference's vocabulary)."""
+
+TINY_ARCH = "reward-service-tiny-vit"
+"""A two-layer 64-wide ViT/16 at 64×64 (a 4×4 grid), registered through open_clip's own model
+config mechanism: the fast twin of a real arch for tests that need no golden."""
+_TINY_CONFIG = Path(__file__).resolve().parents[1] / "data" / f"{TINY_ARCH}.json"
+_SYNTHETIC = re.compile(r"synthetic:(\d+)")
+_PRETRAINED = "pretrained:"
+
+
+@dataclass(frozen=True)
+class LoadedOpenCLIP:
+    """An open_clip model (eval, CPU, float32) and what is known about its weights.
+
+    Attributes:
+        model: the ``open_clip`` CLIP model.
+        arch: the open_clip architecture name (``ViT-B-16``).
+        kind: ``synthetic`` (untrained), ``official`` (an open_clip pretrained tag) or
+            ``unverified`` (a local file: its origin is the user's word).
+        fingerprint: ``synthetic:<seed>``, ``openclip:<arch>:<tag>`` or ``md5:<hex>``.
+        source: the checkpoint spec as given.
+    """
+
+    model: Any
+    arch: str
+    kind: WeightsKind
+    fingerprint: str
+    source: str
+
+
+def load_openclip(arch: str, checkpoint: str | Path) -> LoadedOpenCLIP:
+    """Build ``arch`` with open_clip and load ``checkpoint`` into it.
+
+    Args:
+        arch: an open_clip model name (``open_clip.list_models()``) or :data:`TINY_ARCH`.
+        checkpoint: ``synthetic:<seed>``, ``pretrained:<tag>`` or a local checkpoint path.
+
+    Raises:
+        CheckpointError: unknown arch, missing file, a download that cannot happen (offline),
+            or a file that does not fit the arch.
+
+    Example:
+        >>> loaded = load_openclip(TINY_ARCH, "synthetic:0")
+        >>> loaded.kind, loaded.fingerprint
+        ('synthetic', 'synthetic:0')
+    """
+    open_clip = import_open_clip()
+    if arch == TINY_ARCH and arch not in open_clip.list_models():
+        open_clip.add_model_config(_TINY_CONFIG)
+    if arch not in open_clip.list_models():
+        raise CheckpointError(f"unknown open_clip architecture {arch!r} (open_clip.list_models())")
+    spec = str(checkpoint)
+    if match := _SYNTHETIC.fullmatch(spec):
+        with torch.random.fork_rng(devices=[]):  # the caller's RNG stream is left as it was
+            torch.manual_seed(int(match.group(1)))
+            model = open_clip.create_model(arch, pretrained=None)
+        return LoadedOpenCLIP(model.eval(), arch, "synthetic", spec, spec)
+    if spec.startswith(_PRETRAINED):
+        tag = spec[len(_PRETRAINED) :]
+        if tag not in open_clip.list_pretrained_tags_by_model(arch):
+            known = ", ".join(open_clip.list_pretrained_tags_by_model(arch)) or "none"
+            raise CheckpointError(
+                f"open_clip has no pretrained {tag!r} for {arch} (known: {known})"
+            )
+        try:
+            model = open_clip.create_model(arch, pretrained=tag, require_pretrained=True)
+        except Exception as exc:  # hub/network errors come in many types
+            raise CheckpointError(
+                f"could not fetch open_clip weights {arch}/{tag}: {exc.__class__.__name__}: {exc}. "
+                "Fetch them where the hub is reachable, then pass the local file as --checkpoint"
+            ) from exc
+        return LoadedOpenCLIP(model.eval(), arch, "official", f"openclip:{arch}:{tag}", spec)
+    path = Path(spec)
+    if not path.is_file():
+        raise CheckpointError(
+            f"checkpoint {spec!r} is neither a file nor synthetic:<seed> / pretrained:<tag>"
+        )
+    try:
+        model = open_clip.create_model(arch, pretrained=str(path), require_pretrained=True)
+    except Exception as exc:  # unpickling and shape errors come in many types
+        raise CheckpointError(f"{path} is not an open_clip {arch} checkpoint: {exc}") from exc
+    return LoadedOpenCLIP(model.eval(), arch, "unverified", f"md5:{file_md5(path)}", spec)
+
+
+def parse_input_size(text: str) -> tuple[int, int]:
+    """``"160x256"`` → ``(160, 256)``."""
+    match = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", text)
+    if match is None:
+        raise InvalidInputError(f"input size must look like HxW (e.g. 160x256), got {text!r}")
+    return int(match.group(1)), int(match.group(2))
+
+
+def resize_position_embedding(
+    positional: torch.Tensor, native_grid: tuple[int, int], grid: tuple[int, int]
+) -> torch.Tensor:
+    """CLS + patch position embeddings [1 + h0·w0, D] for another grid → [1 + h·w, D].
+
+    The patch part is laid out as the image [1, D, h0, w0] and resized bicubic (no antialias,
+    ``align_corners=False``); the CLS row is kept. At the native grid it is returned unchanged.
+    """
+    if tuple(grid) == tuple(native_grid):
+        return positional
+    cls, patches = positional[:1], positional[1:]  # [1, D], [h0·w0, D]
+    width = patches.shape[-1]
+    image = patches.reshape(*native_grid, width).permute(2, 0, 1)[None]  # [1, D, h0, w0]
+    resized = F.interpolate(image, size=grid, mode="bicubic", align_corners=False)
+    return torch.cat([cls, resized[0].permute(1, 2, 0).reshape(-1, width)])  # [1 + h·w, D]
+
+
+def dense_features(
+    visual: Any, pixels: torch.Tensor, positional: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """open_clip ``VisionTransformer`` on normalised pixels → (CLS [n, E], unit patches
+    [n, h, w, E]), with ``positional`` from :func:`resize_position_embedding`."""
+    x = visual.conv1(pixels)  # [n, D, h, w]
+    rows, cols = x.shape[-2:]
+    x = x.flatten(2).permute(0, 2, 1)  # [n, h·w, D]
+    cls_token = visual.class_embedding.to(x.dtype).expand(x.shape[0], 1, -1)
+    x = torch.cat([cls_token, x], dim=1) + positional.to(x.dtype)  # [n, 1 + h·w, D]
+    x = visual.ln_pre(visual.patch_dropout(x))
+    transformer = visual.transformer
+    if not transformer.batch_first:
+        raise CheckpointError("open_clip transformers with batch_first=False are not supported")
+    *blocks, last = transformer.resblocks
+    for block in blocks:
+        x = block(x)
+    cls = visual.ln_post(last(x)[:, 0]) @ visual.proj  # [n, E]
+    width = x.shape[-1]
+    values = F.linear(
+        last.ln_1(x), last.attn.in_proj_weight[2 * width :], last.attn.in_proj_bias[2 * width :]
+    )  # [n, 1 + h·w, D]: the value path, each token attending only to itself
+    v = x + last.ls_1(last.attn.out_proj(values))
+    v = v + last.ls_2(last.mlp(last.ln_2(v)))
+    patches = F.normalize(visual.ln_post(v[:, 1:]) @ visual.proj, dim=-1)  # [n, h·w, E]
+    return cls, patches.reshape(x.shape[0], rows, cols, -1)
+
+
+class OpenCLIPBackend:
+    """An open_clip model on a device, seeing frames at one input size.
+
+    Args:
+        loaded: from :func:`load_openclip`.
+        device: a torch device.
+        dtype: ``float32`` (other precisions are not measured for this backend yet).
+        input_size: (height, width), multiples of the patch size; ``None`` = the model's own.
+    """
+
+    def __init__(
+        self,
+        loaded: LoadedOpenCLIP,
+        device: torch.device | str = "cpu",
+        dtype: str = "float32",
+        input_size: tuple[int, int] | None = None,
+    ) -> None:
+        if dtype != "float32":
+            raise InvalidInputError(f"the openclip backend runs in float32 only, not {dtype}")
+        open_clip = import_open_clip()
+        self.loaded = loaded
+        self.device = torch.device(device)
+        self.model = loaded.model.to(self.device).eval()
+        visual = self.model.visual
+        patch = tuple(visual.patch_size)
+        native_grid = tuple(visual.grid_size)
+        self.native_size: tuple[int, int] = tuple(visual.image_size)
+        size = tuple(input_size) if input_size is not None else self.native_size
+        if len(size) != 2 or any(s <= 0 or s % p for s, p in zip(size, patch, strict=True)):
+            raise InvalidInputError(
+                f"input size {size} must be positive multiples of the patch size {patch}"
+            )
+        self.input_size: tuple[int, int] = (int(size[0]), int(size[1]))
+        self.grid: tuple[int, int] = (size[0] // patch[0], size[1] // patch[1])
+        self.positional = resize_position_embedding(
+            visual.positional_embedding.detach(), native_grid, self.grid
+        )
+        self.embed_dim: int = int(visual.proj.shape[1])
+        self.logit_scale: float = float(self.model.logit_scale.detach().exp().cpu())
+        self.prompt_templates: tuple[str, ...] = tuple(
+            t("{}") for t in open_clip.OPENAI_IMAGENET_TEMPLATES
+        )
+        self.default_vocabulary: tuple[str, ...] = DEFAULT_VOCABULARY
+        self.tokenizer = open_clip.get_tokenizer(loaded.arch)
+        mean = torch.tensor(open_clip.OPENAI_DATASET_MEAN, device=self.device)
+        std = torch.tensor(open_clip.OPENAI_DATASET_STD, device=self.device)
+        self._mean, self._std = mean[:, None, None], std[:, None, None]  # [3, 1, 1]
+        self.info = BackendInfo(
+            name=f"openclip:{loaded.arch}",
+            fingerprint=loaded.fingerprint,
+            weights=loaded.kind,
+            source=loaded.source,
+            device=str(self.device),
+            dtype=dtype,
+        )
+
+    def pixels(self, frames: torch.Tensor) -> torch.Tensor:
+        """uint8 [n, H, W, 3] → normalised float32 [n, 3, H, W] on the device."""
+        x = frames.to(self.device).permute(0, 3, 1, 2).float() / 255.0
+        return (x - self._mean) / self._std
+
+    @torch.inference_mode()
+    def encode_frames(self, frames: torch.Tensor) -> FrameFeatures:
+        """uint8 [n, H, W, 3] at :attr:`input_size` → patches [n, h, w, E] (unit), CLS [n, E]."""
+        if tuple(frames.shape[1:3]) != self.input_size:
+            raise InvalidInputError(
+                f"frames are {tuple(frames.shape[1:3])}, the backend takes {self.input_size}"
+            )
+        cls, patches = dense_features(self.model.visual, self.pixels(frames), self.positional)
+        return FrameFeatures(patches.float().cpu(), cls.float().cpu())
+
+    @torch.inference_mode()
+    def encode_texts(self, texts: Sequence[str]) -> torch.Tensor:
+        """Prompts → raw text embeddings float32 [P, E] (the arch's tokenizer and context)."""
+        ids = self.tokenizer(list(texts)).to(self.device)  # [P, context]
+        return self.model.encode_text(ids).float().cpu()
+
+    @torch.inference_mode()
+    def encode_image(self, frames: torch.Tensor) -> torch.Tensor:
+        """open_clip's own ``encode_image`` on frames at the native size (a cross-check)."""
+        return self.model.encode_image(self.pixels(frames)).float().cpu()

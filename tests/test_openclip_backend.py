@@ -1,0 +1,165 @@
+"""The OpenCLIP backend on open_clip's own machinery, with a tiny arch (fidelity is the goldens').
+
+:data:`~reward_service.backends.openclip.TINY_ARCH` is a two-layer ViT/16 registered through
+open_clip's model-config mechanism, so every test here builds a real open_clip model in well under
+a second. The full-size ViT-B-16 against the reference is ``tests/golden/test_golden_openclip.py``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from reward_service.backends import VisionLanguageBackend
+from reward_service.backends.openclip import (
+    TINY_ARCH,
+    OpenCLIPBackend,
+    dense_features,
+    load_openclip,
+    parse_input_size,
+    resize_position_embedding,
+)
+from reward_service.errors import CheckpointError, InvalidInputError
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    return load_openclip(TINY_ARCH, "synthetic:3")
+
+
+def _frames(count: int, size: tuple[int, int], seed: int = 0) -> torch.Tensor:
+    rng = np.random.default_rng(seed)
+    return torch.from_numpy(rng.integers(0, 256, (count, *size, 3), dtype=np.uint8))
+
+
+def test_openclip_synthetic_weights_follow_the_seed_and_spare_the_callers_rng(tiny) -> None:
+    torch.manual_seed(123)
+    expected_next = torch.rand(3)
+    torch.manual_seed(123)
+    again = load_openclip(TINY_ARCH, "synthetic:3")
+    assert torch.equal(torch.rand(3), expected_next)  # the caller's stream did not move
+    other = load_openclip(TINY_ARCH, "synthetic:4")
+    first = next(iter(tiny.model.state_dict().values()))
+    assert torch.equal(next(iter(again.model.state_dict().values())), first)
+    assert not torch.equal(next(iter(other.model.state_dict().values())), first)
+    assert (tiny.kind, tiny.fingerprint) == ("synthetic", "synthetic:3")
+
+
+def test_openclip_local_checkpoint_round_trip(tiny, tmp_path: Path) -> None:
+    path = tmp_path / "tiny.pt"
+    torch.save(tiny.model.state_dict(), path)
+    loaded = load_openclip(TINY_ARCH, path)
+    assert loaded.kind == "unverified" and loaded.fingerprint.startswith("md5:")
+    frames = _frames(2, (64, 64))
+    ours = OpenCLIPBackend(loaded).encode_frames(frames)
+    reference = OpenCLIPBackend(tiny).encode_frames(frames)
+    assert torch.equal(ours.patch_features, reference.patch_features)
+
+
+def test_openclip_bad_checkpoints_are_clear_errors(tmp_path: Path) -> None:
+    with pytest.raises(CheckpointError, match="neither a file nor synthetic"):
+        load_openclip(TINY_ARCH, tmp_path / "missing.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="is not an open_clip"):
+        load_openclip(TINY_ARCH, junk)
+    with pytest.raises(CheckpointError, match="unknown open_clip architecture"):
+        load_openclip("ViT-Nope-1", "synthetic:0")
+    with pytest.raises(CheckpointError, match="no pretrained 'nonsense' for ViT-B-16"):
+        load_openclip("ViT-B-16", "pretrained:nonsense")
+
+
+def test_openclip_pretrained_offline_is_a_clear_error(monkeypatch, tmp_path: Path) -> None:
+    """The real download call runs; offline (as here, forced) it fails with a CheckpointError."""
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
+    with pytest.raises(CheckpointError, match="could not fetch open_clip weights ViT-B-16/openai"):
+        load_openclip("ViT-B-16", "pretrained:openai")
+
+
+def test_openclip_backend_shapes_and_protocol(tiny) -> None:
+    backend = OpenCLIPBackend(tiny)
+    assert isinstance(backend, VisionLanguageBackend)
+    assert (backend.input_size, backend.grid, backend.embed_dim) == ((64, 64), (4, 4), 64)
+    assert backend.info.name == f"openclip:{TINY_ARCH}" and backend.info.synthetic
+    out = backend.encode_frames(_frames(3, (64, 64)))
+    assert out.patch_features.shape == (3, 4, 4, 64) and out.cls_embeddings.shape == (3, 64)
+    norms = out.patch_features.norm(dim=-1)
+    torch.testing.assert_close(norms, torch.ones_like(norms))
+    assert backend.encode_texts(["a red box", "a door"]).shape == (2, 64)
+    assert not {"creeper", "zombie", "cow"} & set(backend.default_vocabulary)
+
+
+def test_openclip_input_size_sets_the_grid(tiny) -> None:
+    backend = OpenCLIPBackend(tiny, input_size=(48, 96))
+    assert backend.grid == (3, 6)
+    assert backend.encode_frames(_frames(1, (48, 96))).patch_features.shape == (1, 3, 6, 64)
+    with pytest.raises(InvalidInputError, match="multiples of the patch size"):
+        OpenCLIPBackend(tiny, input_size=(50, 96))
+    with pytest.raises(InvalidInputError, match="the backend takes"):
+        backend.encode_frames(_frames(1, (64, 64)))
+    assert parse_input_size("160x256") == (160, 256)
+    with pytest.raises(InvalidInputError, match="HxW"):
+        parse_input_size("160")
+
+
+def test_openclip_position_embedding_resize() -> None:
+    """Native grid: unchanged. Another grid: the CLS row kept, a constant grid stays constant,
+    and each patch row follows its own position (a left-right ramp stays a ramp)."""
+    width = 4
+    ramp = torch.arange(3, dtype=torch.float32).repeat(2)[:, None].expand(6, width)  # [6, D]
+    positional = torch.cat([torch.full((1, width), 7.0), ramp])  # CLS + 2×3 grid
+    assert resize_position_embedding(positional, (2, 3), (2, 3)) is positional
+    resized = resize_position_embedding(positional, (2, 3), (4, 6))
+    assert resized.shape == (1 + 24, width)
+    assert torch.equal(resized[0], positional[0])
+    grid = resized[1:, 0].reshape(4, 6)
+    assert torch.allclose(grid[0], grid[3])  # rows of the ramp are equal
+    assert bool((grid[0, 1:] >= grid[0, :-1]).all()) and grid[0, -1] > grid[0, 0]
+
+
+def test_openclip_dense_features_equal_a_self_only_attention_mask(tiny) -> None:
+    """The reference's cross-check: the value path is the last block with each token attending
+    only to itself."""
+    backend = OpenCLIPBackend(tiny)
+    visual = backend.model.visual
+    pixels = backend.pixels(_frames(2, (64, 64)))
+    with torch.inference_mode():
+        _, patches = dense_features(visual, pixels, backend.positional)
+        x = visual.conv1(pixels).flatten(2).permute(0, 2, 1)
+        x = torch.cat([visual.class_embedding.expand(2, 1, -1), x], dim=1) + backend.positional
+        x = visual.ln_pre(x)
+        *blocks, last = visual.transformer.resblocks
+        for block in blocks:
+            x = block(x)
+        tokens = x.shape[1]
+        mask = torch.full((tokens, tokens), float("-inf"))
+        mask.fill_diagonal_(0.0)
+        masked = visual.ln_post(last(x, attn_mask=mask)[:, 1:]) @ visual.proj
+    expected = torch.nn.functional.normalize(masked, dim=-1).reshape(2, 4, 4, -1)
+    torch.testing.assert_close(patches, expected, rtol=0, atol=1e-6)
+
+
+def test_openclip_frame_features_do_not_depend_on_the_batch(tiny) -> None:
+    backend = OpenCLIPBackend(tiny)
+    frames = _frames(4, (64, 64), seed=5)
+    together = backend.encode_frames(frames).patch_features
+    alone = backend.encode_frames(frames[2:3]).patch_features
+    torch.testing.assert_close(together[2:3], alone, rtol=0, atol=1e-6)
+
+
+def test_openclip_other_precisions_refused(tiny) -> None:
+    with pytest.raises(InvalidInputError, match="float32 only"):
+        OpenCLIPBackend(tiny, dtype="bfloat16")
+
+
+def test_openclip_doctests() -> None:
+    import doctest
+
+    from reward_service.backends import openclip
+
+    result = doctest.testmod(openclip)
+    assert result.failed == 0 and result.attempted > 0
