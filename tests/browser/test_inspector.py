@@ -111,8 +111,8 @@ def scrub_to(page, index: int) -> None:  # type: ignore[no-untyped-def]
     )
 
 
-def api_rewards(server: ServerProcess, target: str) -> list[float]:
-    frames = [{"png": base64.b64encode(path.read_bytes()).decode()} for path in FRAMES]
+def api_rewards(server: ServerProcess, target: str, paths: list[Path] | None = None) -> list[float]:
+    frames = [{"png": base64.b64encode(p.read_bytes()).decode()} for p in paths or FRAMES]
     response = httpx.post(
         server.url + "/v1/rewards",
         json={"frames": frames, "target": target, "options": {"return_maps": False}},
@@ -210,6 +210,53 @@ def test_inspector_scores_an_episode_and_shows_it(browser, server: ServerProcess
     assert len(np.unique(image.reshape(-1, 3), axis=0)) > 500
     SCREENSHOT.parent.mkdir(exist_ok=True)
     SCREENSHOT.write_bytes(shot)
+    assert external == []
+    page.close()
+
+
+def test_inspector_reads_gif_video_and_npz_episodes(
+    browser, server: ServerProcess, tmp_path
+) -> None:
+    """An animated GIF (every frame, WebCodecs' ImageDecoder), a WebM video (sampled at
+    4 frames/s) and NumPy arrays (.npz stored or deflated, .npy; parsed in JS) are split into
+    frames in the browser and scored like files of frames; the arrays' frames exactly."""
+    frames = [cv2.imread(str(path)) for path in FRAMES[:4]]  # BGR
+    animation = cv2.Animation()
+    animation.frames, animation.durations, animation.loop_count = frames, [100] * 4, 0
+    gif = tmp_path / "episode.gif"
+    assert cv2.imwriteanimation(str(gif), animation)
+    webm = tmp_path / "episode.webm"
+    writer = cv2.VideoWriter(str(webm), cv2.VideoWriter_fourcc(*"VP80"), 4, (256, 160))
+    for frame in frames + frames:  # 8 frames at 4 frames/s: 2 s
+        writer.write(frame)
+    writer.release()
+    rgb = np.stack([cv2.cvtColor(frame, cv2.COLOR_BGR2RGB) for frame in frames])
+    np.savez(tmp_path / "stored.npz", frames=rgb)
+    np.savez_compressed(tmp_path / "deflated.npz", rgb)  # its only array: arr_0
+    np.save(tmp_path / "plain.npy", rgb)
+    arrays = [tmp_path / name for name in ("stored.npz", "deflated.npz", "plain.npy")]
+    expected = api_rewards(server, "cow", FRAMES[:4])
+    external: list[str] = []
+    page = offline_page(browser, external)
+    page.goto(server.url + "/")
+    page.wait_for_selector("body[data-ready='true']")
+    page.fill("#target", "cow")
+    for path, count in ((gif, 4), (webm, 8), *((array, 4) for array in arrays)):
+        page.set_input_files("#frames-input", str(path))
+        page.wait_for_function(
+            f"document.getElementById('frame-label').textContent.startsWith('1 / {count}:')"
+        )
+        page.click("#score-button")
+        page.wait_for_function(
+            f"document.querySelectorAll('#focal-curve circle.point').length === {count}",
+            timeout=60_000,
+        )
+        assert "error" not in (page.get_attribute("#status", "class") or "")
+        if path.suffix in (".npz", ".npy"):
+            values = page.eval_on_selector_all(
+                "#focal-curve circle.point", "points => points.map(p => Number(p.dataset.value))"
+            )
+            assert values == pytest.approx(expected, abs=1e-6), path.name
     assert external == []
     page.close()
 

@@ -19,7 +19,9 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 INSPECTOR_DIR = Path(__file__).resolve().parents[2] / "static" / "inspector"
 SWAGGER_DIR = Path(fastapi_offline.__file__).resolve().parent / "static"
 MEDIA_TYPES = {".js": "text/javascript", ".css": "text/css", ".png": "image/png"}
-INSPECTOR_ASSETS = frozenset({"inspector.js", "inspector.css", "colormap.js", "charts.js"})
+INSPECTOR_ASSETS = frozenset(
+    {"inspector.js", "inspector.css", "colormap.js", "charts.js", "npz.js"}
+)
 SWAGGER_ASSETS = frozenset({"swagger-ui-bundle.js", "swagger-ui.css", "favicon.png"})
 
 router = APIRouter(include_in_schema=False)

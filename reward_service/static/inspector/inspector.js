@@ -3,6 +3,7 @@
 
 import { drawCurve } from "/inspector/charts.js";
 import { INFERNO } from "/inspector/colormap.js";
+import { npzImages } from "/inspector/npz.js";
 
 const CELL_PX = 32; // one patch on the canvas
 const FRAMES_PER_REQUEST = 32;
@@ -112,6 +113,19 @@ async function gifFrames(file) {
   return out;
 }
 
+async function arrayFrames(file) {
+  const out = [];
+  const images = await npzImages(file, MAX_FRAMES);
+  for (const [i, image] of images.entries()) {
+    const canvas = document.createElement("canvas");
+    canvas.width = image.width;
+    canvas.height = image.height;
+    canvas.getContext("2d").putImageData(image, 0, 0);
+    out.push(await canvasFrame(canvas, `${file.name}[${i}]`));
+  }
+  return out;
+}
+
 // Videos: sampled at VIDEO_FPS by seeking a <video> element (whatever codecs the browser has).
 async function videoFrames(file) {
   const video = document.createElement("video");
@@ -143,9 +157,10 @@ async function loadFiles(files) {
     for (const file of sorted) {
       if (file.type === "image/gif") frames.push(...(await gifFrames(file)));
       else if (file.type.startsWith("video/")) frames.push(...(await videoFrames(file)));
+      else if (/\.(npz|npy)$/i.test(file.name)) frames.push(...(await arrayFrames(file)));
       else if (file.type === "image/png" || file.type === "image/jpeg") {
         frames.push(...(await imageFrames(file)));
-      } else throw new Error(`${file.name}: not a PNG, JPEG, GIF or video file`);
+      } else throw new Error(`${file.name}: not a PNG, JPEG, GIF, video, .npz or .npy file`);
     }
   } catch (error) {
     setStatus(error.message, true);
@@ -366,6 +381,7 @@ function render() {
   $("export-csv").disabled = !done;
   $("export-json").disabled = !done;
   document.body.dataset.scored = String(done);
+  showHovered();
 }
 
 $("scrubber").addEventListener("input", (event) => {
@@ -374,6 +390,17 @@ $("scrubber").addEventListener("input", (event) => {
 });
 for (const id of ["opacity", "scale"]) $(id).addEventListener("input", render);
 
+// The patch under the mouse, kept so scrubbing updates its reading for the new frame.
+let hovered = null;
+
+function showHovered() {
+  const result = state.results[state.current];
+  if (!hovered || !result || !result.map) return;
+  const [row, col] = hovered;
+  const p = result.map[row][col];
+  $("hover-info").textContent = `patch (${row}, ${col}): p(${result.target}) = ${p.toFixed(4)}`;
+}
+
 $("view").addEventListener("mousemove", (event) => {
   const result = state.results[state.current];
   if (!result || !result.map) return;
@@ -381,8 +408,8 @@ $("view").addEventListener("mousemove", (event) => {
   const col = Math.floor(((event.clientX - bounds.left) / bounds.width) * result.map[0].length);
   const row = Math.floor(((event.clientY - bounds.top) / bounds.height) * result.map.length);
   if (row < 0 || col < 0 || row >= result.map.length || col >= result.map[0].length) return;
-  const p = result.map[row][col];
-  $("hover-info").textContent = `patch (${row}, ${col}): p(${result.target}) = ${p.toFixed(4)}`;
+  hovered = [row, col];
+  showHovered();
 });
 
 // ------------------------------------------------------------------------------ exports
