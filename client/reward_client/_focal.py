@@ -36,10 +36,17 @@ ClientLike = RewardClient | str | Mapping[str, Any]
 
 
 def own_client(client: ClientLike) -> tuple[RewardClient, dict[str, Any]]:
-    """(the client to use, its configuration to record in a wrapper's spec)."""
-    if isinstance(client, RewardClient):
+    """(the client to use, its configuration to record in a wrapper's spec).
+
+    A client object is used as it is: a :class:`RewardClient` or one with its methods
+    (``reward_client.ray.RayRewardClient``).
+    """
+    if isinstance(client, str):
+        built = RewardClient(client)
+    elif isinstance(client, Mapping):
+        built = RewardClient(**dict(client))
+    else:
         return client, client.config()
-    built = RewardClient(client) if isinstance(client, str) else RewardClient(**dict(client))
     return built, built.config()
 
 

@@ -1,9 +1,11 @@
 """``RayRewardClient``: the reward service's Serve deployment called by handle, from Ray actors.
 
-Same methods and results as :class:`~reward_client.RewardClient` (``rewards``, ``targets``,
-``mineclip_rewards``, ``model``, ``health``, ``close``), so the Gymnasium and Stable-Baselines3
-wrappers take either. Frames go to the replica as numpy arrays through Ray's object store: no
-HTTP, no JSON, no base64.
+Same methods and results as :class:`~reward_client.RewardClient` (``rewards``, ``embeddings``,
+``targets``, ``mineclip_rewards``, ``model``, ``server_info``, ``health``, ``close``), so the
+Gymnasium and Stable-Baselines3 wrappers take either. Unlike the HTTP client it neither splits
+calls over the service's limits nor downsizes frames before sending (an over-limit call raises
+:class:`~reward_client.PayloadTooLargeError`). Frames go to the replica as numpy arrays
+through Ray's object store: no HTTP, no JSON, no base64.
 
 Errors are the client's own tree (:mod:`reward_client._errors`): the deployment answers a refused
 request with the HTTP error envelope and status, mapped here exactly as an HTTP answer is. A
@@ -29,7 +31,8 @@ import numpy as np
 
 from ._base import OPTION_NAMES, RetryPolicy
 from ._errors import RewardClientError, UnavailableError, error_from_response
-from ._wire import ModelSummary, RewardResult, as_frames, task_fields
+from ._server import ServerInfo
+from ._wire import EmbeddingsResult, ModelSummary, RewardResult, as_frames, task_fields
 
 log = logging.getLogger("reward_client")
 
@@ -69,6 +72,7 @@ class RayRewardClient:
         self.retry = retry or RetryPolicy()
         self.timeout_s = timeout_s
         self._handle = handle
+        self._server_info: ServerInfo | None = None
         self.requests_sent = 0
         self._warned_synthetic = False
 
@@ -124,6 +128,16 @@ class RayRewardClient:
         answer = self._call(lambda h: h.rewards.remote(array, task, clean), "rewards", retry)
         return self._result(answer)
 
+    def embeddings(self, frames: Any, *, retry: RetryPolicy | None = None) -> EmbeddingsResult:
+        """CLS image embeddings of uint8 RGB frames [N, H, W, 3] → float32 [N, E]."""
+        array = as_frames(frames)
+        answer = self._call(lambda h: h.embeddings.remote(array), "embeddings", retry)
+        return EmbeddingsResult(
+            embeddings=np.asarray(answer["embeddings"], dtype=np.float32),
+            model=_summary(answer["model"]),
+            timings_ms=dict(answer.get("timings_ms", {})),
+        )
+
     def targets(self, instruction: str) -> dict[str, Any]:
         """``{"target", "object_centric", "source"}`` for an instruction."""
         return self._call(lambda h: h.targets.remote(instruction), "targets")
@@ -143,7 +157,16 @@ class RayRewardClient:
 
     def model(self) -> dict[str, Any]:
         """What the deployment has loaded (``synthetic`` true = untrained weights)."""
-        return self._call(lambda h: h.model.remote(), "model")
+        model: dict[str, Any] = self._call(lambda h: h.model.remote(), "model")
+        self._server_info = ServerInfo.from_json(model)
+        return model
+
+    def server_info(self) -> ServerInfo:
+        """Grid, input size and limits of the deployment (read once and kept)."""
+        if self._server_info is None:
+            self.model()
+        assert self._server_info is not None
+        return self._server_info
 
     def health(self) -> bool:
         """True when a replica answers that it is ready, without retrying."""
@@ -185,18 +208,12 @@ class RayRewardClient:
         )
 
     def _result(self, answer: dict[str, Any]) -> RewardResult:
-        stamp = answer["model"]
         result = RewardResult(
             rewards=np.asarray(answer["rewards"], dtype=np.float32),
             maps=_optional(answer.get("maps")),
             targets=list(answer["targets"]),
             embeddings=_optional(answer.get("embeddings")),
-            model=ModelSummary(
-                name=stamp["name"],
-                fingerprint=stamp["fingerprint"],
-                weights=stamp["weights"],
-                synthetic=bool(stamp["synthetic"]),
-            ),
+            model=_summary(answer["model"]),
             timings_ms=dict(answer.get("timings_ms", {})),
         )
         if result.synthetic and not self._warned_synthetic:
@@ -211,6 +228,15 @@ class RayRewardClient:
 
 
 PROBE = RetryPolicy(max_attempts=1)
+
+
+def _summary(stamp: dict[str, Any]) -> ModelSummary:
+    return ModelSummary(
+        name=stamp["name"],
+        fingerprint=stamp["fingerprint"],
+        weights=stamp["weights"],
+        synthetic=bool(stamp["synthetic"]),
+    )
 
 
 def _optional(value: Any) -> np.ndarray | None:

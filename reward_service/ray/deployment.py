@@ -122,14 +122,7 @@ class RewardDeployment:
         try:
             service = self._service()
             parsed = validate(RewardsTask, {**task, "options": options or {}})
-            block = self._frames_block(frames)
-            limits = self.settings.limits
-            decoded = decode_frames(
-                block,
-                limits.max_image_pixels,
-                limits.max_frames_per_request,
-                max_request_pixels=limits.max_request_pixels,
-            )
+            decoded = self._decode(frames)
             outcome = await service.rewards(
                 decoded,
                 targets=parsed.target if parsed.target is not None else parsed.targets,
@@ -157,13 +150,33 @@ class RewardDeployment:
             "timings_ms": outcome.timings_ms,
         }
 
-    @staticmethod
-    def _frames_block(frames: Any) -> dict[str, Any]:
-        """The array as the msgpack raw block, so the HTTP path's checks apply unchanged."""
+    async def embeddings(self, frames: np.ndarray) -> dict[str, Any]:
+        """CLS embeddings of uint8 frames [N, H, W, 3], as ``POST /v1/embeddings`` computes
+        them: ``{"embeddings": float32 [N, E], "model", "timings_ms"}`` or an error answer."""
+        try:
+            service = self._service()
+            outcome = await service.embeddings(self._decode(frames))
+        except RewardServiceError as exc:
+            return error_answer(exc)
+        return {
+            "embeddings": np.asarray(outcome.embeddings, dtype=np.float32),
+            "model": model_stamp(service.model),
+            "timings_ms": outcome.timings_ms,
+        }
+
+    def _decode(self, frames: Any) -> np.ndarray | list[np.ndarray]:
+        """The array through the HTTP path's raw-block checks (frame count, pixels)."""
         if not isinstance(frames, np.ndarray) or frames.dtype != np.uint8:
             kind = frames.dtype if isinstance(frames, np.ndarray) else type(frames).__name__
             raise InvalidInputError(f"frames must be a uint8 numpy array [N, H, W, 3], got {kind}")
-        return {"data": np.ascontiguousarray(frames).tobytes(), "shape": list(frames.shape)}
+        block = {"data": np.ascontiguousarray(frames).tobytes(), "shape": list(frames.shape)}
+        limits = self.settings.limits
+        return decode_frames(
+            block,
+            limits.max_image_pixels,
+            limits.max_frames_per_request,
+            max_request_pixels=limits.max_request_pixels,
+        )
 
     async def targets(self, instruction: str) -> dict[str, Any]:
         """``POST /v1/targets`` answered by this replica's app."""

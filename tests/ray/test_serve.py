@@ -127,6 +127,9 @@ def test_ray_handle_path_equals_http_path(http: RewardClient, handle_client: Ray
     np.testing.assert_array_equal(by_handle.rewards, over_http.rewards)
     np.testing.assert_array_equal(by_handle.maps, over_http.maps)
     np.testing.assert_array_equal(by_handle.embeddings, over_http.embeddings)
+    embedded = handle_client.embeddings(batch)
+    np.testing.assert_array_equal(embedded.embeddings, http.embeddings(batch).embeddings)
+    np.testing.assert_array_equal(embedded.embeddings, by_handle.embeddings)
     no_maps = handle_client.rewards(batch[:1], target="pig", return_maps=False)
     assert no_maps.maps is None and no_maps.rewards.shape == (1,)
     assert handle_client.targets("shear a sheep") == http.targets("shear a sheep")
@@ -158,6 +161,23 @@ def test_ray_handle_errors_are_the_http_clients(handle_client: RayRewardClient):
     assert refused["status"] == 422 and "uint8" in refused["error"]["message"]
     with pytest.raises(BadRequestError):
         handle_client.mineclip_rewards(np.zeros((1, 4, 7), np.float32), "hunt a cow")
+
+
+def test_ray_client_drives_the_gym_wrapper(handle_client: RayRewardClient, http: RewardClient):
+    from reward_client.gym import FocalRewardWrapper
+    from tests.e2e.replay import ReplayEnv
+
+    env = FocalRewardWrapper(ReplayEnv(tuple(frames(6, seed=5)), 6), handle_client, target="pig")
+    try:
+        assert env.observation_space["confidence_map"].shape == (10, 16)
+        obs, _ = env.reset(seed=0)
+        for _ in range(3):
+            obs, _, _, _, info = env.step(0)
+            expected = http.rewards(obs["observation"], target="pig")
+            assert info["focal_reward"] == pytest.approx(float(expected.rewards[0]), abs=1e-6)
+            np.testing.assert_allclose(obs["confidence_map"], expected.maps[0], atol=1e-6)
+    finally:
+        env.close()
 
 
 def replica_actors() -> list[str]:
