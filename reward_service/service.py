@@ -52,13 +52,17 @@ BatchObserver = Callable[[int, float], None]
 
 @dataclass(frozen=True)
 class RewardJob:
-    """One request's work for the model thread."""
+    """One request's work for the model thread (``targets=None``: only its CLS embeddings)."""
 
     frames: np.ndarray | list[np.ndarray]
     count: int
-    targets: list[str]
+    targets: list[str] | None
     options: RewardOptions
     return_embeddings: bool
+
+
+JobOutcome = RewardResult | np.ndarray | RewardServiceError
+"""A job's answer: its scores, its CLS embeddings [N, E] (embeddings jobs), or its error."""
 
 
 @dataclass
@@ -66,6 +70,14 @@ class RewardOutcome:
     """A scored request and where its time went (milliseconds)."""
 
     result: RewardResult
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class EmbeddingsOutcome:
+    """A request's CLS embeddings (float32 [N, E]) and where its time went (milliseconds)."""
+
+    embeddings: np.ndarray
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
@@ -124,7 +136,7 @@ class RewardService:
         self.settings = settings
         self.executor = executor or model_thread()
         batching = settings.batching
-        self.batcher: MicroBatcher[RewardJob, RewardResult | RewardServiceError] = MicroBatcher(
+        self.batcher: MicroBatcher[RewardJob, JobOutcome] = MicroBatcher(
             self._run_jobs,
             max_batch_size=batching.max_batch_frames,
             max_wait_ms=batching.max_wait_ms,
@@ -258,14 +270,14 @@ class RewardService:
 
     # ------------------------------------------------- 3. encode + 4. score (model thread)
 
-    def _run_jobs(self, jobs: list[RewardJob]) -> list[RewardResult | RewardServiceError]:
+    def _run_jobs(self, jobs: list[RewardJob]) -> list[JobOutcome]:
         """Model thread: encode every queued frame in one forward, then score each job.
 
         Scoring happens here too, not in a later hop: a later hop would queue behind the next
         batch on the single model thread, and new requests could not even be prepared while a
         batch runs. A job's own bad input fails only that job; a model failure fails the batch.
         """
-        outcomes: list[RewardResult | RewardServiceError | None] = [None] * len(jobs)
+        outcomes: list[JobOutcome | None] = [None] * len(jobs)
         tensors: list[torch.Tensor] = []
         ready: list[int] = []
         for index, job in enumerate(jobs):
@@ -287,8 +299,10 @@ class RewardService:
         """3. encode: the image encoder on the frames of every job of the batch at once."""
         return self.engine.encode_frames(torch.cat(tensors))
 
-    def _score(self, job: RewardJob, features: FrameFeatures) -> RewardResult | RewardServiceError:
+    def _score(self, job: RewardJob, features: FrameFeatures) -> JobOutcome:
         """4. score: one job's maps and rewards from its slice of the batch's features."""
+        if job.targets is None:  # an embeddings job: the encoder's CLS output is its answer
+            return features.cls_embeddings.numpy().copy()
         try:
             return self.engine.score(
                 features, job.targets, job.options, return_embeddings=job.return_embeddings
@@ -320,8 +334,29 @@ class RewardService:
         )
         if isinstance(outcome, RewardServiceError):
             raise outcome
+        assert isinstance(outcome, RewardResult)
         done = time.perf_counter()
         return RewardOutcome(outcome, timings_ms=_timings(started, resolved_at, done, timing))
+
+    async def embeddings(self, frames: np.ndarray | Sequence[np.ndarray]) -> EmbeddingsOutcome:
+        """CLS image embeddings of a request's decoded frames (the video reward's input).
+
+        They share the batcher with scoring requests (the same encoder forward), without a
+        target, a vocabulary or scoring: the same numbers as ``return_embeddings``.
+        """
+        self._refuse_when_draining()
+        started = time.perf_counter()
+        frames = frames if isinstance(frames, np.ndarray) else list(frames)
+        count = self.engine.count_frames(frames)  # validation without torch (event loop)
+        job = RewardJob(frames, count, None, RewardOptions(), return_embeddings=True)
+        outcome, timing = await self.batcher.submit(
+            job, timeout_s=self.settings.batching.request_timeout_s
+        )
+        if isinstance(outcome, RewardServiceError):
+            raise outcome
+        assert isinstance(outcome, np.ndarray)
+        done = time.perf_counter()
+        return EmbeddingsOutcome(outcome, timings_ms=_timings(started, started, done, timing))
 
     async def mineclip_rewards(
         self, embeddings: np.ndarray, prompt: str, negative_prompts: Sequence[str] | None
