@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import importlib.resources
+from pathlib import Path
 
 from .errors import InvalidInputError
 from .options import MAX_VOCABULARY_WORDS, MAX_WORD_CHARS, normalize_word
@@ -20,6 +21,7 @@ __all__ = [
     "negative_prompts",
     "normalize_word",
     "prompt_templates",
+    "read_vocabulary_file",
 ]
 
 
@@ -32,6 +34,31 @@ def _read_lines(name: str) -> tuple[str, ...]:
 def default_vocabulary() -> tuple[str, ...]:
     """COPL's 66 keywords (``keyword.txt``): the words a target competes against."""
     return _read_lines("vocabulary_keywords.txt")
+
+
+def read_vocabulary_file(path: Path) -> tuple[str, ...]:
+    """A user's default vocabulary (``--vocabulary-file``): one word per line, blank lines and
+    ``#`` comments skipped, each word normalised as request words are, duplicates dropped.
+
+    Raises:
+        InvalidInputError: no words, a word too long, or more than the vocabulary allows.
+    """
+    lines = Path(path).expanduser().read_text("utf-8").splitlines()
+    words = [line.strip() for line in lines if line.strip() and not line.lstrip().startswith("#")]
+    if not words:
+        raise InvalidInputError(f"vocabulary file {path} has no words")
+    too_long = [w for w in words if len(w) > MAX_WORD_CHARS]
+    if too_long:
+        raise InvalidInputError(
+            f"vocabulary file {path}: {too_long[0][:40]!r}... is longer than {MAX_WORD_CHARS}"
+        )
+    vocabulary = tuple(dict.fromkeys(normalize_word(w) for w in words))
+    if len(vocabulary) >= MAX_VOCABULARY_WORDS:  # the target must still fit
+        raise InvalidInputError(
+            f"vocabulary file {path} has {len(vocabulary)} words; at most "
+            f"{MAX_VOCABULARY_WORDS - 1} leave room for the target"
+        )
+    return vocabulary
 
 
 @functools.cache

@@ -45,6 +45,7 @@ __all__ = [
     "OpenCLIPBackend",
     "dense_features",
     "load_openclip",
+    "openclip_backend",
     "parse_input_size",
     "resize_position_embedding",
 ]
@@ -136,6 +137,31 @@ def load_openclip(arch: str, checkpoint: str | Path) -> LoadedOpenCLIP:
     except Exception as exc:  # unpickling and shape errors come in many types
         raise CheckpointError(f"{path} is not an open_clip {arch} checkpoint: {exc}") from exc
     return LoadedOpenCLIP(model.eval(), arch, "unverified", f"md5:{file_md5(path)}", spec)
+
+
+def openclip_backend(
+    spec: str,
+    checkpoint: str,
+    *,
+    device: str = "cpu",
+    dtype: str = "auto",
+    input_size: str | None = None,
+) -> OpenCLIPBackend:
+    """The service's ``--backend openclip:<arch> --checkpoint ... --input-size HxW``.
+
+    ``dtype="auto"`` is float32 here: the only precision this backend is measured in.
+
+    Example:
+        >>> backend = openclip_backend(f"openclip:{TINY_ARCH}", "synthetic:0", input_size="48x96")
+        >>> backend.grid, backend.info.name
+        ((3, 6), 'openclip:reward-service-tiny-vit')
+    """
+    kind, _, arch = spec.partition(":")
+    if kind != "openclip" or not arch:
+        raise InvalidInputError(f"backend must look like openclip:<arch>, got {spec!r}")
+    size = parse_input_size(input_size) if input_size is not None else None
+    precision = "float32" if dtype == "auto" else dtype
+    return OpenCLIPBackend(load_openclip(arch, checkpoint), device, precision, size)
 
 
 def parse_input_size(text: str) -> tuple[int, int]:
