@@ -7,7 +7,8 @@ For each precision, on the full MineCLIP architecture with synthetic weights and
 
 * **deviation**: every frame encoded alone vs inside one batch of all frames, by the default
   engine (chunks of up to 32 frames per encoder call) and by ``batch_invariant=True`` (one frame
-  per call): the largest difference in the confidence maps, the rewards and the CLS embeddings.
+  per call): the largest difference in patch features, CLS embeddings, confidence maps (against
+  ``--words`` words, the default vocabulary when 67) and rewards.
 * **cost**: the two engines encode the same batch in alternating rounds (so machine load hits
   both alike); the figure is the median over rounds of the paired ratio of their throughputs.
 
@@ -19,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
@@ -26,8 +28,9 @@ import cv2
 import numpy as np
 import torch
 
+from reward_service.backends import FrameFeatures
 from reward_service.backends.mineclip import MineCLIPBackend
-from reward_service.engine import RewardEngine
+from reward_service.engine import RewardEngine, RewardOptions
 from reward_service.models.checkpoint import load_model
 from reward_service.models.config import PRESETS
 
@@ -48,51 +51,60 @@ def real_frames(count: int) -> np.ndarray:
     raise SystemExit(f"only {len(frames)} 160×256 frames under {FRAMES_DIR}")
 
 
-def deviation(engine: RewardEngine, frames: np.ndarray, alone: list) -> dict[str, float]:
-    """Largest difference between ``frames`` scored as one batch and each frame scored alone."""
-    features = engine.encode_frames(frames)
-    batch = engine.score(features, [TARGET] * len(frames), return_embeddings=True)
-    assert batch.embeddings is not None
+def largest_differences(
+    engine: RewardEngine, batch: FrameFeatures, alone: FrameFeatures, vocabulary: tuple[str, ...]
+) -> dict[str, float]:
+    """Largest differences between frames encoded in one batch and the same frames alone."""
+    targets = [TARGET] * len(batch)
+    options = RewardOptions(vocabulary=vocabulary)
+    scored = [engine.score(features, targets, options) for features in (batch, alone)]
     return {
-        "map": max(float(np.abs(batch.maps[i] - a.maps[0]).max()) for i, a in enumerate(alone)),
-        "reward": max(abs(float(batch.rewards[i] - a.rewards[0])) for i, a in enumerate(alone)),
-        "cls": max(
-            float(np.abs(batch.embeddings[i] - a.embeddings[0]).max()) for i, a in enumerate(alone)
-        ),
+        "patch_feature": float((batch.patch_features - alone.patch_features).abs().max()),
+        "cls": float((batch.cls_embeddings - alone.cls_embeddings).abs().max()),
+        "map": float(np.abs(scored[0].maps - scored[1].maps).max()),
+        "reward": float(np.abs(scored[0].rewards - scored[1].rewards).max()),
     }
 
 
-def measure(preset: str, dtype: str, frames: np.ndarray, rounds: int) -> dict[str, object]:
+def measure(
+    preset: str, dtype: str, frames: np.ndarray, rounds: int, words: int, cache_dir: Path
+) -> dict[str, object]:
+    """Both engines on one backend, alternating; the invariant engine's calls are the frames
+    alone (one frame per call), so its first round is the reference the default batch is
+    compared with, and its later rounds show the lone result is reproducible."""
     backend = MineCLIPBackend(
         load_model("synthetic:0", config=PRESETS[preset]), torch.device("cpu"), dtype
     )
-    fast = RewardEngine(backend)
+    vocabulary = tuple(dict.fromkeys((*backend.default_vocabulary[: words - 1], TARGET)))
+    fast = RewardEngine(backend, cache_dir=cache_dir)  # text features: float32 in every dtype
     invariant = RewardEngine(backend, batch_invariant=True)
-    fast.text.vocabulary_features((*backend.default_vocabulary, TARGET))
-    invariant.text = fast.text  # same words, computed once
-    alone = [
-        fast.rewards(frames[i : i + 1], targets=TARGET, return_embeddings=True)
-        for i in range(len(frames))
-    ]
-    result: dict[str, object] = {
-        "deviation_default": deviation(fast, frames, alone),
-        "deviation_invariant": deviation(invariant, frames, alone),
-    }
+    fast.text.vocabulary_features(vocabulary)
+    invariant.text = fast.text  # the same words, computed once
     seconds: dict[str, list[float]] = {"default": [], "invariant": []}
+    outputs: dict[str, list[FrameFeatures]] = {"default": [], "invariant": []}
     for round_index in range(rounds):
         order = ["default", "invariant"] if round_index % 2 == 0 else ["invariant", "default"]
         for name in order:
             engine = fast if name == "default" else invariant
             started = time.perf_counter()
-            engine.encode_frames(frames)
+            outputs[name].append(engine.encode_frames(frames))
             seconds[name].append(time.perf_counter() - started)
+    alone = outputs["invariant"][0]
     ratios = [d / i for d, i in zip(seconds["default"], seconds["invariant"], strict=True)]
-    result["frames_per_s"] = {
-        name: len(frames) / statistics.median(values) for name, values in seconds.items()
+    return {
+        "vocabulary_words": len(vocabulary),
+        "batch_vs_alone_default": largest_differences(
+            fast, outputs["default"][0], alone, vocabulary
+        ),
+        "batch_vs_alone_invariant": largest_differences(
+            fast, outputs["invariant"][-1], alone, vocabulary
+        ),
+        "frames_per_s": {
+            name: len(frames) / statistics.median(values) for name, values in seconds.items()
+        },
+        "invariant_throughput_ratio": statistics.median(ratios),
+        "ratios": ratios,
     }
-    result["invariant_throughput_ratio"] = statistics.median(ratios)
-    result["ratios"] = ratios
-    return result
 
 
 def main() -> None:
@@ -100,6 +112,9 @@ def main() -> None:
     parser.add_argument("--preset", default="attn", choices=sorted(PRESETS))
     parser.add_argument("--frames", type=int, default=8)
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument(
+        "--words", type=int, default=67, help="vocabulary size for the maps (67 = the default)"
+    )
     parser.add_argument("--dtypes", default="float32,bfloat16")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
     args = parser.parse_args()
@@ -110,13 +125,17 @@ def main() -> None:
         "preset": args.preset,
         "frames": args.frames,
         "rounds": args.rounds,
+        "note": "batch = all frames in one call; alone = one frame per call",
         "threads": torch.get_num_threads(),
         "cpu": torch.backends.cpu.get_cpu_capability(),
         "torch": torch.__version__,
     }
-    for dtype in args.dtypes.split(","):
-        report[dtype] = measure(args.preset, dtype, frames, args.rounds)
-        print(dtype, json.dumps(report[dtype], indent=1), flush=True)
+    with tempfile.TemporaryDirectory() as cache_dir:
+        for dtype in args.dtypes.split(","):
+            report[dtype] = measure(
+                args.preset, dtype, frames, args.rounds, args.words, Path(cache_dir)
+            )
+            print(dtype, json.dumps(report[dtype], indent=1), flush=True)
     RESULTS.mkdir(exist_ok=True)
     out = RESULTS / "batch_invariance.json"
     out.write_text(json.dumps(report, indent=2) + "\n")
