@@ -297,14 +297,11 @@ def _progress(items: Any, on: bool, done: int, total: int | None = None) -> Iter
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The command's own flags (cli.py adds the scoring options and the engine settings)."""
     parser.add_argument("episodes", nargs="+", type=Path, help="episodes or folders of them")
     task = parser.add_mutually_exclusive_group(required=True)
     task.add_argument("--instruction", help='e.g. "hunt a cow"')
     task.add_argument("--target", help='e.g. "cow"')
-    parser.add_argument("--kernel", default="gaussian")
-    parser.add_argument("--argmax-mask", action="store_true")
-    parser.add_argument("--binarize", type=float, default=None)
-    parser.add_argument("--denoise", type=float, default=None)
     parser.add_argument("--maps", action="store_true", help="also write the confidence maps")
     parser.add_argument("--format", choices=FORMATS, default="npz", dest="fmt")
     parser.add_argument("--output", type=Path, default=None, help="folder (default: beside)")
@@ -315,16 +312,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true")
 
 
-def run(args: argparse.Namespace, settings: Settings) -> int:
+def run(args: argparse.Namespace, settings: Settings, options: dict[str, Any]) -> int:
+    """``reward-service relabel``; ``options`` are the scoring options (RewardOptions fields)."""
     job = RelabelJob(
         instruction=args.instruction,
         target=args.target,
-        options={
-            "kernel": args.kernel,
-            "argmax_mask": args.argmax_mask,
-            "binarize": args.binarize,
-            "denoise": args.denoise,
-        },
+        options=options,
         maps=args.maps,
         fmt=args.fmt,
         output=args.output,

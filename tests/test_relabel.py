@@ -101,3 +101,22 @@ def test_relabel_refuses_two_episodes_writing_one_output(tmp_path: Path, engine)
     episodes = find_episodes([tmp_path / "a", tmp_path / "b"])
     with pytest.raises(Exception, match="would both write"):
         relabel(episodes, RelabelJob(target="cow", output=tmp_path / "out"), engine=engine)
+
+
+def test_relabel_command_scores_then_skips(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
+    from reward_service.cli import main
+
+    write_episodes(tmp_path / "episodes")
+    argv = [
+        "relabel", str(tmp_path / "episodes"), "--target", "cow", "--kernel", "linear",
+        "--maps", "--no-progress", "--checkpoint", "synthetic:0", "--model-preset", "tiny",
+        "--dtype", "float32", "--cache-dir", str(tmp_path / "cache"),
+    ]  # fmt: skip
+    assert main(argv) == 0
+    first = capsys.readouterr()
+    assert "scored 3 episodes (16 frames), skipped 0" in first.out
+    assert "synthetic" in first.err
+    with np.load(tmp_path / "episodes" / "walk.rewards.npz") as written:
+        assert written["maps"].shape == (5, 10, 16)
+    assert main(argv) == 0
+    assert "scored 0 episodes (0 frames), skipped 3 already done" in capsys.readouterr().out
