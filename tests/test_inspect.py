@@ -34,17 +34,6 @@ def clean_env(monkeypatch):
             monkeypatch.delenv(name)
 
 
-@pytest.fixture(scope="module")
-def engine(tmp_path_factory):
-    from reward_service.engine import RewardEngine
-    from reward_service.models.config import TINY
-
-    cache = tmp_path_factory.mktemp("inspect-cache")
-    return RewardEngine.from_checkpoint(
-        "synthetic:0", config=TINY, dtype="float32", cache_dir=cache / "text"
-    ), cache
-
-
 def episode_dir(root: Path, names: list[str]) -> Path:
     root.mkdir(parents=True)
     for index, name in enumerate(names):
@@ -63,8 +52,10 @@ def read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(handle))
 
 
-def test_inspect_writes_one_report_per_episode(engine, tmp_path, capsys) -> None:
-    engine, cache = engine
+def test_inspect_writes_one_report_per_episode(tiny_engine, tiny_cache_dir, tmp_path, capsys):
+    """The session's tiny engine (float32, warm text cache in ``tiny_cache_dir``) is what the
+    CLI loads from the same flags and cache."""
+    engine, cache = tiny_engine, tiny_cache_dir
     first = episode_dir(tmp_path / "run_a" / "episode", COW)
     second = episode_dir(tmp_path / "run_b" / "episode", PIG)  # the same name, another run
     npz = tmp_path / "arrays" / "episode.npz"

@@ -13,6 +13,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import pytest
 from gymnasium import spaces
 
 from tests.conftest import read_frame
@@ -48,6 +49,7 @@ def gym_snippet() -> str:
     return next(block for block in blocks if "VectorFocalRewardWrapper(" in block)
 
 
+@pytest.mark.slow  # a real server
 def test_readme_gym_snippet_runs_and_its_comments_hold(tiny_engine, tiny_cache_dir: Path) -> None:
     snippet = gym_snippet()
     assert "gym.make_vec(" in snippet  # the snippet says where envs comes from
