@@ -121,11 +121,25 @@ class FramesCall(Generic[R]):
             start, stop = self.pending.popleft()
             fields = {k: v[start:stop] for k, v in self.per_frame.items()}
             body, headers = self.encode(self.frames[start:stop], fields)
-            max_body = self.limits.max_body_bytes
-            if max_body is not None and len(body) > max_body and stop - start > 1:
+            over = self._over_limits(stop - start, len(body))
+            if over is not None and stop - start > 1:
                 self._halve(start, stop)
                 continue
+            if over is not None:  # refused for sure: say so without sending it
+                raise self._single_frame_error(over, len(body))
             return Chunk(start, stop, body, headers)
+        return None
+
+    def _over_limits(self, count: int, body_bytes: int) -> str | None:
+        """Which advertised limit a request of ``count`` frames and this body breaks, if any."""
+        limits, (height, width) = self.limits, self.frames.shape[1:3]
+        if limits.max_body_bytes is not None and body_bytes > limits.max_body_bytes:
+            return f"a body of {body_bytes} bytes; at most {limits.max_body_bytes} are allowed"
+        if limits.max_image_pixels is not None and height * width > limits.max_image_pixels:
+            return f"{height}×{width} pixels; at most {limits.max_image_pixels} are allowed"
+        pixels = count * height * width
+        if limits.max_request_pixels is not None and pixels > limits.max_request_pixels:
+            return f"{pixels} pixels; at most {limits.max_request_pixels} per request"
         return None
 
     def answered(self, result: R) -> None:
@@ -137,15 +151,26 @@ class FramesCall(Generic[R]):
             self.on_split(chunk.count, error)
             self._halve(chunk.start, chunk.stop)
             return
+        raise self._single_frame_error(error.message, len(chunk.body), error) from error
+
+    def _single_frame_error(
+        self, reason: str, body_bytes: int, refusal: PayloadTooLargeError | None = None
+    ) -> PayloadTooLargeError:
         height, width = self.frames.shape[1:3]
-        raise PayloadTooLargeError(
-            f"{error.message}; one {height}×{width} frame is over the service's limits "
-            f"({len(chunk.body)} bytes): {self.hint}",
-            code=error.code,
-            status=error.status,
-            details=error.details,
-            request_id=error.request_id,
-        ) from error
+        message = (
+            f"{reason}; one {height}×{width} frame is over the service's limits "
+            f"({body_bytes} bytes): {self.hint}"
+        )
+        if refusal is None:  # known from the advertised limits: nothing was sent (no status)
+            details = {"reason": reason, "sent": False}
+            return PayloadTooLargeError(message, code="payload_too_large", details=details)
+        return PayloadTooLargeError(
+            message,
+            code=refusal.code,
+            status=refusal.status,
+            details=refusal.details,
+            request_id=refusal.request_id,
+        )
 
     def _halve(self, start: int, stop: int) -> None:
         middle = (start + stop) // 2

@@ -242,8 +242,20 @@ def test_single_frame_over_the_limits_with_downsizing_off_names_the_option():
     message = caught.value.message
     assert "one 64×96 frame is over the service's limits" in message
     assert "downsize_frames=True" in message and "16×24" in message
-    assert caught.value.status == 413 and caught.value.code == "payload_too_large"
-    assert service.batches == []
+    assert caught.value.code == "payload_too_large" and caught.value.details["sent"] is False
+    assert service.bodies == []  # the advertised limit says it: nothing was uploaded
+
+
+def test_single_frame_the_service_refuses_unannounced_keeps_its_answer_and_adds_the_fix():
+    service = LimitedService(advertise=False)
+    service.limits = {"max_body_bytes": 4096}  # enforced, not advertised
+    client = client_for(service)
+    with client, pytest.raises(PayloadTooLargeError) as caught:
+        client.rewards(ramp_frames(2), target="cow")
+    assert caught.value.status == 413 and len(service.bodies) == 2  # 2 refused, then 1 refused
+    assert caught.value.message.startswith("body of")  # the service's own message first
+    assert "one 64×96 frame is over the service's limits" in caught.value.message
+    assert "send smaller frames" in caught.value.message
 
 
 def test_single_frame_over_the_limits_even_downsized_says_to_raise_the_limits():
