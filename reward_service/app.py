@@ -85,6 +85,8 @@ def build_engine(settings: Settings) -> RewardEngine:
         allow_unknown_weights=settings.allow_unknown_weights,
         device=settings.device,
         dtype=settings.dtype,
+        batch_invariant=settings.batch_invariant,
+        progress=False,  # the server logs; in-process users get the bar
         cache_dir=Path(settings.cache_dir) / "text",
         text_cache_disk_bytes=settings.limits.max_text_cache_bytes,
         resolver=TargetResolver(llm=llm),

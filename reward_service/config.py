@@ -225,6 +225,11 @@ class Settings(BaseSettings):
         description="image-encoder precision: auto = bfloat16 where the hardware is fast at it "
         "(AMX/AVX512-BF16 CPUs, CUDA), else float32; float32 reproduces the reference exactly",
     )
+    batch_invariant: bool = Field(
+        False,
+        description="encode each frame in its own model call, so its result is bit-identical "
+        "whatever shares its batch (bf16 included), at a throughput cost (README: Precision)",
+    )
     cache_dir: Path = Field(DEFAULT_CACHE_DIR, description="weights and text-feature cache")
     host: str = Field("127.0.0.1", description="address to listen on")
     port: int = Field(8000, ge=0, le=65535, description="TCP port")
