@@ -163,3 +163,44 @@ def test_openclip_doctests() -> None:
 
     result = doctest.testmod(openclip)
     assert result.failed == 0 and result.attempted > 0
+
+
+def test_openclip_engine_in_process(tiny) -> None:
+    """RewardEngine on this backend: frames resized to its input size, maps on its grid, the
+    general rules resolving, the synthetic flag carried through."""
+    from reward_service.engine import RewardEngine
+    from reward_service.targets import TargetResolver
+
+    backend = OpenCLIPBackend(tiny, input_size=(48, 96))
+    engine = RewardEngine(backend, resolver=TargetResolver(domain="general"))
+    frames = _frames(2, (96, 192), seed=2).numpy()
+    result = engine.rewards(frames, instructions="pick up the blue ball")
+    assert result.targets == ["blue ball", "blue ball"] and result.synthetic
+    assert result.maps.shape == (2, 3, 6) and result.rewards.shape == (2,)
+    assert float(result.maps.min()) > 0.0 and float(result.maps.max()) < 1.0
+    info = engine.info
+    assert (info.grid, info.input_size, info.templates) == ((3, 6), (48, 96), 80)
+    assert info.name == f"openclip:{TINY_ARCH}"
+
+
+def test_vocabulary_file_read_like_request_words(tmp_path: Path) -> None:
+    from reward_service.vocabulary import MAX_VOCABULARY_WORDS, read_vocabulary_file
+
+    path = tmp_path / "words.txt"
+    path.write_text("# doom\nImp\n  health_pack \n\nimp\n")
+    assert read_vocabulary_file(path) == ("imp", "health pack")
+    path.write_text("# nothing\n\n")
+    with pytest.raises(InvalidInputError, match="has no words"):
+        read_vocabulary_file(path)
+    path.write_text("\n".join(f"word{i}" for i in range(MAX_VOCABULARY_WORDS)))
+    with pytest.raises(InvalidInputError, match="leave room for the target"):
+        read_vocabulary_file(path)
+
+
+def test_openclip_backend_spec_is_checked() -> None:
+    from reward_service.backends.openclip import openclip_backend
+
+    with pytest.raises(InvalidInputError, match="openclip:<arch>"):
+        openclip_backend("clip:ViT-B-16", "synthetic:0")
+    with pytest.raises(InvalidInputError, match="float32 only"):
+        openclip_backend(f"openclip:{TINY_ARCH}", "synthetic:0", dtype="bfloat16")

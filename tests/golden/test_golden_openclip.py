@@ -17,10 +17,11 @@ import torch
 
 from reward_service.backends import VisionLanguageBackend
 from reward_service.backends.openclip import OpenCLIPBackend, load_openclip, parse_input_size
+from reward_service.engine import RewardEngine
 from reward_service.rewards.confidence import score_vocabulary
 from reward_service.rewards.focal import focal_kernel
 from reward_service.scoring import score_frames
-from reward_service.text_features import ensemble_feature
+from reward_service.targets import TargetResolver
 
 REFERENCE = Path(__file__).resolve().parents[1] / "data/openclip_reference"
 FEATURES_TOL = 1e-5
@@ -51,13 +52,16 @@ def backends(loaded) -> dict[str, OpenCLIPBackend]:
 
 
 @pytest.fixture(scope="module")
-def word_features(backends: dict[str, OpenCLIPBackend], meta: dict) -> dict[str, np.ndarray]:
-    """Each word's 80-template ensemble, computed once through the project's text path."""
-    backend = backends["224x224"]
-    return {
-        word: ensemble_feature(backend.encode_texts, backend.prompt_templates, word)
-        for word in meta["vocabulary_with_targets"]
-    }
+def engine(backends: dict[str, OpenCLIPBackend]) -> RewardEngine:
+    """The in-process engine on the interpolated size, resolving with the general rules."""
+    return RewardEngine(backends["160x256"], resolver=TargetResolver(domain="general"))
+
+
+@pytest.fixture(scope="module")
+def word_features(engine: RewardEngine, meta: dict) -> dict[str, np.ndarray]:
+    """Each word's 80-template ensemble, computed once through the engine's text features."""
+    words = meta["vocabulary_with_targets"]
+    return dict(zip(words, engine.vocabulary_features(words).numpy(), strict=True))
 
 
 @pytest.fixture(scope="module")
@@ -149,4 +153,20 @@ def test_golden_openclip_scoring(
     _close(plain.rewards, reference[f"reward_gaussian_{key}"], REWARD_TOL)
     _close(score("gaussian_thin").rewards, reference[f"reward_gaussian_thin_{key}"], REWARD_TOL)
     binarised = score("gaussian", argmax_mask=True, binarize=meta[f"binarize_{key}"])
+    _close(binarised.rewards, reference[f"reward_gaussian_argmax_bin_{key}"], REWARD_TOL)
+
+
+@pytest.mark.parametrize("target", ["cow", "pig", "tree"])
+def test_golden_openclip_engine_end_to_end(engine, word_features, reference, meta, target) -> None:
+    """uint8 frames → maps and rewards through RewardEngine (default vocabulary = the
+    reference's, frames at the backend's input size, the instruction resolved generally)."""
+    frames = reference["frames_160x256"]
+    key = f"160x256_{target}"
+    result = engine.rewards(frames, instructions=f"go to the {target}")
+    assert result.targets == [target, target] and result.synthetic
+    _close(result.maps, reference[f"map_{key}"], PROBS_TOL)
+    _close(result.rewards, reference[f"reward_gaussian_{key}"], REWARD_TOL)
+    binarised = engine.rewards(
+        frames, targets=target, argmax_mask=True, binarize=meta[f"binarize_{key}"]
+    )
     _close(binarised.rewards, reference[f"reward_gaussian_argmax_bin_{key}"], REWARD_TOL)
