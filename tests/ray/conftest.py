@@ -11,8 +11,11 @@ import pytest
 
 from tests.servers import free_port
 
-ray = pytest.importorskip("ray", reason="the ray extra is not installed")
-serve = pytest.importorskip("ray.serve")
+try:
+    import ray
+    from ray import serve
+except ImportError:  # the ray extra is not installed: every test module here skips itself
+    ray = serve = None
 
 
 APP_NAME = "reward-service"

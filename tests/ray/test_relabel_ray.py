@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytest.importorskip("ray", reason="the ray extra is not installed")
+
 from reward_service.config import Settings
 from reward_service.relabel import RelabelJob, find_episodes, relabel, relabel_with_ray
 from tests.ray.conftest import tiny_settings

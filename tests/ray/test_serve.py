@@ -16,6 +16,8 @@ import msgpack
 import numpy as np
 import pytest
 
+pytest.importorskip("ray", reason="the ray extra is not installed")
+
 from reward_client import (
     BadRequestError,
     NotObjectCentricError,
