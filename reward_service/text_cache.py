@@ -1,10 +1,11 @@
 """Text features of vocabulary words, computed once: in memory (bounded LRU) and on disk.
 
-A word's feature is COPL's prompt ensemble (85 template prompts through the text tower), which
-costs ~0.3–0.5 s on a CPU, and the default vocabulary is 66 words. The disk cache is keyed by the
-weights' fingerprint and the template set, so a restart with the same model reads ~66 small
-files instead of recomputing, and different weights never see each other's features. Concurrent
-requests for the same new word wait for one computation instead of each starting their own.
+A word's feature is COPL's prompt ensemble (every template prompt through the text tower), a
+large text batch per word, and a default vocabulary has dozens of words. The disk cache is keyed
+by the weights' fingerprint and the template set, so a restart with the same model reads one
+small file per word instead of recomputing, and different weights never see each other's
+features. Concurrent requests for the same new word wait for one computation instead of each
+starting their own.
 
 The disk cache is bounded by total size (``max_disk_bytes``): every request may bring new words,
 and a cache that kept all of them would fill the disk. Least recently used files go first; a

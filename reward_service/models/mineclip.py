@@ -38,8 +38,8 @@ class ImageTowers(nn.Module):
     """The image side of the reward (ViT + temporal encoder), in the precision it runs in.
 
     Reduced precision converts these weights once (faster than autocast, which re-casts every
-    weight on every call: ~20 % on AMX CPUs) and leaves the text tower in float32, so vocabulary
-    features, cached on disk, are the same whatever the image precision.
+    weight on every call) and leaves the text tower in float32, so vocabulary features, cached
+    on disk, are the same whatever the image precision.
     """
 
     def __init__(self, vision: VisionTransformer, temporal: TemporalEncoder) -> None:

@@ -4,7 +4,7 @@
 format the AMX/AVX-512-BF16 kernels read, and adds the bias in a separate pass. A frame is only
 161 tokens, so at small batches that overhead is a large share of each matmul: packing the weight
 once (the same ops ``torch.compile(freezing=True)`` emits, without its per-shape compile time)
-makes the image towers ~1.2–1.4× faster at batch 1–4, and fuses the bias and, in the MLP, the
+makes the image towers faster at small batches (``bench/``), and fuses the bias and, in the MLP, the
 SiLU into the matmul. The result is the same matmul on the same bf16 weights.
 
 Used only for bfloat16 on CPU (float32 keeps the reference kernels and reproduces the goldens
@@ -55,7 +55,7 @@ class PackedLinear(nn.Module):
         activation: oneDNN post-op fused into the matmul: ``"none"`` or ``"swish"`` (SiLU).
         rows_hint: the input row count oneDNN picks the packed layout for (any count works).
             One frame's tokens (161) measured best over batches 1–16 on AMX; larger hints
-            halved the speed of the 768×768 projection at batch 1.
+            slowed the 768×768 projection at batch 1.
     """
 
     def __init__(

@@ -2,8 +2,8 @@
 
 The output is the end-of-text (EOT) row after ``ln_final``, projected. Because attention is causal,
 positions after the EOT never influence it, so each batch is cut right after its longest EOT:
-identical outputs (≤ 2e-6) for a fraction of the 77-token cost (6–8× faster on the prompt
-ensemble, see PERF_NOTES).
+identical outputs (≤ 2e-6) for a fraction of the 77-token cost (several times faster on the prompt
+ensemble).
 """
 
 from __future__ import annotations

@@ -64,7 +64,7 @@ def _clean(text: str) -> str:
 class ClipTokenizer:
     """CLIP's lowercase BPE tokenizer (49408 ids), loaded from the packaged merges file.
 
-    Building it parses ~49k merges (about half a second), so use :func:`get_tokenizer` for the
+    Building it parses ~49k merges (a noticeable pause), so use :func:`get_tokenizer` for the
     shared instance. The BPE of each distinct word is memoised in a bounded LRU cache, because
     prompt ensembles (vocabulary word x template) repeat the same few words thousands of times.
     """
@@ -164,5 +164,5 @@ class ClipTokenizer:
 
 @functools.cache
 def get_tokenizer() -> ClipTokenizer:
-    """Return the process-wide tokenizer, built on first use (loading takes ~0.5 s)."""
+    """Return the process-wide tokenizer, built on first use (loading is slow)."""
     return ClipTokenizer()
