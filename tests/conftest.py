@@ -1,10 +1,19 @@
 """Shared fixtures: golden arrays, real frames, full-size and tiny models.
 
-Tests under ``tests/golden/`` are marked ``golden`` automatically (full-size model, minutes).
+Markers are given here by what a test uses, not by decorating tests one by one:
+
+* ``golden`` — everything under ``tests/golden/`` (full-size model compared with the goldens).
+* ``slow`` — everything the fast loop (``python -m pytest -q -m "not slow"``) leaves out: the
+  suites of real processes and full-size models (``SLOW_SUITES``), any test that uses a real
+  server or the full-size model through a fixture (``SLOW_FIXTURES``), the ``server`` half of
+  the contract tests parametrised over ``api``, and the few tests that start a process by
+  themselves (``SLOW_TESTS``, or ``@pytest.mark.slow`` where the test is). What stays is every
+  unit test and one in-process (ASGI) contract pass.
 """
 
 from __future__ import annotations
 
+import fnmatch
 import json
 from pathlib import Path
 
@@ -12,17 +21,51 @@ import numpy as np
 import pytest
 import torch
 
-DATA = Path(__file__).parent / "data"
+TESTS = Path(__file__).parent
+DATA = TESTS / "data"
 GOLDEN_DIR = DATA / "mineclip_reference"
 FRAMES_DIR = DATA / "frames"
 
 torch.set_num_threads(min(2, torch.get_num_threads()))
 
 
+SLOW_SUITES = {"golden", "e2e", "reliability", "deploy", "ray", "browser"}
+SLOW_FIXTURES = {
+    "server",  # e2e: a `reward-service serve` subprocess
+    "server_url",
+    "server_api",
+    "server_factory",
+    "full_model",  # the full-size MineCLIP
+    "full_engine",
+}
+
+
+SLOW_TESTS = (
+    # tests that start a process without a fixture saying so (fnmatch patterns on node ids)
+    # `reward-service serve` in a subprocess (ServerProcess, _serve_exits)
+    "tests/test_cli.py::test_cli_serve_*checkpoint*",
+)
+
+
+def is_slow(item: pytest.Item) -> bool:
+    """Whether ``item`` needs a real server process or the full-size model."""
+    suite = Path(str(item.fspath)).relative_to(TESTS).parts[:-1]
+    if set(suite) & SLOW_SUITES or item.get_closest_marker("slow"):
+        return True
+    if any(fnmatch.fnmatchcase(item.nodeid, pattern) for pattern in SLOW_TESTS):
+        return True
+    if set(getattr(item, "fixturenames", ())) & SLOW_FIXTURES:
+        return True
+    callspec = getattr(item, "callspec", None)
+    return callspec is not None and callspec.params.get("api") == "server"
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         if "golden" in Path(str(item.fspath)).parts:
             item.add_marker(pytest.mark.golden)
+        if is_slow(item):
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session")
@@ -54,12 +97,19 @@ def full_model():
 
 
 @pytest.fixture(scope="session")
-def full_engine(full_model, tmp_path_factory):
+def full_cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A ``cache_dir`` laid out like the server's: ``full_engine`` keeps its text features in
+    ``text/``, so anything else running the full-size ``synthetic:0`` can read them."""
+    return tmp_path_factory.mktemp("full-cache")
+
+
+@pytest.fixture(scope="session")
+def full_engine(full_model, full_cache_dir: Path):
     from reward_service.engine import RewardEngine
     from reward_service.models.checkpoint import LoadedModel
 
     loaded = LoadedModel(full_model, "synthetic", "synthetic:0", "synthetic:0")
-    return RewardEngine(loaded, cache_dir=tmp_path_factory.mktemp("text-cache"))
+    return RewardEngine(loaded, cache_dir=full_cache_dir / "text")
 
 
 @pytest.fixture(scope="session")

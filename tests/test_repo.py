@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import os
 import re
 import subprocess
 import sys
@@ -60,15 +61,30 @@ def test_repo_layering_fastapi_only_in_api_and_app_and_models_know_no_http():
 
 
 @pytest.mark.slow
-def test_repo_readme_in_process_example_runs():
+def test_repo_readme_in_process_example_runs(full_engine, full_cache_dir, tmp_path):
+    """The example verbatim, as a user's second run: its default text cache
+    (``~/.cache/reward-service/text``, under a private HOME) holds the vocabulary features of the
+    same full-size ``synthetic:0`` weights, computed once by ``full_engine`` (the golden tests
+    already need them). Cold computation is the text-cache tests' job; this one proves the
+    example runs and prints what the README says, and no longer writes into the real home."""
     example = next(block for block in code_blocks("python") if "RewardEngine" in block)
+    full_engine.warm_up()
+    (tmp_path / ".cache").mkdir()
+    (tmp_path / ".cache" / "reward-service").symlink_to(full_cache_dir, target_is_directory=True)
     result = subprocess.run(
-        [sys.executable, "-c", example], cwd=REPO, capture_output=True, text=True, timeout=600
+        [sys.executable, "-c", example],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "HOME": str(tmp_path)},
     )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "(4,) (4, 10, 16) cow"
+    assert "text ensemble" not in result.stderr  # read from disk, as a second run would
 
 
+@pytest.mark.slow
 def test_repo_readme_client_and_curl_examples_run_against_a_server(
     tiny_engine, tiny_cache_dir, tmp_path
 ):
@@ -98,7 +114,7 @@ def test_repo_readme_client_and_curl_examples_run_against_a_server(
     [
         ["ruff", "check", "."],
         ["ruff", "format", "--check", "."],
-        ["mypy", "reward_service", "client/reward_client"],
+        pytest.param(["mypy", "reward_service", "client/reward_client"], marks=pytest.mark.slow),
     ],
     ids=["ruff-check", "ruff-format", "mypy"],
 )
@@ -120,3 +136,38 @@ def test_repo_readme_performance_section_is_rendered_from_the_committed_bench_ru
         "run `python -m bench.run`, copy bench/results/bench.{json,png} to docs/bench/ and "
         "`python -m bench.report --results docs/bench/bench.json --readme README.md`"
     )
+
+
+class FakeItem:
+    """What ``tests.conftest.is_slow`` reads of a collected pytest item."""
+
+    def __init__(self, nodeid: str, fixtures: tuple[str, ...] = (), api: str | None = None):
+        self.nodeid, self.fixturenames = nodeid, list(fixtures)
+        self.fspath = REPO / nodeid.split("::")[0]
+        self.callspec = None if api is None else type("CallSpec", (), {"params": {"api": api}})
+
+    def get_closest_marker(self, name: str) -> None:
+        return None
+
+
+@pytest.mark.parametrize(
+    ("item", "slow"),
+    [
+        (FakeItem("tests/test_focal.py::test_kernel", ("tiny_engine",)), False),
+        (FakeItem("tests/contract/test_api.py::test_rewards[asgi]", ("api",), "asgi"), False),
+        (FakeItem("tests/contract/test_api.py::test_rewards[server]", ("api",), "server"), True),
+        (FakeItem("tests/contract/test_api.py::test_stream", ("server_url",)), True),
+        (FakeItem("tests/test_engine.py::test_full", ("full_engine",)), True),
+        (FakeItem("tests/reliability/test_auth.py::test_keys"), True),
+        (FakeItem("tests/e2e/test_uds.py::test_uds"), True),
+        (FakeItem("tests/golden/test_golden_model.py::test_vision"), True),
+        (FakeItem("tests/test_cli.py::test_cli_serve_bad_checkpoint_is_one_line[directory]"), True),
+        (FakeItem("tests/test_cli.py::test_cli_serve_without_weights_explains"), False),
+    ],
+    ids=lambda value: value.nodeid if isinstance(value, FakeItem) else None,
+)
+def test_repo_fast_loop_leaves_out_processes_and_the_full_model(item, slow):
+    """``-m "not slow"`` keeps unit tests and the in-process contract pass, nothing else."""
+    from tests.conftest import is_slow
+
+    assert is_slow(item) is slow
