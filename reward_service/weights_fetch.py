@@ -1,10 +1,10 @@
 """Download the official MineCLIP checkpoint into a cache directory, safely and resumably.
 
-The ``attn.pth`` checkpoint is ~1 GB and lives behind a Google Drive link, so a first start can
-take minutes on a flaky network. This module therefore resumes partial downloads (HTTP ``Range``),
-retries transient failures with exponential backoff, checks the md5 while streaming, and only
-moves the file under its final name after it is verified and fsynced: a crash or a bad mirror
-never leaves a truncated checkpoint where the model loader would pick it up.
+The ``attn.pth`` checkpoint is hundreds of MB and lives behind a Google Drive link, so a first
+start can take minutes on a flaky network. This module therefore resumes partial downloads (HTTP
+``Range``), retries transient failures with exponential backoff, checks the md5 while streaming,
+and only moves the file under its final name after it is verified and fsynced: a crash or a bad
+mirror never leaves a truncated checkpoint where the model loader would pick it up.
 """
 
 from __future__ import annotations
