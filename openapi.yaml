@@ -319,7 +319,7 @@ components:
           type: array
           title: Rewards
         model:
-          $ref: '#/components/schemas/ModelSummary'
+          $ref: '#/components/schemas/ModelStamp'
         warning:
           anyOf:
           - type: string
@@ -406,7 +406,7 @@ components:
       - dtype
       - ready
       title: ModelInfoResponse
-    ModelSummary:
+    ModelStamp:
       properties:
         name:
           type: string
@@ -430,7 +430,7 @@ components:
       - fingerprint
       - weights
       - synthetic
-      title: ModelSummary
+      title: ModelStamp
       description: Which weights produced a response; ``synthetic`` true = untrained, not a real reward.
     RewardResultModel:
       properties:
@@ -473,7 +473,7 @@ components:
           type: array
           title: Results
         model:
-          $ref: '#/components/schemas/ModelSummary'
+          $ref: '#/components/schemas/ModelStamp'
         warning:
           anyOf:
           - type: string

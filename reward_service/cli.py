@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import logging
 import math
 import signal
@@ -25,6 +26,7 @@ from pydantic.fields import FieldInfo
 
 from .config import Settings
 from .errors import RewardServiceError
+from .options import RewardOptions
 from .weights_fetch import default_weights_path
 
 log = logging.getLogger("reward_service")
@@ -109,6 +111,43 @@ def warn_secret_flags(args: argparse.Namespace) -> None:
             )
 
 
+def add_reward_option_arguments(parser: argparse.ArgumentParser) -> None:
+    """One flag per scoring option of :class:`~reward_service.options.RewardOptions`: its names,
+    kernels and defaults come from the domain, its help from the wire schema's descriptions."""
+    from .api.schemas import RewardOptionsModel
+
+    hints = typing.get_type_hints(RewardOptions)
+    for option in dataclasses.fields(RewardOptions):
+        flag = "--" + option.name.replace("_", "-")
+        hint = hints[option.name]
+        help_text = RewardOptionsModel.model_fields[option.name].description
+        if typing.get_origin(hint) is typing.Literal:
+            # not argparse choices: the domain refuses an unknown name with its own message
+            names = ", ".join(typing.get_args(hint))
+            text = f"{help_text} (one of: {names})"
+            parser.add_argument(flag, default=option.default, metavar="NAME", help=text)
+        elif hint is bool:
+            parser.add_argument(
+                flag, action=argparse.BooleanOptionalAction, default=option.default, help=help_text
+            )
+        elif float in typing.get_args(hint):
+            parser.add_argument(flag, type=float, default=option.default, help=help_text)
+        else:  # words
+            parser.add_argument(
+                flag, nargs="+", default=option.default, metavar="WORD", help=help_text
+            )
+
+
+def reward_option_values(args: argparse.Namespace) -> dict[str, Any]:
+    """The scoring options parsed by :func:`add_reward_option_arguments` (keyword arguments of
+    ``RewardEngine.rewards``)."""
+    values: dict[str, Any] = {}
+    for option in dataclasses.fields(RewardOptions):
+        value = getattr(args, option.name)
+        values[option.name] = tuple(value) if isinstance(value, list) else value
+    return values
+
+
 def configure_logging(level: str) -> None:
     logging.basicConfig(
         level=level.upper(),
@@ -132,10 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     task = score.add_mutually_exclusive_group(required=True)
     task.add_argument("--instruction", help='e.g. "hunt a cow"')
     task.add_argument("--target", help='e.g. "cow"')
-    score.add_argument("--kernel", default="gaussian")
-    score.add_argument("--argmax-mask", action="store_true")
-    score.add_argument("--binarize", type=float, default=None)
-    score.add_argument("--denoise", type=float, default=None)
+    add_reward_option_arguments(score)
     score.add_argument("--out", type=Path, default=None, help="directory for overlay PNGs")
     add_settings_arguments(score)
 
@@ -285,10 +321,7 @@ def cmd_score(args: argparse.Namespace, settings: Settings) -> int:
         frames,
         instructions=args.instruction,
         targets=args.target,
-        kernel=args.kernel,
-        argmax_mask=args.argmax_mask,
-        binarize=args.binarize,
-        denoise=args.denoise,
+        **reward_option_values(args),
     )
     if result.synthetic:
         print(

@@ -213,14 +213,31 @@ class Settings(BaseSettings):
         "(synthetic weights only)",
     )
     allow_unknown_weights: bool = Field(False, description="load a checkpoint of unknown md5")
+    backend: str = Field(
+        "mineclip",
+        pattern=r"^(mineclip|openclip:[A-Za-z0-9][A-Za-z0-9._-]*)$",
+        description="vision-language model: mineclip, or openclip:<arch> (e.g. openclip:ViT-B-16; "
+        "the openclip extra) with checkpoint synthetic:<seed>, pretrained:<tag> or a local file",
+    )
+    input_size: str | None = Field(
+        None,
+        pattern=r"^[0-9]+x[0-9]+$",
+        description="HxW an openclip backend sees frames at (multiples of its patch size; the "
+        "map grid follows, 240x320 -> 15x20); unset = the model's native size",
+    )
+    vocabulary_file: Path | None = Field(
+        None,
+        description="default vocabulary, one word per line, for any backend (requests can still "
+        "replace or extend it); unset = the backend's own",
+    )
     weights_urls: Annotated[list[str], NoDecode] = Field(
         default_factory=lambda: [OFFICIAL_ATTN_URL],
         min_length=1,
         description="where `reward-service weights fetch` gets attn.pth, tried in order until "
         "one gives the official md5 (comma-separated in the environment)",
     )
-    device: Literal["cpu", "cuda"] = Field("cpu", description="where the model runs")
-    dtype: Literal["auto", "float32", "bfloat16", "float16"] = Field(
+    device: _options.DeviceName = Field("cpu", description="where the model runs")
+    dtype: _options.DtypeName = Field(
         "auto",
         description="image-encoder precision: auto = bfloat16 where the hardware is fast at it "
         "(AMX/AVX512-BF16 CPUs, CUDA), else float32; float32 reproduces the reference exactly",

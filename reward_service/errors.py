@@ -8,15 +8,20 @@ wire) can tell *bad input* from *not ready* from *a bug*.
 Tree::
 
     RewardServiceError
-    ├── InvalidInputError          code "invalid_input"       (bad frames, options, words)
-    │   ├── NotObjectCentricError  code "not_object_centric"  (instruction names no object)
-    │   └── UnknownOptionError     code "unknown_option"      (kernel name etc.)
-    ├── PayloadTooLargeError       code "payload_too_large"
-    ├── CheckpointError            code "checkpoint_error"    (missing/mis-shaped keys, md5)
-    ├── WeightsFetchError          code "weights_fetch_failed"
-    ├── OverloadedError            code "overloaded"
-    ├── NotReadyError              code "not_ready"
-    └── InferenceError             code "inference_failed"
+    ├── BadRequestError                code "bad_request"         (fix the request; no retry)
+    │   ├── InvalidInputError          code "invalid_input"       (bad frames, options, words)
+    │   │   ├── NotObjectCentricError  code "not_object_centric"  (instruction names no object)
+    │   │   └── UnknownOptionError     code "unknown_option"      (kernel name etc.)
+    │   └── PayloadTooLargeError       code "payload_too_large"
+    ├── CheckpointError                code "checkpoint_error"    (missing/mis-shaped keys, md5)
+    ├── WeightsFetchError              code "weights_fetch_failed"
+    ├── OverloadedError                code "overloaded"
+    ├── NotReadyError                  code "not_ready"
+    └── InferenceError                 code "inference_failed"
+
+The client (``reward_client``) has exception classes of the same names for the same codes with
+the same roles: its ``NotObjectCentricError`` and ``PayloadTooLargeError`` are ``BadRequestError``
+subclasses there too (a 4xx: fix the request, do not retry).
 """
 
 from __future__ import annotations
@@ -35,7 +40,13 @@ class RewardServiceError(Exception):
         self.details = details or {}
 
 
-class InvalidInputError(RewardServiceError):
+class BadRequestError(RewardServiceError):
+    """The request itself is refused (the service is fine): the caller must change it."""
+
+    code = "bad_request"
+
+
+class InvalidInputError(BadRequestError):
     """The caller sent something we cannot use (shape, dtype, empty batch, bad value)."""
 
     code = "invalid_input"
@@ -53,7 +64,7 @@ class UnknownOptionError(InvalidInputError):
     code = "unknown_option"
 
 
-class PayloadTooLargeError(RewardServiceError):
+class PayloadTooLargeError(BadRequestError):
     """A request exceeds a configured limit (frames, pixels, bytes)."""
 
     code = "payload_too_large"

@@ -16,7 +16,8 @@ import numpy as np
 from fastapi import Request, Response
 from fastapi.responses import JSONResponse
 
-from ..engine import ModelInfo, RewardOptions, RewardResult
+from ..engine import ModelInfo, RewardResult
+from ..options import REWARD_OPTION_NAMES, RewardOptions
 from ..service import ServiceInfo
 from ..targets import Resolution
 from .codecs import MEDIA_MSGPACK, float32_field, pack_msgpack, wants_msgpack
@@ -30,15 +31,13 @@ from .schemas import (
 
 
 def reward_options(options: RewardOptionsModel) -> RewardOptions:
-    """Wire options → the engine's validated options."""
-    return RewardOptions(
-        kernel=options.kernel,
-        argmax_mask=options.argmax_mask,
-        binarize=options.binarize,
-        denoise=options.denoise,
-        vocabulary=tuple(options.vocabulary) if options.vocabulary is not None else None,
-        extra_words=tuple(options.extra_words),
-    )
+    """Wire options → the domain's validated options, field by field by the domain's names
+    (lists become the tuples the frozen options hold)."""
+    values: dict[str, Any] = {}
+    for name in REWARD_OPTION_NAMES:
+        value = getattr(options, name)
+        values[name] = tuple(value) if isinstance(value, list) else value
+    return RewardOptions(**values)
 
 
 def model_stamp(model: ModelInfo) -> dict[str, Any]:

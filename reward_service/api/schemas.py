@@ -14,13 +14,22 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ..config import (
     MAX_EMBED_DIM,
-    MAX_EXTRA_WORDS,
     MAX_FRAMES_CEILING,
     MAX_NEGATIVE_PROMPTS,
     MAX_VIDEO_WINDOWS,
-    MAX_VOCABULARY_WORDS,
     MAX_WINDOW_FRAMES,
 )
+from ..options import (
+    MAX_EXTRA_WORDS,
+    MAX_VOCABULARY_WORDS,
+    MAX_WORD_CHARS,
+    KernelName,
+    RewardOptions,
+    WeightsKind,
+)
+from ..targets import Source as ResolutionSource
+
+_DEFAULTS = RewardOptions()  # the scoring options' defaults, defined in the domain
 
 SYNTHETIC_WARNING = (
     "SYNTHETIC WEIGHTS: this model is untrained; its maps and rewards are meaningless noise"
@@ -52,17 +61,24 @@ class FrameModel(BaseModel):
 class RewardOptionsModel(BaseModel):
     """How confidence maps become rewards (COPL's ``--ir_*`` flags) and what to return."""
 
+    # The scoring fields are reward_service.options.RewardOptions's: its names, kernels and
+    # defaults (tests/contract/test_schema_facts.py keeps them equal); return_* are the wire's.
+
     model_config = ConfigDict(extra="forbid")
 
-    kernel: Literal["gaussian", "gaussian_thin", "linear", "none"] = Field(
-        "gaussian", description="focal kernel; gaussian σ=(W/3,H/3) is COPL's default"
+    kernel: KernelName = Field(
+        _DEFAULTS.kernel, description="focal kernel; gaussian σ=(W/3,H/3) is COPL's default"
     )
-    argmax_mask: bool = Field(False, description="count only patches where the target wins")
+    argmax_mask: bool = Field(
+        _DEFAULTS.argmax_mask, description="count only patches where the target wins"
+    )
     binarize: Annotated[float, Field(ge=0.0, lt=1.0)] | None = Field(
-        None, description="threshold: above → 1, below → 0 (COPL hunt: 0.2 with argmax_mask)"
+        _DEFAULTS.binarize,
+        description="threshold: above → 1, below → 0 (COPL hunt: 0.2 with argmax_mask)",
     )
     denoise: Annotated[float, Field(ge=0.0, le=1.0)] | None = Field(
-        None, description="prompt-denoising threshold (COPL default 0.5); null = off"
+        _DEFAULTS.denoise,
+        description="prompt-denoising threshold (COPL default 0.5); null = off",
     )
     vocabulary: list[str] | None = Field(
         None,
@@ -86,8 +102,8 @@ class RewardsTask(BaseModel):
     instructions: list[Annotated[str, Field(max_length=1000)]] | None = Field(
         None, max_length=MAX_FRAMES_CEILING
     )
-    target: str | None = Field(None, max_length=64, examples=["cow"])
-    targets: list[Annotated[str, Field(max_length=64)]] | None = Field(
+    target: str | None = Field(None, max_length=MAX_WORD_CHARS, examples=["cow"])
+    targets: list[Annotated[str, Field(max_length=MAX_WORD_CHARS)]] | None = Field(
         None, max_length=MAX_FRAMES_CEILING
     )
     options: RewardOptionsModel = Field(default_factory=RewardOptionsModel)
@@ -128,12 +144,15 @@ class RewardsRequest(RewardsTask):
     )
 
 
-class ModelSummary(BaseModel):
+class ModelStamp(BaseModel):
     """Which weights produced a response; ``synthetic`` true = untrained, not a real reward."""
+
+    # The client decodes it as reward_client.ModelSummary (a server schema of that name was a
+    # different thing from the client's class).
 
     name: str
     fingerprint: str
-    weights: Literal["official", "unverified", "synthetic"]
+    weights: WeightsKind
     synthetic: bool
 
 
@@ -146,7 +165,7 @@ class RewardResultModel(BaseModel):
 
 class RewardsResponse(BaseModel):
     results: list[RewardResultModel]
-    model: ModelSummary
+    model: ModelStamp
     warning: str | None = Field(None, description="set when the weights are synthetic")
     timings_ms: dict[str, float]
 
@@ -160,7 +179,7 @@ class TargetsRequest(BaseModel):
 class TargetsResponse(BaseModel):
     target: str | None
     object_centric: bool
-    source: Literal["explicit", "rules", "llm"]
+    source: ResolutionSource
 
 
 class MineclipRewardsTask(BaseModel):
@@ -194,14 +213,14 @@ class MineclipRewardsRequest(MineclipRewardsTask):
 
 class MineclipRewardsResponse(BaseModel):
     rewards: list[float]
-    model: ModelSummary
+    model: ModelStamp
     warning: str | None = None
 
 
 class ModelInfoResponse(BaseModel):
     name: str
     fingerprint: str
-    weights: Literal["official", "unverified", "synthetic"]
+    weights: WeightsKind
     synthetic: bool
     warning: str | None
     source: str
@@ -222,7 +241,7 @@ class VisualizeRequest(BaseModel):
 
     frame: FrameModel
     instruction: str | None = Field(None, max_length=1000)
-    target: str | None = Field(None, max_length=64)
+    target: str | None = Field(None, max_length=MAX_WORD_CHARS)
     options: RewardOptionsModel = Field(default_factory=RewardOptionsModel)
     scale: Literal["absolute", "auto"] = Field(
         "absolute",
