@@ -3,6 +3,7 @@ Serve application of the tiny synthetic model per module that asks for it."""
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -12,8 +13,10 @@ import pytest
 from tests.servers import free_port
 
 try:
-    import ray
-    from ray import serve
+    with warnings.catch_warnings():  # ray.serve's own pydantic models warn when they are defined
+        warnings.simplefilter("ignore", DeprecationWarning)
+        import ray
+        from ray import serve
 except ImportError:  # the ray extra is not installed: every test module here skips itself
     ray = serve = None
 
