@@ -7,10 +7,11 @@ Nothing here imports the server's codecs: the tests speak the documented contrac
 from __future__ import annotations
 
 import base64
+import re
 import struct
 import zlib
 from functools import cache
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import httpx
@@ -18,6 +19,9 @@ import msgpack
 import numpy as np
 
 from tests.conftest import read_frame
+
+if TYPE_CHECKING:
+    from reward_service.engine import RewardResult
 
 MSGPACK = "application/msgpack"
 MSGPACK_HEADERS = {"Content-Type": MSGPACK, "Accept": MSGPACK}
@@ -171,3 +175,79 @@ def assert_error(
     assert request_id, response.headers
     assert error["request_id"] == request_id, (error, request_id)
     return error
+
+
+# ------------------------------------------------------- shared by the per-router test files
+
+ATOL = 1e-6
+GRID = (10, 16)
+TINY_EMBED_DIM = 32
+SMALL = np.full((8, 8, 3), 127, dtype=np.uint8)
+SYNTHETIC_HEADER = ("X-Reward-Weights", "synthetic")
+PIPELINE_PROMPT = "a cow in the grass"
+
+
+def assert_same(got: dict[str, Any], expected: RewardResult, *, maps: bool = True) -> None:
+    """An HTTP reply carries exactly the engine's rewards, targets and (optionally) maps."""
+    assert got["targets"] == expected.targets
+    np.testing.assert_allclose(got["rewards"], expected.rewards, atol=ATOL, rtol=0)
+    if maps:
+        assert got["maps"] is not None and got["maps"].shape == expected.maps.shape
+        np.testing.assert_allclose(got["maps"], expected.maps, atol=ATOL, rtol=0)
+
+
+def assert_synthetic(response: httpx.Response, body: dict[str, Any]) -> None:
+    """Untrained weights are announced in the body and in a header."""
+    assert body["model"]["synthetic"] is True
+    assert body["model"]["weights"] == "synthetic"
+    assert body["model"]["name"] and body["model"]["fingerprint"]
+    assert body["warning"] and "synthetic" in body["warning"].lower()
+    assert response.headers.get(SYNTHETIC_HEADER[0]) == SYNTHETIC_HEADER[1]
+
+
+def msgpack_post(payload: dict[str, Any], *, reply: str = "msgpack") -> dict[str, Any]:
+    headers = {"Content-Type": MSGPACK}
+    if reply == "msgpack":
+        headers["Accept"] = MSGPACK
+    return {"content": packb(payload), "headers": headers}
+
+
+def metric_value(text: str, name: str, **labels: str) -> float:
+    """The value of one sample in Prometheus text (labels must match exactly those given)."""
+    total = None
+    for line in text.splitlines():
+        match = re.fullmatch(r"([a-zA-Z_:][\w:]*)(?:\{(.*)\})? (\S+)", line)
+        if not match or match.group(1) != name:
+            continue
+        found = dict(re.findall(r'(\w+)="([^"]*)"', match.group(2) or ""))
+        if all(found.get(k) == v for k, v in labels.items()):
+            total = (total or 0.0) + float(match.group(3))
+    assert total is not None, f"no sample {name}{labels} in /metrics"
+    return total
+
+
+# ------------------------------------------------------------- request bodies (error cases)
+
+
+def json_body(body: Any) -> dict[str, Any]:
+    return {"json": body}
+
+
+def packed_body(payload: Any) -> dict[str, Any]:
+    return {"content": packb(payload), "headers": {"Content-Type": MSGPACK}}
+
+
+def bytes_body(content: bytes, content_type: str) -> dict[str, Any]:
+    return {"content": content, "headers": {"Content-Type": content_type}}
+
+
+SMALL_RAW = raw_frame(SMALL)
+SMALL_BLOCK = raw_block([SMALL])
+HUGE = 100_000
+
+Case = tuple[dict[str, Any], int, str | set[str], tuple[str, ...]]
+
+
+def window_block(array: np.ndarray) -> dict[str, Any]:
+    data = np.ascontiguousarray(array, dtype="<f4")
+    return {"data": data.tobytes(), "shape": list(data.shape)}
