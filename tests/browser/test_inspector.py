@@ -35,6 +35,7 @@ CHROMIUM = os.environ.get("CHROMIUM", "/usr/bin/chromium")
 FRAMES = sorted((REPO / "tests/data/frames/cow_hunt").glob("1*.png"))[:6]
 SCREENSHOT = REPO / "docs/inspector.png"
 API_KEY = "inspector-test-key"
+MAX_FRAMES_PER_REQUEST = 4
 READY_TIMEOUT_S = 600.0  # the warm-up of a cold text cache, on a loaded CI machine
 
 
@@ -73,7 +74,9 @@ def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def server(cache_dir: Path) -> Iterator[ServerProcess]:
-    running = ServerProcess(cache_dir).start(timeout_s=READY_TIMEOUT_S)
+    # fewer frames per request than the episode has: the page must split its calls
+    args = ("--limits-max-frames-per-request", str(MAX_FRAMES_PER_REQUEST))
+    running = ServerProcess(cache_dir, args=args).start(timeout_s=READY_TIMEOUT_S)
     try:
         yield running
     finally:
@@ -113,13 +116,20 @@ def scrub_to(page, index: int) -> None:  # type: ignore[no-untyped-def]
 
 def api_rewards(server: ServerProcess, target: str, paths: list[Path] | None = None) -> list[float]:
     frames = [{"png": base64.b64encode(p.read_bytes()).decode()} for p in paths or FRAMES]
-    response = httpx.post(
-        server.url + "/v1/rewards",
-        json={"frames": frames, "target": target, "options": {"return_maps": False}},
-        timeout=60,
-    )
-    response.raise_for_status()
-    return [result["reward"] for result in response.json()["results"]]
+    rewards: list[float] = []
+    for start in range(0, len(frames), MAX_FRAMES_PER_REQUEST):
+        response = httpx.post(
+            server.url + "/v1/rewards",
+            json={
+                "frames": frames[start : start + MAX_FRAMES_PER_REQUEST],
+                "target": target,
+                "options": {"return_maps": False},
+            },
+            timeout=60,
+        )
+        response.raise_for_status()
+        rewards += [result["reward"] for result in response.json()["results"]]
+    return rewards
 
 
 def test_inspector_scores_an_episode_and_shows_it(browser, server: ServerProcess) -> None:

@@ -249,6 +249,35 @@ function task() {
 
 // ------------------------------------------------------------------------------ scoring
 
+// Frames split into requests within the limits /v1/model advertises (frames, pixels, body
+// bytes), so a long or high-resolution episode is not refused with a 413.
+function requestChunks(frames) {
+  const limits = (state.model && state.model.limits) || {};
+  const maxFrames = Math.min(FRAMES_PER_REQUEST, limits.max_frames_per_request || Infinity);
+  const maxPixels = limits.max_request_pixels || Infinity;
+  const maxChars = (limits.max_body_bytes || Infinity) * 0.9 - 4096; // JSON around the frames
+  const chunks = [];
+  let chunk = [];
+  let pixels = 0;
+  let chars = 0;
+  for (const frame of frames) {
+    const framePixels = frame.bitmap.width * frame.bitmap.height;
+    const frameChars = frame.base64.length + 16;
+    if (chunk.length && (chunk.length >= maxFrames || pixels + framePixels > maxPixels ||
+        chars + frameChars > maxChars)) {
+      chunks.push(chunk);
+      chunk = [];
+      pixels = 0;
+      chars = 0;
+    }
+    chunk.push(frame);
+    pixels += framePixels;
+    chars += frameChars;
+  }
+  if (chunk.length) chunks.push(chunk);
+  return chunks;
+}
+
 async function scoreEpisode() {
   let request;
   try {
@@ -260,9 +289,10 @@ async function scoreEpisode() {
   $("score-button").disabled = true;
   const results = [];
   try {
-    for (let start = 0; start < state.frames.length; start += FRAMES_PER_REQUEST) {
-      setStatus(`scoring frames ${start + 1}–${Math.min(start + FRAMES_PER_REQUEST, state.frames.length)} of ${state.frames.length}…`);
-      const chunk = state.frames.slice(start, start + FRAMES_PER_REQUEST);
+    let done = 0;
+    for (const chunk of requestChunks(state.frames)) {
+      setStatus(`scoring frames ${done + 1}–${done + chunk.length} of ${state.frames.length}…`);
+      done += chunk.length;
       const frames = chunk.map((frame) => ({ [frame.key]: frame.base64 }));
       const answer = await api("/v1/rewards", { ...request, frames });
       results.push(...answer.results);
