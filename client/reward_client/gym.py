@@ -20,7 +20,7 @@ Example (five lines in an existing loop)::
     from reward_client.gym import VectorFocalRewardWrapper
     client = RewardClient("http://127.0.0.1:8000")
     envs = VectorFocalRewardWrapper(envs, client, instruction="hunt a cow", frame_key="rgb")
-    obs, info = envs.reset()   # obs["confidence_map"]: [num_envs, 10, 16]
+    obs, info = envs.reset()   # obs["confidence_map"]: [num_envs, rows, columns] of the grid
 """
 
 from __future__ import annotations
@@ -297,8 +297,9 @@ class MineCLIPRewardWrapper(gym.Wrapper):
     """The MineCLIP video reward baseline: the last 16 CLS embeddings are kept here (the
     server stays stateless), windows are left-padded with the black-frame embedding as COPL does.
 
-    Each step costs two requests: the frame's embedding, then the window's reward. Closing the
-    wrapper closes the client unless ``close_client=False``.
+    Each step costs two requests: the frame's CLS embedding (``/v1/embeddings``), then the
+    window's reward (``/v1/mineclip-rewards``). Closing the wrapper closes the client unless
+    ``close_client=False``.
     """
 
     def __init__(
@@ -327,30 +328,25 @@ class MineCLIPRewardWrapper(gym.Wrapper):
         return self._frame_embedding(self.frames.frame(obs))
 
     def _frame_embedding(self, frame: np.ndarray) -> np.ndarray:
-        # The map is discarded: CLS embeddings depend on neither the target nor the vocabulary,
-        # so a one-word vocabulary (the least the service takes) keeps a cold server from being
-        # asked for its whole default vocabulary (more new words than one request may add).
-        result = self.client.rewards(
-            frame, target="scene", vocabulary=["sky"], return_maps=False, return_embeddings=True
-        )
-        assert result.embeddings is not None
-        return result.embeddings[0]
+        return self.client.embeddings(frame).embeddings[0]
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
+        frame = self.frames.frame(obs)
         if self._pad is None:
             pad = self.client.model()["pad_embedding"]
-            # A server still warming up has none yet: it is the all-black frame's embedding.
+            # A server still warming up has none yet: it is the all-black frame's embedding
+            # (black at any size: the service resizes it to its input).
             self._pad = (
                 np.asarray(pad, np.float32)
                 if pad is not None
-                else self._frame_embedding(np.zeros((160, 256, 3), np.uint8))
+                else self._frame_embedding(np.zeros_like(frame))
             )
         maxlen = self.window.maxlen
         assert maxlen is not None  # built with maxlen=window
         self.window.clear()
         self.window.extend([self._pad] * (maxlen - 1))
-        self.window.append(self._embedding(obs))
+        self.window.append(self._frame_embedding(frame))
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:

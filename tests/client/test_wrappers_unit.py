@@ -310,6 +310,37 @@ def test_scorer_degraded_maps_have_the_server_grid():
     assert obs["confidence_map"].shape == OTHER_GRID and not obs["confidence_map"].any()
 
 
+def test_mineclip_wrapper_takes_embeddings_from_the_embeddings_route():
+    service = FakeService(embed_dim=7)
+    windows: list[np.ndarray] = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        if request.url.path != "/v1/mineclip-rewards":
+            return service(request)
+        body = msgpack.unpackb(request.content)
+        window = np.frombuffer(body["embeddings"]["data"], "<f4").reshape(
+            body["embeddings"]["shape"]
+        )
+        windows.append(window)
+        answer = {"rewards": block(window[:, -1, :1].sum(axis=1)), "model": {}}
+        return httpx.Response(200, content=msgpack.packb(answer), headers={"Content-Type": MSGPACK})
+
+    client = RewardClient(URL, transport=httpx.MockTransport(handler), retry=BUDGET)
+    env = MineCLIPRewardWrapper(FrameEnv(), client, "hunt a cow", window=4)
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step(0)
+    env.close()
+    # no pad embedding on /v1/model: a black frame's embedding pads the window; then the
+    # reset frame (brightness 10) and the step's frame (20), all 7 wide (the server's embed_dim)
+    assert service.paths.count("/v1/embeddings") == 3 and "/v1/rewards" not in service.paths
+    assert [int(f.max()) for f in service.sent_frames] == [0, 10, 20]
+    assert windows[0].shape == (1, 4, 7)
+    np.testing.assert_allclose(windows[0][0, :, 0], [0, 0, 10 / 255, 20 / 255], atol=1e-6)
+    np.testing.assert_allclose(windows[0][0, 2], np.full(7, 10 / 255), atol=1e-6)
+    assert info["mineclip_reward"] == pytest.approx(20 / 255, abs=1e-6)
+    assert reward == pytest.approx(0.0 + 20 / 255, abs=1e-6)
+
+
 # --------------------------------------------------------------------------- circuit breaker
 
 

@@ -458,7 +458,9 @@ def test_mineclip_wrapper_reward_equals_engine_window(server_url, replay_frames,
     finally:
         env.close()
         client.close()
-    assert transport.paths == {"/v1/model": 1, REWARDS: steps + 1, "/v1/mineclip-rewards": steps}
+    # the embeddings route, no stand-in target: /v1/rewards is never asked
+    embeddings_calls = {"/v1/embeddings": steps + 1, "/v1/mineclip-rewards": steps}
+    assert transport.paths == {"/v1/model": 1, **embeddings_calls}
     pad = reference_engine.pad_embedding()
     np.testing.assert_allclose(env._pad, pad, atol=1e-6)
     embeddings = reference_engine.rewards(

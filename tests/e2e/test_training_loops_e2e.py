@@ -10,12 +10,13 @@ from __future__ import annotations
 import warnings
 from functools import partial
 
+import cv2
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from reward_client import RetryPolicy, RewardClient
+from reward_client import PayloadTooLargeError, RetryPolicy, RewardClient
 from reward_client.gym import FocalRewardWrapper, VectorFocalRewardWrapper
 from tests.servers import ServerProcess
 
@@ -217,8 +218,110 @@ def test_vector_wrapper_splits_requests_over_the_server_pixel_budget(
             steps = [envs.step(actions_at(t)) for t in range(1, 4)]
         finally:
             envs.close()
-    assert transport.paths[REWARDS] == 4 * 3  # per call: 4 frames refused, then 2 + 2
+    # per call (reset, 3 steps): 2 + 2 frames, planned from the limits /v1/model advertises
+    assert transport.paths[REWARDS] == 4 * 2
     frames = [frame for obs, *_ in steps for frame in obs["observation"]]
     expected, _ = reference(reference_engine, frames, list(TARGETS) * 3)
     focal = np.concatenate([info["focal_reward"] for *_, info in steps])
     np.testing.assert_allclose(focal, expected, atol=ATOL)
+
+
+# --------------------------------------------------------------------------- large frames
+
+SCREEN = (1080, 1920)
+SCREEN_ENVS = 12
+# Client-downsized vs the server's own resize of the full frame: the filters agree up to float
+# summation order (28 of 1.5 M uint8 values off by one on these twelve screens), which moves the
+# tiny model's rewards by ~1e-7 and its maps by ~3e-5 (measured); the bounds leave headroom.
+DOWNSIZE_REWARD_ATOL = 1e-6
+DOWNSIZE_MAP_ATOL = 1e-4
+
+
+def screens(replay_frames, count: int = SCREEN_ENVS) -> list[np.ndarray]:
+    """``count`` distinct 1080×1920 screens: real frames enlarged as a desktop capture is."""
+    return [
+        cv2.resize(frame, SCREEN[::-1], interpolation=cv2.INTER_CUBIC)
+        for frame in replay_frames[:count]
+    ]
+
+
+class ScreenEnv(gym.Env):
+    """Shows ``frames[(offset + t) % len]`` at step ``t``: large screens, as a desktop env."""
+
+    metadata = {"render_modes": []}  # noqa: RUF012 (gymnasium's convention)
+
+    def __init__(self, frames: list[np.ndarray], offset: int = 0) -> None:
+        self.frames, self.offset, self.t = frames, offset, 0
+        self.observation_space = gym.spaces.Box(0, 255, (*SCREEN, 3), np.uint8)
+        self.action_space = gym.spaces.Discrete(2)
+
+    def frame(self) -> np.ndarray:
+        return self.frames[(self.offset + self.t) % len(self.frames)]
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self.frame(), {}
+
+    def step(self, action):
+        self.t += 1
+        return self.frame(), 0.0, False, False, {}
+
+
+def test_large_frames_downsized_by_the_client_score_as_the_server_scores_the_full_frames(
+    server_url, replay_frames, reference_engine
+):
+    large = np.stack(screens(replay_frames))
+    targets = [TARGETS[i % len(TARGETS)] for i in range(SCREEN_ENVS)]
+    sent = CountingTransport()
+    with RewardClient(server_url, transport=sent) as client:
+        small = client.rewards(large, targets=targets)
+    whole = CountingTransport()
+    with RewardClient(server_url, transport=whole, downsize_frames=False) as client:
+        full = client.rewards(large, targets=targets)
+    expected = reference_engine.rewards(large, targets=targets)  # the service's resize
+    assert sent.paths[REWARDS] == 1  # twelve 160×256 frames: one request
+    assert whole.paths[REWARDS] == 3  # 5 + 5 + 2 full screens within the pixel budget
+    np.testing.assert_allclose(full.rewards, expected.rewards, atol=ATOL)
+    np.testing.assert_allclose(full.maps, expected.maps, atol=ATOL)
+    np.testing.assert_allclose(small.rewards, expected.rewards, atol=DOWNSIZE_REWARD_ATOL, rtol=0)
+    np.testing.assert_allclose(small.maps, expected.maps, atol=DOWNSIZE_MAP_ATOL, rtol=0)
+    assert np.ptp(expected.rewards) > 100 * DOWNSIZE_REWARD_ATOL  # the frames differ far more
+
+
+def test_twelve_envs_of_1080p_screens_step_through_the_vector_wrapper(
+    server_url, replay_frames, reference_engine
+):
+    frames = screens(replay_frames)
+    fns = [partial(ScreenEnv, frames, i) for i in range(SCREEN_ENVS)]
+    transport = CountingTransport()
+    client = RewardClient(server_url, transport=transport)
+    envs = VectorFocalRewardWrapper(gym.vector.SyncVectorEnv(fns), client, target="pig")
+    try:
+        envs.reset(seed=0)
+        obs, _, _, _, info = envs.step(np.zeros(SCREEN_ENVS, np.int64))
+    finally:
+        envs.close()
+    assert transport.paths[REWARDS] == 2  # reset and step: one request each
+    assert obs["confidence_map"].shape == (SCREEN_ENVS, 10, 16)
+    shown = [frames[(i + 1) % SCREEN_ENVS] for i in range(SCREEN_ENVS)]
+    expected = reference_engine.rewards(np.stack(shown), targets="pig").rewards
+    np.testing.assert_allclose(info["focal_reward"], expected, atol=DOWNSIZE_REWARD_ATOL, rtol=0)
+
+
+def test_large_frames_over_a_small_body_limit_name_the_fix_or_pass_downsized(
+    e2e_cache_dir, tmp_path, replay_frames
+):
+    large = np.stack(screens(replay_frames, 4))
+    limit = ("--limits-max-body-bytes", str(1_000_000))  # under one 1080p frame (6.2 MB)
+    with ServerProcess(e2e_cache_dir, args=limit, log_path=tmp_path / "server.log") as server:
+        with RewardClient(server.url, downsize_frames=False) as client:
+            assert client.server_info().limits.max_body_bytes == 1_000_000
+            with pytest.raises(PayloadTooLargeError) as caught:
+                client.rewards(large, target="pig")
+        with RewardClient(server.url) as client:
+            result = client.rewards(large, target="pig")
+    message = caught.value.message
+    assert "one 1080×1920 frame is over the service's limits" in message
+    assert "downsize_frames=True" in message and "160×256" in message
+    assert result.rewards.shape == (4,) and np.isfinite(result.rewards).all()
