@@ -34,6 +34,7 @@ __all__ = [
     "LLMAnswer",
     "LLMResolver",
     "Resolution",
+    "Resolver",
     "TargetResolver",
 ]
 
@@ -44,6 +45,8 @@ Source = Literal["explicit", "rules", "llm"]
 Domain = Literal["minecraft", "general"]
 """Which rules answer: Minecraft knowledge (MineCLIP) or domain-independent (other backends)."""
 DOMAINS: tuple[Domain, ...] = ("minecraft", "general")
+Resolver = Literal["explicit", "rules-minecraft", "rules-general", "llm"]
+"""Who answered, as ``/v1/targets`` reports it: the caller, one of the rule sets, or the LLM."""
 _RULES = {"minecraft": resolve_rules, "general": resolve_general}
 
 
@@ -66,9 +69,11 @@ class Resolution:
     domain: Domain = "minecraft"
 
     @property
-    def resolver(self) -> str:
+    def resolver(self) -> Resolver:
         """``"explicit"``, ``"llm"``, ``"rules-minecraft"`` or ``"rules-general"``."""
-        return f"rules-{self.domain}" if self.source == "rules" else self.source
+        if self.source != "rules":
+            return self.source
+        return "rules-general" if self.domain == "general" else "rules-minecraft"
 
 
 class TargetResolver:
