@@ -1,7 +1,8 @@
 """``reward-service relabel``: focal rewards (and maps) for recorded episodes, as a batch job.
 
-An episode is a directory of frame images (PNG/JPEG, in file-name order), an ``.npz`` holding a
-uint8 [T, H, W, 3] array (``frames``, else its only array) or a video file (read with OpenCV).
+An episode is what ``reward-service inspect`` reads (the same reader): a directory of frame images
+(PNG/JPEG, in natural file-name order), an ``.npz``/``.npy`` holding a uint8 [T, H, W, 3] array
+(``frames``, else its only array) or a video file (read with OpenCV).
 A directory holding no images is a collection: its episodes are its children.
 
 Each episode's output — ``<name>.rewards.npz`` or ``<name>.rewards.parquet``, beside the input or
@@ -36,8 +37,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg"})
-VIDEO_SUFFIXES = frozenset({".mp4", ".avi", ".mkv", ".mov", ".webm"})
+VIDEO_SUFFIXES = frozenset({".mp4", ".avi", ".mkv", ".mov", ".webm", ".gif"})
+MAX_EPISODE_FRAMES = 1 << 20  # an episode is read whole (its rewards are written whole)
 FORMATS = ("npz", "parquet")
 
 
@@ -90,49 +91,20 @@ def find_episodes(paths: Sequence[Path]) -> list[Path]:
 
 
 def is_episode(path: Path) -> bool:
+    from .inspect import ARRAY_SUFFIXES, IMAGE_SUFFIXES
+
     if path.is_dir():
         return any(child.suffix.lower() in IMAGE_SUFFIXES for child in path.iterdir())
     if path.name.endswith(".rewards.npz"):  # an output of ours
         return False
-    return path.suffix.lower() == ".npz" or path.suffix.lower() in VIDEO_SUFFIXES
+    return path.suffix.lower() in ARRAY_SUFFIXES | VIDEO_SUFFIXES
 
 
 def read_episode(path: Path) -> np.ndarray:
-    """An episode's frames: uint8 RGB [T, H, W, 3]."""
-    import cv2
+    """An episode's frames: uint8 RGB [T, H, W, 3] (the inspector's reader, every frame)."""
+    from .inspect import load_episode  # imports the engine: only once there is work
 
-    if path.is_dir():
-        frames = []
-        for image in sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
-            bgr = cv2.imread(str(image), cv2.IMREAD_COLOR)
-            if bgr is None:
-                raise InvalidInputError(f"cannot read image {image}")
-            frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-        return np.stack(frames)
-    if path.suffix.lower() == ".npz":
-        with np.load(path) as data:
-            key = "frames" if "frames" in data.files else data.files[0]
-            if len(data.files) != 1 and key != "frames":
-                raise InvalidInputError(f"{path}: several arrays and none named 'frames'")
-            array = data[key]
-        if array.dtype != np.uint8 or array.ndim != 4 or array.shape[-1] != 3:
-            raise InvalidInputError(
-                f"{path}: frames must be uint8 [T, H, W, 3], got {array.dtype} {list(array.shape)}"
-            )
-        return array
-    capture = cv2.VideoCapture(str(path))
-    frames = []
-    try:
-        while True:
-            ok, bgr = capture.read()
-            if not ok:
-                break
-            frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-    finally:
-        capture.release()
-    if not frames:
-        raise InvalidInputError(f"cannot read any frame of the video {path}")
-    return np.stack(frames)
+    return np.stack(load_episode(path, max_frames=MAX_EPISODE_FRAMES).frames)
 
 
 def score_episode(engine: RewardEngine, frames: np.ndarray, job: RelabelJob) -> dict[str, Any]:
