@@ -22,7 +22,7 @@ import pytest
 import uvicorn
 
 from reward_service.app import create_app
-from reward_service.cli import draining_server_class
+from reward_service.cli import draining_server_class, sigterm_drains
 from reward_service.config import Settings
 from reward_service.engine import RewardEngine
 from reward_service.models.config import TINY
@@ -196,3 +196,18 @@ def test_drain_handle_exit_turns_readiness_false_while_queued_work_finishes(engi
     assert late.status_code == 503 and late.json()["error"]["code"] == "not_ready"
     assert [r.status_code for r in done] == [200, 200, 200]
     assert health.status_code == 200  # alive while draining: not restarted by a liveness probe
+
+
+def test_drain_sigterm_reaches_the_server_and_the_previous_handler_comes_back(tmp_path):
+    """``serve`` runs uvicorn inside ``sigterm_drains``: a SIGTERM — one that arrives before
+    uvicorn installs its handlers, and the one uvicorn re-raises after its graceful shutdown —
+    goes to the server's ``handle_exit`` (stop, exit 0) instead of Python's default handler,
+    which would end the process with -15; the handler found before is restored afterwards."""
+    settings = Settings(checkpoint="synthetic:0", model_preset="tiny", cache_dir=tmp_path)
+    server = draining_server_class()(uvicorn.Config(create_app(settings)))
+    before = signal.getsignal(signal.SIGTERM)
+    with sigterm_drains(server):
+        assert not server.should_exit
+        signal.raise_signal(signal.SIGTERM)
+        assert server.should_exit
+    assert signal.getsignal(signal.SIGTERM) is before
