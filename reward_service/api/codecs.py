@@ -1,4 +1,4 @@
-"""Frame decoding and response encoding for the two wire formats.
+"""Every wire block of the two formats: frames and embedding windows in, float32 results out.
 
 * JSON (``application/json``): frames as base64 PNG/JPEG (decoded with OpenCV) or base64 raw
   RGB bytes with an explicit shape; results as nested lists.
@@ -13,6 +13,12 @@ frames are summed against a per-request pixel budget before the first one is dec
 JPEG may declare 4096×4096, and the decoder fills in the missing scan). Each decoded frame is
 handed to ``fit`` (the model's resize) at once, so a request holds at most one full-size frame
 at a time, never a stack of them.
+
+Embedding windows (the video reward's input) arrive as one float32 block ``{"data", "shape":
+[B, T, E]}`` in msgpack or as nested lists in JSON; both become float32 [B, T, E]
+(:func:`decode_embedding_windows`, :func:`embedding_windows_from_lists`). Every float32 result
+block is built by :func:`float32_field`. Raw bytes become arrays in one place,
+:func:`block_array`, which checks the byte count against the shape.
 
 msgpack is unpacked with limits on every array, map, string and byte string, so a body of two
 million one-byte items is refused from the first length header instead of becoming two million

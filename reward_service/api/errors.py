@@ -2,7 +2,9 @@
 
 Every non-2xx response is ``{"error": {"code", "message", "details", "request_id"}}``: domain
 errors, FastAPI's own validation errors, unknown routes, and bugs (500, which says only "internal
-error" and the request id — the traceback goes to the log).
+error" and the request id — the traceback goes to the log). :func:`error_envelope` is the one
+builder of that body: the exception handlers here, the ASGI guards (:func:`send_error`: auth,
+media type, body size and deadline) and the connection layer's raw 503/408 all use it.
 """
 
 from __future__ import annotations
