@@ -96,6 +96,30 @@ def _retry_after(response: httpx.Response) -> float | None:
         return None
 
 
+def rewards_task(
+    instruction: str | None,
+    instructions: Sequence[str] | None,
+    target: str | None,
+    targets: Sequence[str] | None,
+    options: dict[str, Any],
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(task fields, options) of a rewards call, checked; shared by the HTTP and Ray clients."""
+    unknown = set(options) - OPTION_NAMES
+    if unknown:
+        raise TypeError(f"unknown reward options: {sorted(unknown)}")
+    for name, value in (("instructions", instructions), ("targets", targets)):
+        if isinstance(value, str):  # list("pig") would silently be ["p", "i", "g"]
+            raise TypeError(f"{name} takes one string per frame; use {name[:-1]}= for one")
+    task = task_fields(
+        instruction,
+        list(instructions) if instructions is not None else None,
+        target,
+        list(targets) if targets is not None else None,
+    )
+    clean = {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()}
+    return task, clean
+
+
 class BaseClient:
     """Configuration and the pure parts of every call."""
 
@@ -303,19 +327,7 @@ class BaseClient:
         targets: Sequence[str] | None,
         options: dict[str, Any],
     ) -> PreparedFrames:
-        unknown = set(options) - OPTION_NAMES
-        if unknown:
-            raise TypeError(f"unknown reward options: {sorted(unknown)}")
-        for name, value in (("instructions", instructions), ("targets", targets)):
-            if isinstance(value, str):  # list("pig") would silently be ["p", "i", "g"]
-                raise TypeError(f"{name} takes one string per frame; use {name[:-1]}= for one")
-        task = task_fields(
-            instruction,
-            list(instructions) if instructions is not None else None,
-            target,
-            list(targets) if targets is not None else None,
-        )
-        clean = {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()}
+        task, clean = rewards_task(instruction, instructions, target, targets, options)
         per_frame = {k: v for k, v in task.items() if k in PER_FRAME_TASKS}
         shared = {k: v for k, v in task.items() if k not in PER_FRAME_TASKS}
         encoding = self.encoding

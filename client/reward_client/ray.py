@@ -29,10 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from ._base import OPTION_NAMES, RetryPolicy
+from ._base import RetryPolicy, rewards_task
 from ._errors import RewardClientError, UnavailableError, error_from_response
 from ._server import ServerInfo
-from ._wire import EmbeddingsResult, ModelSummary, RewardResult, as_frames, task_fields
+from ._wire import EmbeddingsResult, ModelSummary, RewardResult, as_frames
 
 log = logging.getLogger("reward_client")
 
@@ -111,19 +111,7 @@ class RayRewardClient:
         **options: Any,
     ) -> RewardResult:
         """Focal rewards and maps for uint8 RGB frames [N, H, W, 3] (or one [H, W, 3] frame)."""
-        unknown = set(options) - OPTION_NAMES
-        if unknown:
-            raise TypeError(f"unknown reward options: {sorted(unknown)}")
-        for name, value in (("instructions", instructions), ("targets", targets)):
-            if isinstance(value, str):  # list("pig") would silently be ["p", "i", "g"]
-                raise TypeError(f"{name} takes one string per frame; use {name[:-1]}= for one")
-        task = task_fields(
-            instruction,
-            list(instructions) if instructions is not None else None,
-            target,
-            list(targets) if targets is not None else None,
-        )
-        clean = {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()}
+        task, clean = rewards_task(instruction, instructions, target, targets, options)
         array = as_frames(frames)
         answer = self._call(lambda h: h.rewards.remote(array, task, clean), "rewards", retry)
         return self._result(answer)
