@@ -434,3 +434,16 @@ def test_served_bf16_leaves_the_text_tower_in_float32(model: MineCLIP) -> None:
     assert all(p.dtype == torch.float32 for p in model.text.parameters())
     assert all(p.dtype == torch.float32 for p in model.vision.parameters())
     assert torch.equal(model.encode_text(ids), before)
+
+
+def test_models_do_not_import_the_downloader() -> None:
+    """The loader needs only the official digest (models/digest.py), not httpx or tqdm."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, reward_service.models.checkpoint; "
+        "print(sorted(m for m in ('reward_service.weights_fetch', 'httpx') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
