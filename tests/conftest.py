@@ -60,6 +60,19 @@ def is_slow(item: pytest.Item) -> bool:
     return callspec is not None and callspec.params.get("api") == "server"
 
 
+FAST_LOOP_EXPRESSIONS = {"not slow", "not golden and not slow", "not slow and not golden"}
+
+
+def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool | None:
+    """In the fast loop, the suites whose every test is slow are not even imported: their
+    imports (schemathesis, ray, the browser) cost more than many of the fast tests. The tests
+    selected are the same; the full suite still collects everything."""
+    fast_loop = " ".join(str(config.option.markexpr).split()) in FAST_LOOP_EXPRESSIONS
+    if fast_loop and collection_path.parent == TESTS and collection_path.name in SLOW_SUITES:
+        return True
+    return None
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         if "golden" in Path(str(item.fspath)).parts:
