@@ -63,6 +63,63 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorResponse'
+  /v1/embeddings:
+    post:
+      tags:
+      - rewards
+      summary: CLS image embeddings of a batch of frames (input of the MineCLIP video reward)
+      operationId: embeddings
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/EmbeddingsRequest'
+          application/msgpack:
+            schema:
+              type: string
+              format: binary
+              description: 'msgpack map {"frames": ...}, frames as in /v1/rewards: {"data": <N*H*W*3 raw
+                RGB bytes>, "shape": [N, H, W, 3]} or a list of {"raw": <bytes>, "shape": [H, W, 3]} /
+                {"png": <bytes>} / {"jpeg": <bytes>}. With Accept: application/msgpack the embeddings
+                come as one little-endian float32 block with its shape [N, E].'
+        required: true
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/EmbeddingsResponse'
+        '408':
+          description: the request body did not arrive in time (connection closed)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '413':
+          description: payload too large (frames, pixels or bytes over a limit)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '415':
+          description: unsupported Content-Type
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '422':
+          description: invalid input; the message names the problem
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '503':
+          description: overloaded (Retry-After set) or not ready
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
   /v1/targets:
     post:
       tags:
@@ -272,6 +329,35 @@ paths:
             text/plain: {}
 components:
   schemas:
+    EmbeddingsResponse:
+      properties:
+        embeddings:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: Embeddings
+          description: '[N][E] CLS image embeddings, in frame order (the video reward''s input)'
+        model:
+          $ref: '#/components/schemas/ModelStamp'
+        warning:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Warning
+          description: set when the weights are synthetic
+        timings_ms:
+          additionalProperties:
+            type: number
+          type: object
+          title: Timings Ms
+      type: object
+      required:
+      - embeddings
+      - model
+      - timings_ms
+      title: EmbeddingsResponse
     ErrorBody:
       properties:
         code:
@@ -390,6 +476,23 @@ components:
           - type: 'null'
           title: Pad Embedding
           description: CLS of an all-black frame (COPL pads short video windows with it)
+        input_size:
+          anyOf:
+          - items:
+              type: integer
+            type: array
+          - type: 'null'
+          title: Input Size
+          description: '[H, W] the model sees: every frame is resized to it (send frames this size; larger
+            ones only cost bandwidth)'
+          examples:
+          - - 160
+            - 256
+        limits:
+          anyOf:
+          - $ref: '#/components/schemas/RequestLimitsModel'
+          - type: 'null'
+          description: per-request bounds
       type: object
       required:
       - name
@@ -432,6 +535,41 @@ components:
       - synthetic
       title: ModelStamp
       description: Which weights produced a response; ``synthetic`` true = untrained, not a real reward.
+    RequestLimitsModel:
+      properties:
+        max_body_bytes:
+          type: integer
+          title: Max Body Bytes
+          description: largest request body (413 beyond it)
+        max_frames_per_request:
+          type: integer
+          title: Max Frames Per Request
+        max_image_pixels:
+          type: integer
+          title: Max Image Pixels
+          description: largest frame, H×W
+        max_request_pixels:
+          type: integer
+          title: Max Request Pixels
+          description: all of one request's frames, H×W summed
+        max_new_words_per_request:
+          type: integer
+          title: Max New Words Per Request
+          description: words one request may add to the text cache
+        max_new_prompts_per_request:
+          type: integer
+          title: Max New Prompts Per Request
+          description: video-reward prompts one request may add to the text cache
+      type: object
+      required:
+      - max_body_bytes
+      - max_frames_per_request
+      - max_image_pixels
+      - max_request_pixels
+      - max_new_words_per_request
+      - max_new_prompts_per_request
+      title: RequestLimitsModel
+      description: The per-request bounds this service enforces (a client splits its calls to fit them).
     RewardResultModel:
       properties:
         reward:
@@ -508,11 +646,22 @@ components:
           - rules
           - llm
           title: Source
+        resolver:
+          type: string
+          enum:
+          - explicit
+          - rules-minecraft
+          - rules-general
+          - llm
+          title: Resolver
+          description: 'which resolver answered: rules-minecraft (MineCLIP backend), rules-general (any
+            other backend), llm, or explicit'
       type: object
       required:
       - target
       - object_centric
       - source
+      - resolver
       title: TargetsResponse
     FrameModel:
       additionalProperties: false

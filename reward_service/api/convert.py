@@ -24,6 +24,7 @@ from .codecs import MEDIA_MSGPACK, float32_field, pack_msgpack, wants_msgpack
 from .schemas import (
     SYNTHETIC_WARNING,
     ModelInfoResponse,
+    RequestLimitsModel,
     RewardOptionsModel,
     RewardsTask,
     TargetsResponse,
@@ -97,6 +98,18 @@ def rewards_msgpack(
     }
 
 
+def embeddings_payload(
+    embeddings: np.ndarray, model: ModelInfo, timings: dict[str, float], *, binary: bool
+) -> dict[str, Any]:
+    """``EmbeddingsResponse``: [N, E] as nested lists (JSON) or one float32 block (msgpack)."""
+    return {
+        "embeddings": float32_field(embeddings) if binary else embeddings.tolist(),
+        "model": model_stamp(model),
+        "warning": synthetic_warning(model),
+        "timings_ms": timings,
+    }
+
+
 def mineclip_rewards_payload(
     rewards: np.ndarray, model: ModelInfo, *, binary: bool
 ) -> dict[str, Any]:
@@ -114,7 +127,11 @@ def model_info_response(info: ServiceInfo) -> ModelInfoResponse:
     fields["grid"] = list(fields["grid"])
     pad = info.pad_embedding.tolist() if info.pad_embedding is not None else None
     return ModelInfoResponse(
-        **fields, warning=synthetic_warning(info.model), ready=info.ready, pad_embedding=pad
+        **fields,
+        warning=synthetic_warning(info.model),
+        ready=info.ready,
+        pad_embedding=pad,
+        limits=RequestLimitsModel.model_validate(info.limits, from_attributes=True),
     )
 
 
@@ -123,6 +140,7 @@ def targets_response(resolution: Resolution) -> TargetsResponse:
         target=resolution.target,
         object_centric=resolution.object_centric,
         source=resolution.source,
+        resolver=resolution.resolver,
     )
 
 

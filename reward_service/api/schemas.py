@@ -27,6 +27,7 @@ from ..options import (
     RewardOptions,
     WeightsKind,
 )
+from ..targets import Resolver as ResolverName
 from ..targets import Source as ResolutionSource
 
 _DEFAULTS = RewardOptions()  # the scoring options' defaults, defined in the domain
@@ -180,6 +181,11 @@ class TargetsResponse(BaseModel):
     target: str | None
     object_centric: bool
     source: ResolutionSource
+    resolver: ResolverName = Field(
+        ...,
+        description="which resolver answered: rules-minecraft (MineCLIP backend), rules-general "
+        "(any other backend), llm, or explicit",
+    )
 
 
 class MineclipRewardsTask(BaseModel):
@@ -217,6 +223,21 @@ class MineclipRewardsResponse(BaseModel):
     warning: str | None = None
 
 
+class RequestLimitsModel(BaseModel):
+    """The per-request bounds this service enforces (a client splits its calls to fit them)."""
+
+    max_body_bytes: int = Field(..., description="largest request body (413 beyond it)")
+    max_frames_per_request: int
+    max_image_pixels: int = Field(..., description="largest frame, H×W")
+    max_request_pixels: int = Field(..., description="all of one request's frames, H×W summed")
+    max_new_words_per_request: int = Field(
+        ..., description="words one request may add to the text cache"
+    )
+    max_new_prompts_per_request: int = Field(
+        ..., description="video-reward prompts one request may add to the text cache"
+    )
+
+
 class ModelInfoResponse(BaseModel):
     name: str
     fingerprint: str
@@ -234,6 +255,47 @@ class ModelInfoResponse(BaseModel):
     pad_embedding: list[float] | None = Field(
         None, description="CLS of an all-black frame (COPL pads short video windows with it)"
     )
+    input_size: list[int] | None = Field(
+        None,
+        examples=[[160, 256]],
+        description="[H, W] the model sees: every frame is resized to it (send frames this "
+        "size; larger ones only cost bandwidth)",
+    )
+    limits: RequestLimitsModel | None = Field(None, description="per-request bounds")
+
+
+class EmbeddingsTask(BaseModel):
+    """An embeddings request besides its frames: nothing (the msgpack form validates that no
+    other field came, as the JSON form does)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class EmbeddingsRequest(EmbeddingsTask):
+    """Frames whose CLS image embeddings are wanted (JSON form; the same frame encodings as
+    ``RewardsRequest``)."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {"frames": [{"raw": "<base64 of 160*256*3 bytes>", "shape": [160, 256, 3]}]}
+            ]
+        },
+    )
+
+    frames: list[FrameModel] = Field(
+        ..., min_length=1, max_length=MAX_FRAMES_CEILING, description="frames, in order"
+    )
+
+
+class EmbeddingsResponse(BaseModel):
+    embeddings: list[list[float]] = Field(
+        ..., description="[N][E] CLS image embeddings, in frame order (the video reward's input)"
+    )
+    model: ModelStamp
+    warning: str | None = Field(None, description="set when the weights are synthetic")
+    timings_ms: dict[str, float]
 
 
 class VisualizeRequest(BaseModel):
