@@ -4,6 +4,8 @@ Example:
     >>> from reward_client import RewardClient
     >>> client = RewardClient("http://127.0.0.1:8000")            # doctest: +SKIP
     >>> result = client.rewards(frames, instruction="hunt a cow") # doctest: +SKIP
+    >>> client.server_info().grid, client.server_info().input_size  # doctest: +SKIP
+    ((10, 16), (160, 256))
 
 Gymnasium wrappers live in :mod:`reward_client.gym` (extra ``gym``), the Stable-Baselines3
 wrapper in :mod:`reward_client.sb3` (extra ``sb3``).
@@ -20,20 +22,24 @@ from ._errors import (
     UnauthorizedError,
     UnavailableError,
 )
-from ._wire import ModelSummary, RewardResult
+from ._server import RequestLimits, ServerInfo
+from ._wire import EmbeddingsResult, ModelSummary, RewardResult
 
 __version__ = "0.1.0"
 __all__ = [
     "AsyncRewardClient",
     "BadRequestError",
+    "EmbeddingsResult",
     "ModelSummary",
     "NotObjectCentricError",
     "PayloadTooLargeError",
+    "RequestLimits",
     "RetryPolicy",
     "RewardClient",
     "RewardClientError",
     "RewardResult",
     "ServerError",
+    "ServerInfo",
     "UnauthorizedError",
     "UnavailableError",
     "__version__",
