@@ -194,6 +194,10 @@ def create_app(
         # Starlette's trailing-slash redirect builds its Location from the request's Host
         # header (an open redirect behind a proxy that passes Host on): answer 404 instead.
         redirect_slashes=False,
+        # served by api/routes/inspector.py from packaged assets (no CDN), as matched routes
+        docs_url=None,
+        redoc_url=None,
+        openapi_url=None,
     )
     app.state.settings = settings
     app.state.metrics = metrics

@@ -54,7 +54,7 @@ def _api_routes(routes: Iterable[BaseRoute]) -> Iterator[APIRoute]:
 
 def test_openapi_every_route_has_an_operation_id(committed: dict[str, Any]) -> None:
     app = create_app(Settings(checkpoint="synthetic:0"))
-    routes = list(_api_routes(app.routes))
+    routes = [route for route in _api_routes(app.routes) if route.include_in_schema]  # not pages
     assert {route.path for route in routes} == set(committed["paths"])
     missing = [route.path for route in routes if not route.operation_id]
     assert not missing, f"routes without operation_id: {missing}"
