@@ -27,12 +27,14 @@ from .api.guard import BodyBudget, RequestGuard
 from .api.metrics import Metrics
 from .api.observe import RequestObserver
 from .api.routes import ROUTERS
+from .backends.openclip import openclip_backend
 from .config import Settings
 from .engine import RewardEngine
 from .errors import CheckpointError
 from .models.config import PRESETS
 from .service import RewardService, model_thread
-from .targets import LLMResolver, TargetResolver
+from .targets import Domain, LLMResolver, TargetResolver
+from .vocabulary import read_vocabulary_file
 
 log = logging.getLogger("reward_service")
 
@@ -79,18 +81,39 @@ def build_engine(settings: Settings) -> RewardEngine:
             circuit_failures=settings.llm.circuit_failures,
             circuit_open_s=settings.llm.circuit_open_s,
         )
-    return RewardEngine.from_checkpoint(
-        resolve_checkpoint(settings),
-        config=PRESETS[settings.model_preset],
-        allow_unknown_weights=settings.allow_unknown_weights,
-        device=settings.device,
-        dtype=settings.dtype,
-        batch_invariant=settings.batch_invariant,
-        progress=False,  # the server logs; in-process users get the bar
-        cache_dir=Path(settings.cache_dir) / "text",
-        text_cache_disk_bytes=settings.limits.max_text_cache_bytes,
-        resolver=TargetResolver(llm=llm),
-    )
+    common: dict[str, Any] = {
+        "batch_invariant": settings.batch_invariant,
+        "progress": False,  # the server logs; in-process users get the bar
+        "cache_dir": Path(settings.cache_dir) / "text",
+        "text_cache_disk_bytes": settings.limits.max_text_cache_bytes,
+        # Minecraft knowledge only for MineCLIP; any other backend resolves by general rules
+        "resolver": TargetResolver(llm=llm, domain=_resolver_domain(settings.backend)),
+    }
+    if settings.backend == "mineclip":
+        engine = RewardEngine.from_checkpoint(
+            resolve_checkpoint(settings),
+            config=PRESETS[settings.model_preset],
+            allow_unknown_weights=settings.allow_unknown_weights,
+            device=settings.device,
+            dtype=settings.dtype,
+            **common,
+        )
+    else:
+        backend = openclip_backend(
+            settings.backend,
+            resolve_checkpoint(settings),
+            device=settings.device,
+            dtype=settings.dtype,
+            input_size=settings.input_size,
+        )
+        engine = RewardEngine(backend, **common)
+    if settings.vocabulary_file is not None:
+        engine.backend.default_vocabulary = read_vocabulary_file(settings.vocabulary_file)
+    return engine
+
+
+def _resolver_domain(backend: str) -> Domain:
+    return "minecraft" if backend == "mineclip" else "general"
 
 
 def _log_loaded(engine: RewardEngine, seconds: float) -> None:

@@ -12,6 +12,7 @@ import contextlib
 import dataclasses
 import logging
 import math
+import re
 import signal
 import sys
 import types
@@ -27,6 +28,7 @@ from pydantic.fields import FieldInfo
 from .config import Settings
 from .errors import RewardServiceError
 from .options import RewardOptions
+from .overlay import MAP_SCALES
 from .weights_fetch import default_weights_path
 
 log = logging.getLogger("reward_service")
@@ -70,9 +72,45 @@ def is_secret(field: FieldInfo) -> bool:
 SECRET_FLAG_NOTE = "; a flag's value is visible to every local user in `ps`: prefer the env var"
 
 
-def add_settings_arguments(parser: argparse.ArgumentParser) -> None:
+# Settings only a server reads: the offline commands (``score``, ``inspect``) hide them from
+# their --help. Listed by exclusion so a new model setting reaches them without an edit here.
+SERVER_ONLY_SETTINGS = (
+    "host",
+    "port",
+    "uds",
+    "shutdown_grace_s",
+    "torch_threads",
+    "decode_threads",
+    "weights_urls",
+    "batching",
+    "auth",
+    "connections",
+)
+
+
+def engine_settings() -> list[str]:
+    """What ``score`` and ``inspect`` accept: every setting but the server's (of ``limits``
+    only the text-cache size, which the engine reads)."""
+    return [
+        ".".join(path)
+        for _, path, _ in settings_flags()
+        if path[0] not in SERVER_ONLY_SETTINGS
+        and (path[0] != "limits" or path[1] == "max_text_cache_bytes")
+    ]
+
+
+ENGINE_SETTINGS = tuple(engine_settings())
+
+
+def add_settings_arguments(
+    parser: argparse.ArgumentParser, only: Sequence[str] | None = None
+) -> None:
+    """One flag per setting; ``only`` keeps the named settings (``"llm"`` a whole section,
+    ``"limits.max_text_cache_bytes"`` one field)."""
     group = parser.add_argument_group("settings (flag > environment variable > default)")
     for flag, path, field in settings_flags():
+        if only is not None and path[0] not in only and ".".join(path) not in only:
+            continue
         kwargs, _ = _flag_type(field)
         default = field.get_default(call_default_factory=True)
         shown = "(secret)" if "key" in path[-1] else default
@@ -173,10 +211,46 @@ def build_parser() -> argparse.ArgumentParser:
     task.add_argument("--target", help='e.g. "cow"')
     add_reward_option_arguments(score)
     score.add_argument("--out", type=Path, default=None, help="directory for overlay PNGs")
-    add_settings_arguments(score)
+    score.add_argument(
+        "--scale",
+        choices=MAP_SCALES,
+        default="absolute",
+        help="overlay colours: absolute = probability 0-1; auto = each map's own min-max",
+    )
+    add_settings_arguments(score, only=ENGINE_SETTINGS)
+
+    from .relabel import add_arguments as add_relabel_arguments
+
+    relabel = commands.add_parser(
+        "relabel", help="score recorded episodes into reward files (resumable; --ray: Ray Data)"
+    )
+    add_relabel_arguments(relabel)
+    add_reward_option_arguments(relabel)
+    add_settings_arguments(relabel, only=(*ENGINE_SETTINGS, "batching.max_batch_frames"))
+
+    inspect = commands.add_parser(
+        "inspect", help="offline episode report: overlay GIF with reward curves, HTML, CSV"
+    )
+    inspect.add_argument(
+        "episodes", nargs="+", type=Path,
+        help="frame directories, videos/GIFs, .npz/.npy of uint8 [T,H,W,3], or images",
+    )  # fmt: skip
+    task = inspect.add_mutually_exclusive_group(required=True)
+    task.add_argument("--instruction", help='e.g. "hunt a cow"')
+    task.add_argument("--target", help='e.g. "cow"')
+    add_reward_option_arguments(inspect)
+    inspect.add_argument("--scale", choices=MAP_SCALES, default="absolute")
+    inspect.add_argument("--max-frames", type=int, default=1024, help="per episode")
+    inspect.add_argument("--out", type=Path, default=Path("inspect-reports"))
+    add_settings_arguments(inspect, only=ENGINE_SETTINGS)
 
     openapi = commands.add_parser("openapi", help="write or check openapi.yaml")
-    openapi.add_argument("--output", type=Path, default=Path("openapi.yaml"))
+    openapi.add_argument(
+        "--output",
+        type=Path,
+        default=None,
+        help="default: openapi.yaml at the root of the reward-service checkout you are in",
+    )
     openapi.add_argument(
         "--check", action="store_true", help="exit 1 if the file differs from the app's schema"
     )
@@ -339,8 +413,27 @@ def cmd_score(args: argparse.Namespace, settings: Settings) -> int:
                 target=target,
                 reward=reward,
                 synthetic=result.synthetic,
+                map_scale=args.scale,
             )
             (args.out / f"{path.stem}_overlay.png").write_bytes(encode_png(image))
+    return 0
+
+
+def cmd_inspect(args: argparse.Namespace, settings: Settings) -> int:
+    from .app import build_engine
+    from .inspect import load_episode, score_episode, write_report
+
+    episodes = [load_episode(path, args.max_frames) for path in args.episodes]  # fail early
+    engine = build_engine(settings)
+    if engine.info.synthetic:
+        print("WARNING: synthetic (untrained) weights: the reports are noise", file=sys.stderr)
+    for episode in episodes:
+        report = score_episode(
+            engine, episode, target=args.target, instruction=args.instruction,
+            **reward_option_values(args),
+        )  # fmt: skip
+        for path in write_report(report, args.out, map_scale=args.scale):
+            print(path)
     return 0
 
 
@@ -353,17 +446,39 @@ def openapi_yaml() -> str:
     return yaml.safe_dump(spec, sort_keys=False, allow_unicode=True, width=100)
 
 
+def repository_openapi_path(start: Path) -> Path | None:
+    """``openapi.yaml`` at the root of the reward-service checkout holding ``start``, if any:
+    run elsewhere, the command must not drop (or compare) an ``openapi.yaml`` in whatever
+    directory it happens to run in."""
+    for directory in (start, *start.parents):
+        project = directory / "pyproject.toml"
+        if project.is_file() and re.search(
+            r'^name = "reward-service"$', project.read_text("utf-8"), re.M
+        ):
+            return directory / "openapi.yaml"
+    return None
+
+
 def cmd_openapi(args: argparse.Namespace) -> int:
+    output = args.output or repository_openapi_path(Path.cwd().resolve())
+    if output is None:
+        print(
+            "error: not inside the reward-service repository: pass --output PATH",
+            file=sys.stderr,
+        )
+        return 2
     text = openapi_yaml()
     if args.check:
-        current = args.output.read_text("utf-8") if args.output.is_file() else ""
-        if current != text:
-            print(f"{args.output} is out of date: run `reward-service openapi`", file=sys.stderr)
+        if not output.is_file():
+            print(f"{output} not found: nothing to check", file=sys.stderr)
             return 1
-        print(f"{args.output} is up to date")
+        if output.read_text("utf-8") != text:
+            print(f"{output} is out of date: run `reward-service openapi`", file=sys.stderr)
+            return 1
+        print(f"{output} is up to date")
         return 0
-    args.output.write_text(text, "utf-8")
-    print(f"wrote {args.output}")
+    output.write_text(text, "utf-8")
+    print(f"wrote {output}")
     return 0
 
 
@@ -442,7 +557,11 @@ def cmd_weights_import(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        settings = settings_from_args(args) if args.command in ("serve", "score") else None
+        settings = (
+            settings_from_args(args)
+            if args.command in ("serve", "score", "inspect", "relabel")
+            else None
+        )
     except ValidationError as exc:
         print(f"invalid settings:\n{exc}", file=sys.stderr)
         return 2
@@ -456,6 +575,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "score":
             assert settings is not None
             return cmd_score(args, settings)
+        if args.command == "inspect":
+            assert settings is not None
+            return cmd_inspect(args, settings)
+        if args.command == "relabel":
+            from .relabel import run as cmd_relabel
+
+            assert settings is not None
+            return cmd_relabel(args, settings, reward_option_values(args))
         if args.command == "openapi":
             return cmd_openapi(args)
         if args.command == "settings":

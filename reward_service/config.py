@@ -285,6 +285,15 @@ class Settings(BaseSettings):
             raise ValueError("dtype=float16 needs device=cuda; use bfloat16 on CPU")
         if self.model_preset == "tiny" and not (self.checkpoint or "").startswith("synthetic:"):
             raise ValueError("model_preset=tiny only works with checkpoint=synthetic:<seed>")
+        if self.backend != "mineclip" and (self.model_preset != "attn" or not self.checkpoint):
+            raise ValueError(
+                "an openclip backend takes no model_preset and needs a checkpoint: "
+                "synthetic:<seed>, pretrained:<tag> or a local open_clip file"
+            )
+        if self.input_size is not None and self.backend == "mineclip":
+            raise ValueError("input_size applies to openclip backends (MineCLIP sees 160x256)")
+        if self.vocabulary_file is not None and not self.vocabulary_file.expanduser().is_file():
+            raise ValueError(f"vocabulary_file {self.vocabulary_file} does not exist")
         if self.batching.max_queue_frames < self.batching.max_batch_frames:
             raise ValueError("batching.max_queue_frames must be >= batching.max_batch_frames")
         if (
