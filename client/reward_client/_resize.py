@@ -18,7 +18,10 @@ from __future__ import annotations
 import numpy as np
 
 F32 = np.float32
-BLOCK_ROWS = 32  # output rows per matrix product: small bands, few calls
+# Output rows per matrix product. Small: a band of 4 rows multiplies few zeros, and a product
+# this small runs on the calling thread — larger ones start BLAS's thread pool, which next to an
+# RL trainer's busy cores made the same resize several times slower.
+BLOCK_ROWS = 4
 
 
 def filter_matrix(in_size: int, out_size: int) -> np.ndarray:
