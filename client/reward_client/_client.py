@@ -131,7 +131,7 @@ class RewardClient(BaseClient):
     def mineclip_rewards(
         self, embeddings: Any, prompt: str, negative_prompts: Sequence[str] | None = None
     ) -> np.ndarray:
-        """MineCLIP video reward of windows of CLS embeddings [B, T, 512] → float32 [B]."""
+        """MineCLIP video reward of windows of CLS embeddings [B, T, E] → float32 [B]."""
         body, headers = self._mineclip_call(embeddings, prompt, negative_prompts)
         return self._mineclip_result(self._request("POST", "/v1/mineclip-rewards", body, headers))
 
