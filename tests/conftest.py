@@ -14,6 +14,7 @@ Markers are given here by what a test uses, not by decorating tests one by one:
 from __future__ import annotations
 
 import fnmatch
+import inspect
 import json
 from pathlib import Path
 
@@ -47,6 +48,27 @@ SLOW_TESTS = (
 )
 
 
+PROCESS_MARKERS = ("ServerProcess(", "subprocess.", "sys.executable")
+"""Text that shows a test (or one of its fixtures) starting a process: a fresh interpreter
+costs seconds (torch), which is what the fast loop must not pay."""
+
+
+def own_sources(item: pytest.Item) -> list[str]:
+    """The source of the test function and of the fixtures it uses, where Python has it."""
+    functions = [getattr(item, "function", None)]
+    fixtureinfo = getattr(item, "_fixtureinfo", None)
+    if fixtureinfo is not None:
+        for definitions in fixtureinfo.name2fixturedefs.values():
+            functions += [definition.func for definition in definitions]
+    sources = []
+    for function in functions:
+        try:
+            sources.append(inspect.getsource(function))
+        except (OSError, TypeError):
+            continue
+    return sources
+
+
 def is_slow(item: pytest.Item) -> bool:
     """Whether ``item`` needs a real server process or the full-size model."""
     suite = Path(str(item.fspath)).relative_to(TESTS).parts[:-1]
@@ -55,6 +77,8 @@ def is_slow(item: pytest.Item) -> bool:
     if any(fnmatch.fnmatchcase(item.nodeid, pattern) for pattern in SLOW_TESTS):
         return True
     if set(getattr(item, "fixturenames", ())) & SLOW_FIXTURES:
+        return True
+    if any(marker in source for source in own_sources(item) for marker in PROCESS_MARKERS):
         return True
     callspec = getattr(item, "callspec", None)
     return callspec is not None and callspec.params.get("api") == "server"
@@ -128,7 +152,7 @@ def full_engine(full_model, full_cache_dir: Path):
 @pytest.fixture(scope="session")
 def tiny_cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The session's ``cache_dir`` for tiny-model servers: ``tiny_engine`` fills its ``text/``
-    once, so a ``ServerProcess(tiny_cache_dir)`` warms up from disk instead of recomputing the
+    once, so a test server started on this directory warms up from disk instead of recomputing the
     vocabulary."""
     return tmp_path_factory.mktemp("tiny-cache")
 

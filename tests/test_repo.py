@@ -141,13 +141,24 @@ def test_repo_readme_performance_section_is_rendered_from_the_committed_bench_ru
 class FakeItem:
     """What ``tests.conftest.is_slow`` reads of a collected pytest item."""
 
-    def __init__(self, nodeid: str, fixtures: tuple[str, ...] = (), api: str | None = None):
-        self.nodeid, self.fixturenames = nodeid, list(fixtures)
+    def __init__(
+        self, nodeid: str, fixtures: tuple[str, ...] = (), api: str | None = None, function=None
+    ):
+        self.nodeid, self.fixturenames, self.function = nodeid, list(fixtures), function
         self.fspath = REPO / nodeid.split("::")[0]
         self.callspec = None if api is None else type("CallSpec", (), {"params": {"api": api}})
 
     def get_closest_marker(self, name: str) -> None:
         return None
+
+
+def starts_a_server(tmp_path):
+    with ServerProcess(tmp_path):
+        pass
+
+
+def is_plain():
+    assert sum([1, 2]) == 3
 
 
 @pytest.mark.parametrize(
@@ -163,6 +174,8 @@ class FakeItem:
         (FakeItem("tests/golden/test_golden_model.py::test_vision"), True),
         (FakeItem("tests/test_cli.py::test_cli_serve_bad_checkpoint_is_one_line[directory]"), True),
         (FakeItem("tests/test_cli.py::test_cli_serve_without_weights_explains"), False),
+        (FakeItem("tests/test_x.py::test_serves", function=starts_a_server), True),
+        (FakeItem("tests/test_x.py::test_plain", function=is_plain), False),
     ],
     ids=lambda value: value.nodeid if isinstance(value, FakeItem) else None,
 )
