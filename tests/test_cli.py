@@ -30,9 +30,10 @@ TINY_FLAGS = ["--checkpoint", "synthetic:0", "--model-preset", "tiny"]
 
 
 @pytest.fixture(scope="module")
-def text_cache(tmp_path_factory) -> Path:
-    """One cache dir for the ``score`` runs, so the 66-word ensemble is computed once."""
-    return tmp_path_factory.mktemp("cli-cache")
+def text_cache(tiny_engine, tiny_cache_dir: Path) -> Path:
+    """The session's tiny cache dir, whose text features ``tiny_engine`` has filled: the ``score``
+    runs read the vocabulary from disk instead of computing it again."""
+    return tiny_cache_dir
 
 
 @pytest.fixture(autouse=True)
@@ -185,10 +186,8 @@ def test_cli_openapi_writes_parseable_yaml(tmp_path):
 # ----------------------------------------------------------------------------- score
 
 
-def test_cli_score_prints_table_and_writes_overlays(tmp_path, text_cache, capsys):
+def test_cli_score_prints_table_and_writes_overlays(tmp_path, text_cache, tiny_engine, capsys):
     """Each row and overlay is its own frame's: the engine's reward, max and picture, in order."""
-    from reward_service.engine import RewardEngine
-    from reward_service.models.config import TINY
     from reward_service.overlay import render_overlay
     from tests.conftest import read_frame
 
@@ -201,9 +200,7 @@ def test_cli_score_prints_table_and_writes_overlays(tmp_path, text_cache, capsys
     lines = captured.out.strip().splitlines()
     assert lines[0].split("\t") == ["frame", "target", "reward", "max_prob"]
     assert len(lines) == 1 + len(frames)
-    engine = RewardEngine.from_checkpoint(
-        "synthetic:0", config=TINY, dtype="float32", cache_dir=text_cache / "text"
-    )
+    engine = tiny_engine  # the same model as the command's (synthetic:0, tiny, float32)
     rgb = [read_frame(name) for name in names]
     expected = engine.rewards(rgb, targets="cow")
     assert len(set(np.round(expected.rewards, 6))) == len(frames)  # a swapped row would show

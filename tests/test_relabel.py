@@ -24,8 +24,9 @@ def tiny_settings(cache_dir: Path) -> Settings:
 
 
 @pytest.fixture(scope="module")
-def engine(tmp_path_factory: pytest.TempPathFactory) -> RewardEngine:
-    return build_engine(tiny_settings(tmp_path_factory.mktemp("relabel-cache")))
+def engine(tiny_engine: RewardEngine, tiny_cache_dir: Path) -> RewardEngine:
+    """The command's engine, built as ``relabel`` builds it, on the session's warm text cache."""
+    return build_engine(tiny_settings(tiny_cache_dir))
 
 
 def write_episodes(root: Path) -> dict[str, np.ndarray]:
@@ -103,14 +104,19 @@ def test_relabel_refuses_two_episodes_writing_one_output(tmp_path: Path, engine)
         relabel(episodes, RelabelJob(target="cow", output=tmp_path / "out"), engine=engine)
 
 
-def test_relabel_command_scores_then_skips(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
+def test_relabel_command_scores_then_skips(
+    tmp_path: Path,
+    tiny_engine: RewardEngine,
+    tiny_cache_dir: Path,
+    capsys: pytest.CaptureFixture[str],
+):
     from reward_service.cli import main
 
     write_episodes(tmp_path / "episodes")
     argv = [
         "relabel", str(tmp_path / "episodes"), "--target", "cow", "--kernel", "linear",
         "--maps", "--no-progress", "--checkpoint", "synthetic:0", "--model-preset", "tiny",
-        "--dtype", "float32", "--cache-dir", str(tmp_path / "cache"),
+        "--dtype", "float32", "--cache-dir", str(tiny_cache_dir),
     ]  # fmt: skip
     assert main(argv) == 0
     first = capsys.readouterr()

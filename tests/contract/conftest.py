@@ -30,7 +30,6 @@ from fastapi import FastAPI
 from reward_service.app import create_app
 from reward_service.config import Settings
 from reward_service.engine import RewardEngine
-from reward_service.models.config import TINY
 from tests.servers import ServerProcess
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -177,19 +176,16 @@ class ServerApi:
 
 
 @pytest.fixture(scope="session")
-def contract_cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The service's cache_dir (text features live in ``<cache_dir>/text``, as in ``serve``)."""
-    return tmp_path_factory.mktemp("contract-cache")
+def contract_cache_dir(tiny_cache_dir: Path) -> Path:
+    """The service's cache_dir (text features live in ``<cache_dir>/text``, as in ``serve``): the
+    session's tiny one, which ``engine`` has filled before any server warms up from it."""
+    return tiny_cache_dir
 
 
 @pytest.fixture(scope="session")
-def engine(contract_cache_dir: Path) -> RewardEngine:
-    """The tiny synthetic engine, warm; shared by every in-process app and used as the oracle."""
-    engine = RewardEngine.from_checkpoint(
-        "synthetic:0", config=TINY, dtype="float32", cache_dir=contract_cache_dir / "text"
-    )
-    engine.warm_up()
-    return engine
+def engine(tiny_engine: RewardEngine) -> RewardEngine:
+    """The session's tiny synthetic engine, warm; shared by every in-process app and the oracle."""
+    return tiny_engine
 
 
 @pytest.fixture(scope="session")
