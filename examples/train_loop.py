@@ -125,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if client.model().get("synthetic"):
             print("note: the server runs SYNTHETIC (untrained) weights: rewards are meaningless")
+        sent_before = client.requests_sent  # the /v1/model reads above are not the loop's
         obs, _ = envs.reset(seed=args.seed)
         focal_sum, episodes, started = 0.0, 0, time.perf_counter()
         for step in range(1, args.steps + 1):
@@ -138,12 +139,13 @@ def run(args: argparse.Namespace) -> int:
                     f"map max {float(obs['confidence_map'].max()):.3f}"
                 )
         elapsed = time.perf_counter() - started
+        requests = client.requests_sent - sent_before
     finally:
         envs.close()
         client.close()
     count = args.steps * args.envs
     print(f"episodes finished: {episodes}")
-    print(f"requests: {envs.scorer.requests} ({elapsed / args.steps * 1000:.1f} ms per step)")
+    print(f"requests: {requests} ({elapsed / args.steps * 1000:.1f} ms per step)")
     timings = envs.timings()  # rolling per-step stats: where the step time goes
     print(
         "mean ms per step: env {:.1f}, reward request {:.1f} (server {:.1f})".format(
