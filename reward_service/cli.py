@@ -363,6 +363,10 @@ def cmd_serve(settings: Settings) -> int:
         timeout_graceful_shutdown=int(settings.shutdown_grace_s),
         access_log=settings.log_level == "debug",
         http=bounded_protocol(settings.connections),
+        # asyncio's loop, not whichever is installed: uvicorn's "auto" takes uvloop when present
+        # (the ray extra brings it), and under uvloop a connection past the cap is closed
+        # without its 503 when descriptors run short; the connection bounds are tested on asyncio.
+        loop="asyncio",
         backlog=ACCEPT_BACKLOG,
         timeout_keep_alive=math.ceil(settings.connections.keep_alive_timeout_s),
     )

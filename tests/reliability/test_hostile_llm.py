@@ -157,8 +157,10 @@ def test_hostile_llm_hangs_cost_other_requests_nothing(
     for (_, answer), text in zip(resolved, INSTRUCTIONS, strict=True):
         assert answer["source"] == "rules"
         assert answer["target"] == EXPECTED[text.split()[2]]
-    assert all(answer == {"target": "cow", "object_centric": True, "source": "rules"}
-               for _, answer in after)  # fmt: skip
+    expected_after = {
+        "target": "cow", "object_centric": True, "source": "rules", "resolver": "rules-minecraft"
+    }  # fmt: skip
+    assert all(answer == expected_after for _, answer in after), after
     slowest_resolution = max(seconds for seconds, _ in resolved)
     # each caller waited about one deadline at most, not for the calls queued ahead of it
     assert slowest_resolution < 2 * LLM_TIMEOUT_S
