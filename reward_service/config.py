@@ -27,8 +27,8 @@ class BatchingSettings(BaseModel):
 
     max_batch_frames: int = Field(32, ge=1, le=1024, description="frames per model call")
     # Only paid when more concurrent callers are expected than are queued (a lone caller never
-    # waits); 20 ms covers 16 single-frame clients coming back over loopback on 2 cores, where
-    # 5 ms left them split into half-size batches.
+    # waits); long enough for single-frame clients answered together to come back into one batch
+    # (bench's concurrent-clients rows measure it; too short a wait splits them in half batches).
     max_wait_ms: float = Field(
         20.0,
         ge=0.0,

@@ -108,7 +108,7 @@ def _resize_batch(frames_uint8: torch.Tensor, size: tuple[int, int]) -> torch.Te
 
 def _as_tensor(frames: np.ndarray) -> torch.Tensor:
     """A tensor sharing the array's memory; read-only arrays (views of request bytes) are copied
-    once, because torch tensors must be writable (one memcpy: ~1 ms per 64 frames)."""
+    once, because torch tensors must be writable (one memcpy, small next to the encoder)."""
     frames = np.ascontiguousarray(frames)
     if not frames.flags.writeable:
         frames = frames.copy()
