@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Any
+import time
+from functools import partial
+from typing import Any, TypeVar
 
 from fastapi import Request
+from pydantic import BaseModel
 
 from ...config import (
     MAX_EXTRA_WORDS,
@@ -13,8 +16,18 @@ from ...config import (
     MAX_VOCABULARY_WORDS,
     MAX_WINDOW_FRAMES,
     LimitSettings,
+    Settings,
 )
-from ..codecs import MEDIA_JSON, MSGPACK_ALIASES, MsgpackLimits, media_type
+from ...service import RewardService
+from ..codecs import (
+    MEDIA_JSON,
+    MSGPACK_ALIASES,
+    MsgpackLimits,
+    decode_frames,
+    is_raw_block,
+    media_type,
+)
+from ..deps import parse_json, parse_msgpack, validate
 
 
 def body_format(request: Request) -> str:
@@ -68,3 +81,44 @@ def mineclip_json_values(embed_dim: int, max_windows: int) -> int:
 
 # A targets body is one instruction: the floor is far more than it needs.
 TARGETS_JSON_VALUES = MIN_JSON_VALUES
+
+
+TaskT = TypeVar("TaskT", bound=BaseModel)
+
+
+async def read_frames_request(
+    request: Request,
+    service: RewardService,
+    settings: Settings,
+    json_model: type[TaskT],
+    msgpack_task: type[BaseModel],
+) -> tuple[TaskT | BaseModel, Any, float]:
+    """A frames-carrying body (``/v1/rewards``, ``/v1/embeddings``) → (its other fields
+    validated, the decoded frames, when decoding ended), within the request limits.
+
+    The JSON form validates as ``json_model`` (frames included); the msgpack form carries its
+    frames as bytes, so they are taken out before the rest validates as ``msgpack_task``.
+    """
+    body = await request.body()  # size and media type already checked by the RequestGuard
+    limits = settings.limits
+    task: TaskT | BaseModel
+    if body_format(request) == "msgpack":
+        payload = await parse_msgpack(service, body, msgpack_limits(limits))
+        raw_frames = payload.pop("frames", None)
+        task = validate(msgpack_task, payload)
+    else:
+        parsed = await parse_json(service, json_model, body, max_values=rewards_json_values())
+        raw_frames = [frame.model_dump() for frame in parsed.frames]  # type: ignore[attr-defined]
+        task = parsed
+    decode = partial(
+        decode_frames,
+        raw_frames,
+        limits.max_image_pixels,
+        limits.max_frames_per_request,
+        max_request_pixels=limits.max_request_pixels,
+        fit=service.fit_frame,
+    )
+    # A raw msgpack block decodes to a view of the body: inline is cheaper than a thread hop.
+    # Images (PNG/JPEG, base64) decode on the decoding threads; the event loop keeps serving.
+    frames = decode() if is_raw_block(raw_frames) else await service.in_decode_pool(decode)
+    return task, frames, time.perf_counter()

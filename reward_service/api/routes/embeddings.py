@@ -12,12 +12,11 @@ from functools import partial
 
 from fastapi import APIRouter, Request, Response
 
-from ..codecs import decode_frames, is_raw_block
 from ..convert import embeddings_payload, reply
-from ..deps import ServiceDep, SettingsDep, parse_json, parse_msgpack, validate
+from ..deps import ServiceDep, SettingsDep
 from ..errors import ERROR_RESPONSES
 from ..schemas import EmbeddingsRequest, EmbeddingsResponse, EmbeddingsTask
-from .common import body_format, json_request_body, msgpack_limits, rewards_json_values
+from .common import json_request_body, read_frames_request
 
 router = APIRouter(tags=["rewards"])
 
@@ -39,27 +38,9 @@ MSGPACK_NOTE = (
 )
 async def embeddings(request: Request, service: ServiceDep, settings: SettingsDep) -> Response:
     started = time.perf_counter()
-    body = await request.body()  # size and media type already checked by the RequestGuard
-    limits = settings.limits
-    if body_format(request) == "msgpack":
-        payload = await parse_msgpack(service, body, msgpack_limits(limits))
-        raw_frames = payload.pop("frames", None)
-        validate(EmbeddingsTask, payload)  # no other field
-    else:
-        parsed = await parse_json(
-            service, EmbeddingsRequest, body, max_values=rewards_json_values()
-        )
-        raw_frames = [frame.model_dump() for frame in parsed.frames]
-    decode = partial(
-        decode_frames,
-        raw_frames,
-        limits.max_image_pixels,
-        limits.max_frames_per_request,
-        max_request_pixels=limits.max_request_pixels,
-        fit=service.fit_frame,
+    _, frames, decoded_at = await read_frames_request(
+        request, service, settings, EmbeddingsRequest, EmbeddingsTask
     )
-    frames = decode() if is_raw_block(raw_frames) else await service.in_decode_pool(decode)
-    decoded_at = time.perf_counter()
     outcome = await service.embeddings(frames)
     timings = {"decode": round((decoded_at - started) * 1000, 3), **outcome.timings_ms}
     model = service.model

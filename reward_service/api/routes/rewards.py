@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import time
 from functools import partial
+from typing import cast
 
 from fastapi import APIRouter, Request, Response
 
-from ..codecs import decode_frames, is_raw_block
 from ..convert import reply, reward_options, rewards_json, rewards_msgpack
-from ..deps import ServiceDep, SettingsDep, parse_json, parse_msgpack, validate
+from ..deps import ServiceDep, SettingsDep
 from ..errors import ERROR_RESPONSES
 from ..schemas import RewardsRequest, RewardsResponse, RewardsTask
-from .common import body_format, json_request_body, msgpack_limits, rewards_json_values
+from .common import json_request_body, read_frames_request
 
 router = APIRouter(tags=["rewards"])
 
@@ -35,28 +35,10 @@ MSGPACK_NOTE = (
 )
 async def rewards(request: Request, service: ServiceDep, settings: SettingsDep) -> Response:
     started = time.perf_counter()
-    body = await request.body()  # size and media type already checked by the RequestGuard
-    limits = settings.limits
-    if body_format(request) == "msgpack":
-        payload = await parse_msgpack(service, body, msgpack_limits(limits))
-        raw_frames = payload.pop("frames", None)
-        task: RewardsTask = validate(RewardsTask, payload)
-    else:
-        parsed = await parse_json(service, RewardsRequest, body, max_values=rewards_json_values())
-        raw_frames = [frame.model_dump() for frame in parsed.frames]
-        task = parsed
-    decode = partial(
-        decode_frames,
-        raw_frames,
-        limits.max_image_pixels,
-        limits.max_frames_per_request,
-        max_request_pixels=limits.max_request_pixels,
-        fit=service.fit_frame,
+    parsed, frames, decoded_at = await read_frames_request(
+        request, service, settings, RewardsRequest, RewardsTask
     )
-    # A raw msgpack block decodes to a view of the body: inline is cheaper than a thread hop.
-    # Images (PNG/JPEG, base64) decode on the decoding threads; the event loop keeps serving.
-    frames = decode() if is_raw_block(raw_frames) else await service.in_decode_pool(decode)
-    decoded_at = time.perf_counter()
+    task = cast(RewardsTask, parsed)  # RewardsRequest is a RewardsTask with its frames
     outcome = await service.rewards(
         frames,
         targets=task.target if task.target is not None else task.targets,
