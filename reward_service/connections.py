@@ -36,15 +36,16 @@ from .config import ConnectionSettings
 
 log = logging.getLogger("reward_service")
 
-ACCEPT_BACKLOG = 128
+ACCEPT_BACKLOG = 64
 """Pending connections the kernel queues for us (uvicorn's default is 2048). asyncio accepts up
-to this many in one go before the protocol of any of them can refuse it, and closes refused ones
-only on its next turn, so a flood holds up to two such bursts of descriptors at a moment: they
-are part of the reserve below."""
+to this many in one go before the protocol of any of them can refuse it, and a refused one is
+closed three loop turns after its accept (the accept task starts, ``connection_made`` refuses,
+the close runs) while every turn accepts another burst: a flood holds up to three bursts of
+descriptors at a moment. They are part of the reserve below, so the burst is kept small."""
 
-FD_RESERVE = 64 + 2 * ACCEPT_BACKLOG
+FD_RESERVE = 64 + 4 * ACCEPT_BACKLOG
 """File descriptors kept free of client connections: weights, caches, logs, LLM calls, and the
-accept bursts."""
+accept bursts in flight (three, and one to spare)."""
 
 
 def _raw_response(code: str, message: str, details: dict[str, Any]) -> bytes:

@@ -253,8 +253,10 @@ def test_inspector_reads_gif_video_and_npz_episodes(
     page.fill("#target", "cow")
     for path, count in ((gif, 4), (webm, 8), *((array, 4) for array in arrays)):
         page.set_input_files("#frames-input", str(path))
-        page.wait_for_function(
-            f"document.getElementById('frame-label').textContent.startsWith('1 / {count}:')"
+        page.wait_for_function(  # this file's frames, not the last file's (also 4)
+            "([prefix]) => document.getElementById('frame-label').textContent"
+            ".startsWith(prefix)",
+            arg=[f"1 / {count}: {path.name}"],
         )
         page.click("#score-button")
         page.wait_for_function(

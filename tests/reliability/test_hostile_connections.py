@@ -236,7 +236,9 @@ def test_hostile_connection_cap_stays_below_the_descriptor_limit(tmp_path: Path)
         def command(self) -> list[str]:
             return ["prlimit", f"--nofile={soft}:{soft}", "--", *super().command()]
 
-    with LimitedServer(tmp_path, args=("--connections-header-timeout-s", "5")) as limited:
+    with LimitedServer(tmp_path, args=("--connections-header-timeout-s", "60")) as limited:
+        # the admitted connections stay open for the whole flood (a shorter header deadline
+        # would free their slots for the flood's last connections, which then time out: 408)
         sockets = [socket.create_connection(("127.0.0.1", limited.port)) for _ in range(600)]
         try:
             with limited.http(timeout=WAIT_S) as client:
@@ -251,6 +253,8 @@ def test_hostile_connection_cap_stays_below_the_descriptor_limit(tmp_path: Path)
         with limited.http(timeout=WAIT_S) as client:
             assert client.get("/healthz").status_code == 200
         log = limited.log()
-    assert all(answer.startswith(b"HTTP/1.1 503") for answer in answers), answers[:3]
+    assert all(answer.startswith(b"HTTP/1.1 503") for answer in answers), [
+        a for a in answers if not a.startswith(b"HTTP/1.1 503")
+    ][:3]
     assert "lowered to" in log
     assert "out of system resource" not in log and "Too many open files" not in log
