@@ -26,7 +26,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -304,16 +304,29 @@ class RewardEngine:
         """True once :meth:`warm_up` has finished (the default vocabulary is cached)."""
         return self._ready.is_set()
 
-    def warm_up(self, *, progress: bool = False) -> None:
-        """Compute (or read from disk) the default vocabulary and the video-reward prompts."""
+    def warm_up(
+        self, *, progress: bool = False, on_progress: Callable[[int, int], None] | None = None
+    ) -> None:
+        """Compute (or read from disk) the default vocabulary and the video-reward prompts.
+
+        Args:
+            progress: a progress bar on stderr (in-process users).
+            on_progress: called ``(done, total)`` words on this thread, first with ``done=0``
+                (the server logs it and shows it in ``/readyz``).
+        """
         started = time.perf_counter()
-        words: Sequence[str] | Iterator[str] = self.backend.default_vocabulary
+        vocabulary = self.backend.default_vocabulary
+        words: Sequence[str] | Iterator[str] = vocabulary
         if progress:
             from tqdm import tqdm
 
             words = tqdm(words, desc="text ensemble", unit="word")
-        for word in words:
+        if on_progress is not None:
+            on_progress(0, len(vocabulary))
+        for done, word in enumerate(words, start=1):
             self.text.cache_word(word)
+            if on_progress is not None:
+                on_progress(done, len(vocabulary))
         if isinstance(self.backend, VideoRewardBackend):
             self.text.prompt_features(self.backend.negative_prompts)
         self.pad_embedding()

@@ -41,6 +41,7 @@ from .engine import FrameFeatures, ModelInfo, RewardEngine, RewardOptions, Rewar
 from .errors import InvalidInputError, NotReadyError, RewardServiceError
 from .targets import Resolution
 from .text_cache import CacheStats
+from .warm_up import WarmUpProgress
 
 log = logging.getLogger(__name__)
 
@@ -155,13 +156,15 @@ class RewardService:
         )
         self._draining = False
         self._warm_task: asyncio.Task[None] | None = None
+        self.warm_up_progress = WarmUpProgress()  # written on the model thread, read by /readyz
 
     # ------------------------------------------------------------------ lifecycle
 
     async def start(self, *, warm_up: bool = True) -> None:
         await self.batcher.start()
         if warm_up:
-            self._warm_task = asyncio.create_task(self.on_model_thread(self.engine.warm_up))
+            warm = partial(self.engine.warm_up, on_progress=self.warm_up_progress)
+            self._warm_task = asyncio.create_task(self.on_model_thread(warm))
 
     def drain(self) -> None:
         """Stop taking new work: readiness turns false and new scoring requests get 503
@@ -191,7 +194,16 @@ class RewardService:
         if self._draining:
             raise NotReadyError("the server is shutting down")
         if not self.engine.ready:
-            raise NotReadyError("warming up the text-feature cache")
+            progress = self.warm_up_progress.snapshot()
+            if not progress["total"]:  # the warm-up has not started (or was not asked for)
+                raise NotReadyError("warming up the text-feature cache")
+            eta = progress["eta_s"]
+            left = "" if eta is None else f", about {eta:.0f} s left"
+            raise NotReadyError(
+                f"warming up the text-feature cache: {progress['done']}/{progress['total']} "
+                f"vocabulary words{left}",
+                details={"warm_up": progress},
+            )
 
     # ---------------------------------------------------------------- description
 

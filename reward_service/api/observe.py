@@ -87,13 +87,25 @@ class RequestObserver:
         self.metrics.requests.labels(path, method, str(status)).inc()
         self.metrics.latency.labels(path).observe(seconds)
         if status >= 400:
-            log.info(
+            log.log(
+                logging.DEBUG if _probe_not_ready(path, status) else logging.INFO,
                 "request %s %s %s -> %d",
                 rid,
                 escaped(scope["method"], 32),
                 escaped(scope["path"], MAX_LOGGED_PATH),
                 status,
             )
+
+
+PROBE_PATHS = frozenset({"/healthz", "/readyz", "/metrics"})
+"""Polled by orchestrators every few seconds: their ordinary answers are not news."""
+
+
+def _probe_not_ready(path: str, status: int) -> bool:
+    """A probe's 503 is readiness saying "not yet" (loading, warming up, draining), one per poll
+    for minutes on a cold start: DEBUG, since the warm-up and the drain log their own progress
+    at INFO. A probe's other failures (a 500 from ``/metrics``) stay at INFO."""
+    return path in PROBE_PATHS and status == 503
 
 
 def escaped(text: str, limit: int) -> str:
