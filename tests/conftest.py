@@ -16,6 +16,7 @@ from __future__ import annotations
 import fnmatch
 import inspect
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -173,6 +174,32 @@ def tiny_engine(tiny_cache_dir: Path):
     )
     engine.warm_up()
     return engine
+
+
+@pytest.fixture(scope="session")
+def tiny_warm_text(tiny_engine, tiny_cache_dir: Path, tmp_path_factory) -> Path:
+    """A snapshot of ``tiny_engine``'s text cache right after its warm-up (the default
+    vocabulary and the negative prompts, nothing a later test added): the seed of
+    :func:`copy_warm_text`. Never written to."""
+    snapshot = tmp_path_factory.mktemp("tiny-warm-text") / "text"
+    shutil.copytree(tiny_cache_dir / "text", snapshot)
+    return snapshot
+
+
+def copy_warm_text(tiny_warm_text: Path, destination: Path) -> Path:
+    """A private, writable copy of the warm tiny text cache at ``destination``: an engine (or
+    server) on ``synthetic:0`` TINY with ``cache_dir=destination`` reads the default vocabulary
+    from disk instead of computing it (the cold ensemble is most of a tiny engine's cost), and
+    whatever it adds stays in this copy, so no other test sees it. Text features do not depend
+    on the image dtype, so bf16 engines read the same files."""
+    shutil.copytree(tiny_warm_text, destination, dirs_exist_ok=True)
+    return destination
+
+
+@pytest.fixture
+def warm_text_dir(tiny_warm_text: Path, tmp_path: Path) -> Path:
+    """This test's own copy of the warm tiny text cache (see :func:`copy_warm_text`)."""
+    return copy_warm_text(tiny_warm_text, tmp_path / "warm-text")
 
 
 def assert_served_bf16(engine) -> None:

@@ -18,7 +18,7 @@ from reward_service.errors import InvalidInputError, NotObjectCentricError, Unkn
 from reward_service.models.config import TINY
 from reward_service.rewards.focal import focal_kernel, focal_rewards
 from reward_service.vocabulary import default_vocabulary
-from tests.conftest import assert_served_bf16, read_frame
+from tests.conftest import assert_served_bf16, copy_warm_text, read_frame
 
 GRID = (10, 16)
 EMBED = TINY.embed_dim
@@ -27,14 +27,18 @@ VOCAB = ("cow", "pig", "sheep", "tree", "grass", "water", "sky")
 
 
 @pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory) -> Path:
-    return tmp_path_factory.mktemp("engine-text-cache")
+def cache_dir(tmp_path_factory, tiny_warm_text) -> Path:
+    """This module's own copy of the session's warm tiny text cache: its engines read the
+    default vocabulary instead of computing it, and the words its tests add stay here."""
+    return copy_warm_text(tiny_warm_text, tmp_path_factory.mktemp("engine-text-cache"))
 
 
 @pytest.fixture(scope="module")
 def engine(cache_dir) -> RewardEngine:
     """The TINY engine of this module, with a text cache directory the tests know."""
-    return RewardEngine.from_checkpoint("synthetic:0", config=TINY, cache_dir=cache_dir)
+    return RewardEngine.from_checkpoint(
+        "synthetic:0", config=TINY, dtype="float32", cache_dir=cache_dir
+    )
 
 
 @pytest.fixture(scope="module")
@@ -416,10 +420,10 @@ def test_engine_mineclip_rewards_custom_negative_prompts(engine, window):
 # ------------------------------------------------------------------------- dtypes
 
 
-def test_engine_bfloat16_on_cpu_close_to_float32(engine, frames):
+def test_engine_bfloat16_on_cpu_close_to_float32(engine, frames, cache_dir):
     """The served bf16 towers run (and differ from float32) within about three times the
     deviation measured on the tiny model (maps 2.1e-3, rewards 4.6e-5 on these frames)."""
-    bf16 = RewardEngine(engine.loaded, dtype="bfloat16")
+    bf16 = RewardEngine(engine.loaded, dtype="bfloat16", cache_dir=cache_dir)
     assert_served_bf16(bf16)
     targets = ["pig", "cow", "pig"]
     options = {"vocabulary": VOCAB, "return_embeddings": True}
@@ -456,10 +460,12 @@ def test_engine_cuda_without_cuda_raises(engine):
 
 
 @pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
-def test_engine_batch_invariant_results_equal_each_frame_alone(engine, frames, dtype):
+def test_engine_batch_invariant_results_equal_each_frame_alone(engine, frames, cache_dir, dtype):
     """``batch_invariant=True``: bit-identical maps, rewards and embeddings alone or in a
     batch, in float32 and in bf16 (whose default chunked path may differ by a rounding)."""
-    invariant = RewardEngine(engine.loaded, dtype=dtype, batch_invariant=True)
+    invariant = RewardEngine(
+        engine.loaded, dtype=dtype, batch_invariant=True, cache_dir=cache_dir
+    )  # the text side is float32 in every image dtype: the module's warm words serve both
     batch = invariant.rewards(frames, targets="pig", return_embeddings=True)
     for index in range(len(frames)):
         alone = invariant.rewards(frames[index : index + 1], targets="pig", return_embeddings=True)
@@ -471,17 +477,30 @@ def test_engine_batch_invariant_results_equal_each_frame_alone(engine, frames, d
 # ------------------------------------------------------------- in-process defaults
 
 
-def test_engine_from_checkpoint_has_the_servers_defaults(tmp_path, monkeypatch, capsys):
+def test_engine_from_checkpoint_has_the_servers_defaults(
+    tmp_path, monkeypatch, capsys, tiny_warm_text
+):
     """Issue 16: in process, the same disk text cache location and ``auto`` dtype as
-    ``reward-service serve``, and a progress bar while the vocabulary is computed."""
+    ``reward-service serve``, and a progress bar while the vocabulary is computed.
+
+    The server's location is seeded with the warm vocabulary less two words: the engine reads
+    the rest from there (so it is the server's directory it uses) and computes those two with
+    the bar showing, instead of the whole vocabulary cold."""
     from reward_service.config import Settings
     from reward_service.hardware import auto_dtype
 
     monkeypatch.setenv("HOME", str(tmp_path))
+    server_dir = Settings(checkpoint="synthetic:0").cache_dir / "text"
+    assert str(server_dir).startswith(str(tmp_path))
+    copy_warm_text(tiny_warm_text, server_dir)
+    (words_dir,) = server_dir.glob("*/words")
+    for path in sorted(words_dir.glob("*.npy"))[:2]:
+        path.unlink()
+
     fresh = RewardEngine.from_checkpoint("synthetic:0", config=TINY)
     assert fresh.info.dtype == auto_dtype("cpu")
     fresh.rewards(np.zeros((1, 160, 256, 3), dtype=np.uint8), targets="cow")
     assert "text ensemble" in capsys.readouterr().err
-    server_dir = Settings(checkpoint="synthetic:0").cache_dir / "text"
-    assert str(server_dir).startswith(str(tmp_path))
-    assert len(list(server_dir.rglob("*.npy"))) == len(default_vocabulary())
+    stats = fresh.word_features.stats
+    assert (stats.disk_hits, stats.computed) == (len(default_vocabulary()) - 2, 2)
+    assert len(list(words_dir.glob("*.npy"))) == len(default_vocabulary())
