@@ -24,7 +24,9 @@ paths:
               description: 'msgpack map with the same fields as the JSON form; frames as {"data": <N*H*W*3
                 raw RGB bytes>, "shape": [N, H, W, 3]} or a list of {"raw": <bytes>, "shape": [H, W, 3]}
                 / {"png": <bytes>} / {"jpeg": <bytes>}. With Accept: application/msgpack the response
-                carries rewards/maps/embeddings as little-endian float32 byte blocks with their shapes.'
+                carries rewards/maps/embeddings as little-endian float32 byte blocks with their shapes;
+                top_words as a list, per frame, of {"words": [...], "indices": <uint16 block [rows, cols,
+                k]>, "probs": <float32 block [rows, cols, k]>}.'
         required: true
       responses:
         '200':
@@ -598,6 +600,11 @@ components:
           - type: 'null'
           title: Embedding
           description: 512-d CLS image embedding
+        top_words:
+          anyOf:
+          - $ref: '#/components/schemas/TopWordsModel'
+          - type: 'null'
+          description: each patch's most likely words (only with options.top_words > 0)
       type: object
       required:
       - reward
@@ -663,6 +670,41 @@ components:
       - source
       - resolver
       title: TargetsResponse
+    TopWordsModel:
+      properties:
+        words:
+          items:
+            type: string
+          type: array
+          title: Words
+          description: the words that rank in some patch's top k, in vocabulary order
+        indices:
+          items:
+            items:
+              items:
+                type: integer
+              type: array
+            type: array
+          type: array
+          title: Indices
+          description: '[rows][cols][k] positions in words, most likely first'
+        probs:
+          items:
+            items:
+              items:
+                type: number
+              type: array
+            type: array
+          type: array
+          title: Probs
+          description: '[rows][cols][k] their probabilities, descending'
+      type: object
+      required:
+      - words
+      - indices
+      - probs
+      title: TopWordsModel
+      description: A frame's most likely words per patch (``options.top_words`` = k).
     FrameModel:
       additionalProperties: false
       description: 'One frame: exactly one of ``png``, ``jpeg`` (base64 files) or ``raw`` (base64 RGB
@@ -768,6 +810,14 @@ components:
           description: include 512-d CLS image embeddings
           title: Return Embeddings
           type: boolean
+        top_words:
+          default: 0
+          description: include each patch's this many most likely vocabulary words (the target's competitors,
+            from the softmax that makes the map); 0 = none
+          maximum: 10
+          minimum: 0
+          title: Top Words
+          type: integer
       title: RewardOptionsModel
       type: object
     RewardsRequest:

@@ -43,10 +43,10 @@ from .hardware import resolve_precision
 from .models.checkpoint import LoadedModel, load_model
 from .models.config import MINECLIP_ATTN, MineCLIPConfig
 from .models.mineclip import ImageTowers, MineCLIP
-from .options import RewardOptions, WeightsKind
+from .options import RewardOptions, WeightsKind, check_top_words
 from .rewards.focal import focal_kernel
 from .rewards.video import video_reward
-from .scoring import score_frames
+from .scoring import TopWords, score_frames
 from .targets import Resolution, TargetResolver
 from .text_cache import TextFeatureCache
 from .text_features import TextFeatures, cache_namespace
@@ -59,6 +59,7 @@ __all__ = [
     "RewardEngine",
     "RewardOptions",
     "RewardResult",
+    "TopWords",
     "normalize_prompt",
 ]
 
@@ -98,6 +99,7 @@ class RewardResult:
         targets: the target of each frame.
         embeddings: float32 [N, E] CLS embeddings, when asked for.
         synthetic: the weights are untrained: these numbers are not a real reward.
+        top_words: per frame, the most likely words at each patch, when asked for.
     """
 
     rewards: np.ndarray
@@ -105,6 +107,7 @@ class RewardResult:
     targets: list[str]
     embeddings: np.ndarray | None
     synthetic: bool
+    top_words: list[TopWords] | None = None
 
 
 class RewardEngine:
@@ -469,9 +472,11 @@ class RewardEngine:
         options: RewardOptions | None = None,
         *,
         return_embeddings: bool = False,
+        top_words: int = 0,
     ) -> RewardResult:
         """Maps and rewards for already-encoded frames, one target per frame."""
         options = options or RewardOptions()
+        check_top_words(top_words)
         if len(targets) != len(features):
             raise InvalidInputError(f"got {len(targets)} targets for {len(features)} frames")
         scored = score_frames(
@@ -484,9 +489,17 @@ class RewardEngine:
             argmax_mask=options.argmax_mask,
             binarize=options.binarize,
             denoise=options.denoise,
+            top_words=top_words,
         )
         embeddings = features.cls_embeddings.numpy().copy() if return_embeddings else None
-        return RewardResult(scored.rewards, scored.maps, list(targets), embeddings, self.synthetic)
+        return RewardResult(
+            scored.rewards,
+            scored.maps,
+            list(targets),
+            embeddings,
+            self.synthetic,
+            top_words=scored.top_words,
+        )
 
     def rewards(
         self,
@@ -495,6 +508,7 @@ class RewardEngine:
         targets: str | Sequence[str] | None = None,
         instructions: str | Sequence[str] | None = None,
         return_embeddings: bool = False,
+        top_words: int = 0,
         **options: Any,
     ) -> RewardResult:
         """Focal rewards and confidence maps for a batch of frames.
@@ -504,16 +518,25 @@ class RewardEngine:
             targets: one target for all frames or one per frame, or
             instructions: one instruction for all or one per frame (resolved to targets).
             return_embeddings: include the CLS embeddings (for the MineCLIP video reward).
+            top_words: also return each patch's this many most likely words (0 = none; at
+                most :data:`~reward_service.options.MAX_TOP_WORDS`).
             **options: fields of :class:`RewardOptions` (kernel, argmax_mask, binarize,
                 denoise, vocabulary, extra_words).
         """
         reward_options = RewardOptions(**options)
+        check_top_words(top_words)  # before the encoder runs
         frames_uint8 = self.prepare_frames(frames)
         resolved = self.resolve_targets(
             frames_uint8.shape[0], targets=targets, instructions=instructions
         )
         features = self.encode_frames(frames_uint8)
-        return self.score(features, resolved, reward_options, return_embeddings=return_embeddings)
+        return self.score(
+            features,
+            resolved,
+            reward_options,
+            return_embeddings=return_embeddings,
+            top_words=top_words,
+        )
 
     # ------------------------------------------------------------ MineCLIP baseline
 

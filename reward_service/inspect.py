@@ -29,6 +29,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -148,7 +149,7 @@ def score_episode(
     target: str | None = None,
     instruction: str | None = None,
     progress: bool = True,
-    **options: object,
+    **options: Any,
 ) -> EpisodeReport:
     """Focal rewards and maps of every frame, and the MineCLIP video reward of the 16-frame
     window ending at each (left-padded with the black-frame embedding, as COPL does)."""

@@ -70,6 +70,9 @@ MAX_VOCABULARY_WORDS = 512
 """Most words one frame's target competes against (base vocabulary + extra words + target)."""
 MAX_EXTRA_WORDS = 64
 """Most ``extra_words`` one request may append to the vocabulary."""
+MAX_TOP_WORDS = 10
+"""Most competing words per patch a request may ask for (``top_words``): enough to see what
+the target loses to, while the answer stays a few times the size of the map itself."""
 
 
 def normalize_word(word: object, *, field: str = "word") -> str:
@@ -100,6 +103,21 @@ def normalize_word(word: object, *, field: str = "word") -> str:
 
 
 # ------------------------------------------------------------------------------ options
+
+
+def check_top_words(count: object) -> int:
+    """``count`` if it is a whole number in [0, :data:`MAX_TOP_WORDS`] (0 = none), else
+    :class:`InvalidInputError` naming the bound.
+
+    ``top_words`` is an output option (like returning maps), not a scoring one: it never
+    changes a reward, so it is not a :class:`RewardOptions` field.
+    """
+    if isinstance(count, bool) or not isinstance(count, int) or not 0 <= count <= MAX_TOP_WORDS:
+        raise InvalidInputError(
+            f"top_words must be an integer in [0, {MAX_TOP_WORDS}], got {count!r}",
+            details={"option": "top_words", "value": count, "max": MAX_TOP_WORDS},
+        )
+    return count
 
 
 def check_kernel(name: object) -> KernelName:

@@ -60,6 +60,7 @@ class RewardJob:
     targets: list[str] | None
     options: RewardOptions
     return_embeddings: bool
+    top_words: int = 0  # each patch's most likely words to return (0 = none)
 
 
 JobOutcome = RewardResult | np.ndarray | RewardServiceError
@@ -317,7 +318,11 @@ class RewardService:
             return features.cls_embeddings.numpy().copy()
         try:
             return self.engine.score(
-                features, job.targets, job.options, return_embeddings=job.return_embeddings
+                features,
+                job.targets,
+                job.options,
+                return_embeddings=job.return_embeddings,
+                top_words=job.top_words,
             )
         except RewardServiceError as exc:
             return exc
@@ -332,6 +337,7 @@ class RewardService:
         instructions: str | Sequence[str] | None = None,
         options: RewardOptions,
         return_embeddings: bool = False,
+        top_words: int = 0,
     ) -> RewardOutcome:
         """Score a request's decoded frames, sharing the model with concurrent requests."""
         self._refuse_when_draining()
@@ -340,7 +346,7 @@ class RewardService:
         count = self.engine.count_frames(frames)  # validation without torch (event loop)
         resolved = await self._resolve(count, targets, instructions, options)
         resolved_at = time.perf_counter()
-        job = RewardJob(frames, count, resolved, options, return_embeddings)
+        job = RewardJob(frames, count, resolved, options, return_embeddings, top_words)
         outcome, timing = await self.batcher.submit(
             job, timeout_s=self.settings.batching.request_timeout_s
         )

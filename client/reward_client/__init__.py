@@ -23,7 +23,7 @@ from ._errors import (
     UnavailableError,
 )
 from ._server import RequestLimits, ServerInfo
-from ._wire import EmbeddingsResult, ModelSummary, RewardResult
+from ._wire import EmbeddingsResult, ModelSummary, RewardResult, TopWords
 
 __version__ = "0.1.0"
 __all__ = [
@@ -40,6 +40,7 @@ __all__ = [
     "RewardResult",
     "ServerError",
     "ServerInfo",
+    "TopWords",
     "UnauthorizedError",
     "UnavailableError",
     "__version__",

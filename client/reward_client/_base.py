@@ -53,6 +53,7 @@ OPTION_NAMES = frozenset(
         "extra_words",
         "return_maps",
         "return_embeddings",
+        "top_words",
     }
 )
 

@@ -85,7 +85,9 @@ class RewardClient(BaseClient):
     ) -> RewardResult:
         """Focal rewards and maps for uint8 RGB frames [N, H, W, 3] (or one [H, W, 3] frame).
 
-        ``retry`` overrides the client's policy for this call (a probe sends one attempt).
+        ``options`` are the server's (``kernel``, ``argmax_mask``, ...; ``top_words=k`` adds
+        each patch's k most likely words as ``result.top_words``). ``retry`` overrides the
+        client's policy for this call (a probe sends one attempt).
         """
         prepared = self._rewards_call(frames, instruction, instructions, target, targets, options)
         parts = self._send_frames(prepared, "/v1/rewards", self._rewards_result, retry)

@@ -26,6 +26,27 @@ class ModelSummary:
 
 
 @dataclass(frozen=True)
+class TopWords:
+    """One frame's most likely vocabulary words at each patch (``top_words=k``): what the
+    target competes with, from the softmax that makes its map.
+
+    Attributes:
+        words: the words that rank in some patch's top k, in the vocabulary's order.
+        indices: int [rows, columns, k] positions in ``words``, most likely first.
+        probs: float32 [rows, columns, k] their probabilities, descending at every patch.
+    """
+
+    words: tuple[str, ...]
+    indices: np.ndarray
+    probs: np.ndarray
+
+    def at(self, row: int, column: int) -> list[tuple[str, float]]:
+        """The (word, probability) pairs of one patch, most likely first."""
+        pairs = zip(self.indices[row, column], self.probs[row, column], strict=True)
+        return [(self.words[int(i)], float(p)) for i, p in pairs]
+
+
+@dataclass(frozen=True)
 class RewardResult:
     """Per-frame results, in frame order.
 
@@ -37,6 +58,7 @@ class RewardResult:
         embeddings: float32 [N, E] CLS embeddings when ``return_embeddings=True``.
         model: the weights that produced them.
         timings_ms: server-side timings.
+        top_words: one :class:`TopWords` per frame when ``top_words=k`` was asked for.
     """
 
     rewards: np.ndarray
@@ -45,6 +67,7 @@ class RewardResult:
     embeddings: np.ndarray | None
     model: ModelSummary
     timings_ms: dict[str, float] = field(default_factory=dict)
+    top_words: list[TopWords] | None = None
 
     @property
     def synthetic(self) -> bool:
@@ -135,6 +158,21 @@ def _block(value: Any) -> np.ndarray | None:
     return np.frombuffer(value["data"], dtype="<f4").reshape(value["shape"]).astype(np.float32)
 
 
+def _top_words(value: dict[str, Any], binary: bool) -> TopWords:
+    if binary:
+        indices = value["indices"]
+        return TopWords(
+            words=tuple(value["words"]),
+            indices=np.frombuffer(indices["data"], dtype="<u2").reshape(indices["shape"]),
+            probs=_block(value["probs"]),  # type: ignore[arg-type]
+        )
+    return TopWords(
+        words=tuple(value["words"]),
+        indices=np.asarray(value["indices"], dtype=np.uint16),
+        probs=np.asarray(value["probs"], dtype=np.float32),
+    )
+
+
 def _summary(value: dict[str, Any]) -> ModelSummary:
     return ModelSummary(
         name=value["name"],
@@ -154,11 +192,17 @@ def decode_rewards_response(content: bytes, content_type: str) -> RewardResult:
             embeddings=_block(data.get("embeddings")),
             model=_summary(data["model"]),
             timings_ms=data.get("timings_ms", {}),
+            top_words=(
+                [_top_words(t, binary=True) for t in data["top_words"]]
+                if data.get("top_words") is not None
+                else None
+            ),
         )
     data = json.loads(content)
     results = data["results"]
     maps = [r["map"] for r in results]
     embeddings = [r.get("embedding") for r in results]
+    top = [r.get("top_words") for r in results]
     return RewardResult(
         rewards=np.asarray([r["reward"] for r in results], dtype=np.float32),
         maps=np.asarray(maps, dtype=np.float32) if all(m is not None for m in maps) else None,
@@ -170,6 +214,11 @@ def decode_rewards_response(content: bytes, content_type: str) -> RewardResult:
         ),
         model=_summary(data["model"]),
         timings_ms=data.get("timings_ms", {}),
+        top_words=(
+            [_top_words(t, binary=False) for t in top]
+            if results and all(t is not None for t in top)
+            else None
+        ),
     )
 
 
@@ -198,6 +247,7 @@ def joined_rewards(parts: Sequence[RewardResult]) -> RewardResult:
         return parts[0]
     maps = [p.maps for p in parts if p.maps is not None]
     embeddings = [p.embeddings for p in parts if p.embeddings is not None]
+    top = [p.top_words for p in parts if p.top_words is not None]
     return RewardResult(
         rewards=np.concatenate([p.rewards for p in parts]),
         maps=np.concatenate(maps) if len(maps) == len(parts) else None,
@@ -205,6 +255,7 @@ def joined_rewards(parts: Sequence[RewardResult]) -> RewardResult:
         embeddings=np.concatenate(embeddings) if len(embeddings) == len(parts) else None,
         model=parts[0].model,
         timings_ms=_summed_timings(parts),
+        top_words=[t for words in top for t in words] if len(top) == len(parts) else None,
     )
 
 

@@ -16,11 +16,11 @@ import numpy as np
 from fastapi import Request, Response
 from fastapi.responses import JSONResponse
 
-from ..engine import ModelInfo, RewardResult
+from ..engine import ModelInfo, RewardResult, TopWords
 from ..options import REWARD_OPTION_NAMES, RewardOptions
 from ..service import ServiceInfo
 from ..targets import Resolution
-from .codecs import MEDIA_MSGPACK, float32_field, pack_msgpack, wants_msgpack
+from .codecs import MEDIA_MSGPACK, float32_field, pack_msgpack, uint16_field, wants_msgpack
 from .schemas import (
     SYNTHETIC_WARNING,
     ModelInfoResponse,
@@ -60,18 +60,34 @@ def model_headers(model: ModelInfo) -> dict[str, str]:
     return {"X-Reward-Weights": model.weights}
 
 
+def top_words_json(top: TopWords) -> dict[str, Any]:
+    """One frame's ``TopWordsModel``: its words, [rows][cols][k] indices and probabilities."""
+    return {"words": list(top.words), "indices": top.indices.tolist(), "probs": top.probs.tolist()}
+
+
+def top_words_msgpack(top: TopWords) -> dict[str, Any]:
+    """One frame's top words with its indices and probabilities as blocks (uint16, float32)."""
+    return {
+        "words": list(top.words),
+        "indices": uint16_field(top.indices),
+        "probs": float32_field(top.probs),
+    }
+
+
 def rewards_json(
     result: RewardResult, task: RewardsTask, model: ModelInfo, timings: dict[str, float]
 ) -> dict[str, Any]:
     """``RewardsResponse`` as JSON: one entry per frame, in frame order."""
     maps = result.maps.tolist() if task.options.return_maps else None
     embeddings = result.embeddings.tolist() if result.embeddings is not None else None
+    top = result.top_words
     results = [
         {
             "reward": float(result.rewards[i]),
             "target": result.targets[i],
             "map": maps[i] if maps is not None else None,
             "embedding": embeddings[i] if embeddings is not None else None,
+            "top_words": top_words_json(top[i]) if top is not None else None,
         }
         for i in range(len(result.targets))
     ]
@@ -86,11 +102,14 @@ def rewards_json(
 def rewards_msgpack(
     result: RewardResult, task: RewardsTask, model: ModelInfo, timings: dict[str, float]
 ) -> dict[str, Any]:
-    """The msgpack rewards response: columns as float32 blocks with their shapes."""
+    """The msgpack rewards response: columns as float32 blocks with their shapes (top words
+    per frame: each frame's k may differ when its vocabulary has fewer than k words)."""
+    top = result.top_words
     return {
         "rewards": float32_field(result.rewards),
         "maps": float32_field(result.maps) if task.options.return_maps else None,
         "embeddings": float32_field(result.embeddings),
+        "top_words": [top_words_msgpack(t) for t in top] if top is not None else None,
         "targets": result.targets,
         "model": model_stamp(model),
         "warning": synthetic_warning(model),

@@ -21,6 +21,7 @@ from ..config import (
 )
 from ..options import (
     MAX_EXTRA_WORDS,
+    MAX_TOP_WORDS,
     MAX_VOCABULARY_WORDS,
     MAX_WORD_CHARS,
     KernelName,
@@ -89,6 +90,13 @@ class RewardOptionsModel(BaseModel):
     extra_words: list[str] = Field(default_factory=list, max_length=MAX_EXTRA_WORDS)
     return_maps: bool = Field(True, description="include the 10×16 confidence maps")
     return_embeddings: bool = Field(False, description="include 512-d CLS image embeddings")
+    top_words: int = Field(
+        0,
+        ge=0,
+        le=MAX_TOP_WORDS,
+        description="include each patch's this many most likely vocabulary words (the "
+        "target's competitors, from the softmax that makes the map); 0 = none",
+    )
 
 
 class RewardsTask(BaseModel):
@@ -157,11 +165,28 @@ class ModelStamp(BaseModel):
     synthetic: bool
 
 
+class TopWordsModel(BaseModel):
+    """A frame's most likely words per patch (``options.top_words`` = k)."""
+
+    words: list[str] = Field(
+        ..., description="the words that rank in some patch's top k, in vocabulary order"
+    )
+    indices: list[list[list[int]]] = Field(
+        ..., description="[rows][cols][k] positions in words, most likely first"
+    )
+    probs: list[list[list[float]]] = Field(
+        ..., description="[rows][cols][k] their probabilities, descending"
+    )
+
+
 class RewardResultModel(BaseModel):
     reward: float = Field(..., description="focal reward of the frame")
     target: str = Field(..., description="the object the map is about")
     map: list[list[float]] | None = Field(None, description="10×16 target probabilities")
     embedding: list[float] | None = Field(None, description="512-d CLS image embedding")
+    top_words: TopWordsModel | None = Field(
+        None, description="each patch's most likely words (only with options.top_words > 0)"
+    )
 
 
 class RewardsResponse(BaseModel):

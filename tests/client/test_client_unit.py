@@ -530,6 +530,7 @@ def test_package_all_is_exactly_the_public_names():
         "RewardResult",
         "ServerError",
         "ServerInfo",
+        "TopWords",
         "UnauthorizedError",
         "UnavailableError",
         "__version__",

@@ -21,6 +21,7 @@ from reward_service.cli import build_parser
 from reward_service.options import (
     KERNELS,
     MAX_EXTRA_WORDS,
+    MAX_TOP_WORDS,
     MAX_VOCABULARY_WORDS,
     MAX_WORD_CHARS,
     REWARD_OPTION_DEFAULTS,
@@ -29,7 +30,7 @@ from reward_service.options import (
     RewardOptions,
 )
 
-WIRE_ONLY_OPTIONS = ("return_maps", "return_embeddings")
+WIRE_ONLY_OPTIONS = ("return_maps", "return_embeddings", "top_words")
 
 
 def _literal_values(annotation: typing.Any) -> tuple[typing.Any, ...]:
@@ -52,6 +53,7 @@ def test_schema_kernels_limits_and_weights_kinds_are_the_domain_ones() -> None:
     schema = RewardOptionsModel.model_json_schema()["properties"]
     assert schema["vocabulary"]["anyOf"][0]["maxItems"] == MAX_VOCABULARY_WORDS
     assert schema["extra_words"]["maxItems"] == MAX_EXTRA_WORDS
+    assert (schema["top_words"]["minimum"], schema["top_words"]["maximum"]) == (0, MAX_TOP_WORDS)
     assert RewardsTask.model_json_schema()["properties"]["target"]["anyOf"][0]["maxLength"] == (
         MAX_WORD_CHARS
     )

@@ -21,7 +21,9 @@ MSGPACK_NOTE = (
     '{"data": <N*H*W*3 raw RGB bytes>, "shape": [N, H, W, 3]} or a list of '
     '{"raw": <bytes>, "shape": [H, W, 3]} / {"png": <bytes>} / {"jpeg": <bytes>}. '
     "With Accept: application/msgpack the response carries rewards/maps/embeddings as "
-    "little-endian float32 byte blocks with their shapes."
+    "little-endian float32 byte blocks with their shapes; top_words as a list, per frame, of "
+    '{"words": [...], "indices": <uint16 block [rows, cols, k]>, '
+    '"probs": <float32 block [rows, cols, k]>}.'
 )
 
 
@@ -45,6 +47,7 @@ async def rewards(request: Request, service: ServiceDep, settings: SettingsDep) 
         instructions=task.instruction if task.instruction is not None else task.instructions,
         options=reward_options(task.options),
         return_embeddings=task.options.return_embeddings,
+        top_words=task.options.top_words,
     )
     timings = {"decode": round((decoded_at - started) * 1000, 3), **outcome.timings_ms}
     model = service.model
