@@ -46,6 +46,7 @@ MEDIA_JSON = "application/json"
 MEDIA_MSGPACK = "application/msgpack"
 MSGPACK_ALIASES = frozenset({MEDIA_MSGPACK, "application/x-msgpack", "application/vnd.msgpack"})
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+JPEG_MAGIC = b"\xff\xd8\xff"
 JPEG_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 
 
@@ -59,6 +60,48 @@ def wants_msgpack(accept: str | None) -> bool:
     return any(media_type(part) in MSGPACK_ALIASES for part in (accept or "").split(","))
 
 
+DATA_URI_MEDIA_TYPES: dict[str, frozenset[str]] = {
+    "png": frozenset({"image/png", "image/*", ""}),
+    "jpeg": frozenset({"image/jpeg", "image/jpg", "image/pjpeg", "image/*", ""}),
+    "raw": frozenset({"application/octet-stream", ""}),
+}
+"""The data-URI media types each frame key takes (``""``: ``data:;base64,...``)."""
+
+KEY_OF_MEDIA_TYPE = {"image/png": "png", "image/jpeg": "jpeg", "image/jpg": "jpeg"}
+
+
+def strip_data_uri(text: str, kind: str, field: str) -> str:
+    """The base64 payload of a data URI (``data:image/png;base64,...``, what a browser's
+    ``FileReader.readAsDataURL`` and ``canvas.toDataURL`` give), else ``text`` unchanged.
+
+    A data URI is accepted under a key when its media type is that key's (or generic); one of
+    the other image format is refused naming the right key, and anything else naming what is
+    accepted, so a frame is never decoded as a format its sender did not mean.
+    """
+    if not text.startswith("data:"):
+        return text
+    header, comma, payload = text.partition(",")
+    params = [part.strip().lower() for part in header[len("data:") :].split(";")]
+    media = params[0][:64]  # quoted in the message: bounded
+    if not comma or "base64" not in params[1:]:
+        raise InvalidInputError(
+            f"{field}: a data URI must carry base64 data (data:{media or 'image/png'};base64,...)",
+            details={"field": field},
+        )
+    if media not in DATA_URI_MEDIA_TYPES[kind]:
+        right = KEY_OF_MEDIA_TYPE.get(media)
+        fix = (
+            f"send it under the {right!r} key"
+            if right is not None
+            else "frames are PNG, JPEG or raw RGB bytes"
+        )
+        raise InvalidInputError(
+            f"{field} is a data URI of {media!r}: {fix}",
+            details={"field": field, "media_type": media},
+        )
+    return payload
+
+
 def b64decode(text: str, field: str) -> bytes:
     try:
         return base64.b64decode(text, validate=True)
@@ -66,15 +109,36 @@ def b64decode(text: str, field: str) -> bytes:
         raise InvalidInputError(f"{field} is not valid base64", details={"field": field}) from exc
 
 
+def sniff_image(data: bytes) -> str | None:
+    """``"png"`` or ``"jpeg"`` from a file's first bytes (its magic number), else ``None``."""
+    if data.startswith(PNG_SIGNATURE[:4]):
+        return "png"
+    if data.startswith(JPEG_MAGIC):
+        return "jpeg"
+    return None
+
+
+def _not_a(kind: str, data: bytes, field: str) -> InvalidInputError:
+    """The refusal of bytes that are not the ``kind`` their key says; names the right key when
+    the bytes are the other image format (a JPEG under ``png`` is an easy slip)."""
+    message = f"{field} is not a {kind.upper()} file"
+    details: dict[str, Any] = {"field": field}
+    actual = sniff_image(data)
+    if actual is not None and actual != kind:
+        message += f": its bytes are a {actual.upper()}; send it under the {actual!r} key"
+        details["detected"] = actual
+    return InvalidInputError(message, details=details)
+
+
 def image_size(data: bytes, kind: str, field: str) -> tuple[int, int]:
     """(height, width) from a PNG/JPEG header, without decoding the pixels."""
     if kind == "png":
         if len(data) < 24 or not data.startswith(PNG_SIGNATURE) or data[12:16] != b"IHDR":
-            raise InvalidInputError(f"{field} is not a PNG file", details={"field": field})
+            raise _not_a(kind, data, field)
         width, height = struct.unpack(">II", data[16:24])
         return height, width
     if not data.startswith(b"\xff\xd8"):
-        raise InvalidInputError(f"{field} is not a JPEG file", details={"field": field})
+        raise _not_a(kind, data, field)
     offset = 2
     while offset + 9 <= len(data):
         if data[offset] != 0xFF:
@@ -205,7 +269,8 @@ def read_frame(frame: dict[str, Any], max_pixels: int, field: str) -> EncodedFra
         raise InvalidInputError(f"{field} needs exactly one of png, jpeg or raw")
     kind = kinds[0]
     value = frame[kind]
-    data = b64decode(value, f"{field}.{kind}") if isinstance(value, str) else value
+    where = f"{field}.{kind}"
+    data = b64decode(strip_data_uri(value, kind, where), where) if isinstance(value, str) else value
     if not isinstance(data, bytes | bytearray | memoryview):
         raise InvalidInputError(f"{field}.{kind} must be bytes or base64 text")
     data = bytes(data)

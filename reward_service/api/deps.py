@@ -11,7 +11,7 @@ from ..config import Settings
 from ..errors import InvalidInputError, NotReadyError
 from ..service import RewardService
 from .codecs import MsgpackLimits, check_json_values, unpack_msgpack
-from .errors import MAX_REPORTED_ERRORS, errors_note, first_errors
+from .errors import MAX_REPORTED_ERRORS, errors_note, first_errors, readable_message
 
 ModelT = TypeVar("ModelT", bound=BaseModel)
 
@@ -36,11 +36,18 @@ ServiceDep = Annotated[RewardService, Depends(get_service)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
-def validation_message(exc: ValidationError) -> tuple[str, dict[str, Any]]:
-    """The message (naming the first error's field) and the details of a validation failure."""
+def validation_message(
+    exc: ValidationError, model: type[BaseModel] | None = None
+) -> tuple[str, dict[str, Any]]:
+    """The message (naming the first error's field) and the details of a validation failure
+    (``model``, the schema validated against, lets an unknown field list the valid ones)."""
     errors: list[dict[str, Any]] = [
-        {"loc": [str(p) for p in err["loc"]], "msg": err["msg"], "type": err["type"]}
-        for err in exc.errors(include_url=False, include_input=False)[: MAX_REPORTED_ERRORS + 1]
+        {
+            "loc": [str(p) for p in err["loc"]],
+            "msg": readable_message(err, model),  # the input is read, never echoed whole
+            "type": err["type"],
+        }
+        for err in exc.errors(include_url=False)[: MAX_REPORTED_ERRORS + 1]
     ]
     first = errors[0]
     where = ".".join(first["loc"])
@@ -53,7 +60,7 @@ def validate(model: type[ModelT], data: Any, *, json: bool = False) -> ModelT:
     try:
         return model.model_validate_json(data) if json else model.model_validate(data)
     except ValidationError as exc:
-        message, details = validation_message(exc)
+        message, details = validation_message(exc, model)
         raise InvalidInputError(message, details=details) from exc
 
 

@@ -9,15 +9,19 @@ media type, body size and deadline) and the connection layer's raw 503/408 all u
 
 from __future__ import annotations
 
+import difflib
 import json
 import logging
 import math
-from collections.abc import Awaitable, Callable, MutableMapping, Sequence
+import re
+import typing
+from collections.abc import Awaitable, Callable, Mapping, MutableMapping, Sequence
 from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..errors import (
@@ -86,6 +90,65 @@ def errors_note(total: int) -> str:
     if total <= MAX_REPORTED_ERRORS:
         return ""
     return f" ({total} errors; details list the first {MAX_REPORTED_ERRORS})"
+
+
+PYDANTIC_PREFIXES = ("Value error, ", "Assertion failed, ")
+"""What pydantic puts before our validators' own messages: noise to a caller."""
+
+
+def readable_message(error: Mapping[str, Any], model: type[BaseModel] | None = None) -> str:
+    """A pydantic error's message for a caller: our validators' words without pydantic's
+    "Value error, " prefix; an unknown field names the valid ones of its object (``model`` is
+    the request schema, walked along the error's location); an unknown choice says what came
+    and the closest valid one."""
+    message = str(error.get("msg", ""))
+    for prefix in PYDANTIC_PREFIXES:
+        message = message.removeprefix(prefix)
+    loc = tuple(error.get("loc", ()))
+    given = error.get("input")
+    if error.get("type") == "extra_forbidden" and model is not None and loc:
+        allowed = _fields_at(model, loc[:-1])
+        if allowed:
+            name = str(loc[-1])
+            hint = _did_you_mean(name, allowed)
+            return f"unknown field {name!r}{f' ({hint})' if hint else ''}; valid fields: " + (
+                ", ".join(allowed)
+            )
+    if error.get("type") == "literal_error" and isinstance(given, str) and len(given) <= 64:
+        choices = re.findall(r"'([^']*)'", str((error.get("ctx") or {}).get("expected", "")))
+        hint = _did_you_mean(given, choices)
+        message += f" (got {given!r}{f'; {hint}' if hint else ''})"
+    return message
+
+
+def _did_you_mean(name: str, choices: Sequence[str]) -> str:
+    close = difflib.get_close_matches(name, choices, n=1, cutoff=0.6)
+    return f"did you mean {close[0]!r}?" if close else ""
+
+
+def _fields_at(model: type[BaseModel], path: Sequence[Any]) -> list[str]:
+    """The field names of the object at ``path`` inside ``model`` (list indices skipped), or
+    ``[]`` when the path leads to no model."""
+    current: type[BaseModel] | None = model
+    for part in path:
+        if current is None:
+            return []
+        if isinstance(part, int) or str(part).isdigit():
+            continue
+        field = current.model_fields.get(str(part))
+        current = _model_in(field.annotation) if field is not None else None
+    return list(current.model_fields) if current is not None else []
+
+
+def _model_in(annotation: Any) -> type[BaseModel] | None:
+    """The pydantic model inside an annotation (``X``, ``X | None``, ``list[X]``, ...)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in typing.get_args(annotation):
+        found = _model_in(arg)
+        if found is not None:
+            return found
+    return None
 
 
 def request_id(request: Request) -> str | None:
@@ -206,7 +269,7 @@ def install_error_handlers(app: FastAPI) -> None:
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
         all_errors = exc.errors()
         errors: list[dict[str, Any]] = [
-            {"loc": list(err.get("loc", ())), "msg": err.get("msg", ""), "type": err.get("type")}
+            {"loc": list(err.get("loc", ())), "msg": readable_message(err), "type": err.get("type")}
             for err in all_errors[:MAX_REPORTED_ERRORS]
         ]
         first: dict[str, Any] = errors[0] if errors else {"loc": [], "msg": "invalid request"}
