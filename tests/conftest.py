@@ -173,17 +173,22 @@ def tiny_engine(tiny_cache_dir: Path):
         "synthetic:0", config=TINY, dtype="float32", cache_dir=tiny_cache_dir / "text"
     )
     engine.warm_up()
+    shutil.copytree(tiny_cache_dir / "text", warm_text_snapshot(tiny_cache_dir))
     return engine
 
 
+def warm_text_snapshot(tiny_cache_dir: Path) -> Path:
+    """Where ``tiny_engine`` leaves the snapshot of its text cache taken right after its
+    warm-up, beside ``tiny_cache_dir`` (``mktemp`` names end in a number: no clash)."""
+    return tiny_cache_dir.parent / "tiny-warm-text"
+
+
 @pytest.fixture(scope="session")
-def tiny_warm_text(tiny_engine, tiny_cache_dir: Path, tmp_path_factory) -> Path:
-    """A snapshot of ``tiny_engine``'s text cache right after its warm-up (the default
-    vocabulary and the negative prompts, nothing a later test added): the seed of
+def tiny_warm_text(tiny_engine, tiny_cache_dir: Path) -> Path:
+    """``tiny_engine``'s text cache as its warm-up left it (the default vocabulary and the
+    negative prompts; nothing the tests sharing ``tiny_cache_dir`` added since): the seed of
     :func:`copy_warm_text`. Never written to."""
-    snapshot = tmp_path_factory.mktemp("tiny-warm-text") / "text"
-    shutil.copytree(tiny_cache_dir / "text", snapshot)
-    return snapshot
+    return warm_text_snapshot(tiny_cache_dir)
 
 
 def copy_warm_text(tiny_warm_text: Path, destination: Path) -> Path:
@@ -196,10 +201,20 @@ def copy_warm_text(tiny_warm_text: Path, destination: Path) -> Path:
     return destination
 
 
+def copy_warm_cache(tiny_warm_text: Path, cache_dir: Path) -> Path:
+    """``cache_dir`` in the server's layout (``--cache-dir``: text features in ``text/``), with a
+    private copy of the warm tiny text cache there (:func:`copy_warm_text`)."""
+    copy_warm_text(tiny_warm_text, cache_dir / "text")
+    return cache_dir
+
+
 @pytest.fixture
-def warm_text_dir(tiny_warm_text: Path, tmp_path: Path) -> Path:
-    """This test's own copy of the warm tiny text cache (see :func:`copy_warm_text`)."""
-    return copy_warm_text(tiny_warm_text, tmp_path / "warm-text")
+def warm_cache_dir(tiny_warm_text: Path, tmp_path: Path) -> Path:
+    """A ``cache_dir`` of this test's own in the server's layout (``text/`` inside), holding a
+    copy of the warm tiny text cache: a ``ServerProcess(warm_cache_dir)`` (tiny, ``synthetic:0``)
+    warms up from disk, and what it adds stays with this test. Tests about the cold warm-up or
+    about the disk cache's growth use an empty directory instead."""
+    return copy_warm_cache(tiny_warm_text, tmp_path / "warm-cache")
 
 
 def assert_served_bf16(engine) -> None:

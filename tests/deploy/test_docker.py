@@ -143,7 +143,7 @@ def test_compose_weights_import_takes_a_downloaded_file_into_the_volume_if_its_m
     assert hashlib.md5(content).hexdigest() in listing.stdout
 
 
-def test_compose_rewards_equal_the_in_process_engine(stack, full_model, tmp_path):
+def test_compose_rewards_equal_the_in_process_engine(stack, full_model, full_cache_dir):
     from reward_service.engine import RewardEngine
     from reward_service.models.checkpoint import LoadedModel
 
@@ -158,7 +158,9 @@ def test_compose_rewards_equal_the_in_process_engine(stack, full_model, tmp_path
     served = response.json()["results"]
     dtype = httpx.get(f"{stack.url}/v1/model", timeout=10).json()["dtype"]
     loaded = LoadedModel(full_model, "synthetic", "synthetic:0", "synthetic:0")
-    engine = RewardEngine(loaded, dtype=dtype, cache_dir=tmp_path)
+    # full_engine's text cache: the full-size vocabulary is computed once per session (text
+    # features are float32 whatever the served image dtype)
+    engine = RewardEngine(loaded, dtype=dtype, cache_dir=full_cache_dir / "text")
     expected = engine.rewards(frames, targets=list(FRAMES.values()))
     assert [r["target"] for r in served] == expected.targets
     served_maps = np.array([r["map"] for r in served], dtype=np.float32)

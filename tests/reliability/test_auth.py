@@ -13,6 +13,7 @@ from reward_service.app import create_app
 from reward_service.config import Settings
 from reward_service.engine import RewardEngine
 from reward_service.models.config import TINY
+from tests.conftest import copy_warm_text
 
 KEY = "s3cret-key-123"
 OTHER = "k3y-other-9"
@@ -20,8 +21,8 @@ GOOD = {"Authorization": f"Bearer {KEY}"}
 
 
 @pytest.fixture(scope="module")
-def engine(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("auth-cache")
+def engine(tmp_path_factory, tiny_warm_text):
+    cache = copy_warm_text(tiny_warm_text, tmp_path_factory.mktemp("auth-cache"))
     engine = RewardEngine.from_checkpoint("synthetic:0", config=TINY, cache_dir=cache)
     engine.warm_up()
     return engine

@@ -26,6 +26,7 @@ from reward_service.cli import draining_server_class, sigterm_drains
 from reward_service.config import Settings
 from reward_service.engine import RewardEngine
 from reward_service.models.config import TINY
+from tests.conftest import copy_warm_text
 from tests.reliability.helpers import MSGPACK_HEADERS, metric, small_frames_body
 from tests.servers import ServerProcess
 
@@ -41,14 +42,16 @@ def wait_for(predicate, timeout_s: float, what: str) -> None:
     raise AssertionError(f"timed out waiting for {what}")
 
 
-def test_drain_sigterm_finishes_queued_requests_refuses_new_ones_and_exits_0(tmp_path: Path):
+def test_drain_sigterm_finishes_queued_requests_refuses_new_ones_and_exits_0(
+    warm_cache_dir: Path,
+):
     requests, frames = 5, 256  # each 256-frame request is one model call of ~0.5 s on tiny
     args = (
         "--shutdown-grace-s", str(GRACE_S),
         "--batching-max-queue-frames", "2048",
         "--log-level", "info",
     )  # fmt: skip
-    server = ServerProcess(tmp_path, args=args).start()
+    server = ServerProcess(warm_cache_dir, args=args).start()
     process = server.process
     assert process is not None
     body = small_frames_body(frames)
@@ -139,8 +142,8 @@ def test_drain_sigterm_finishes_queued_requests_refuses_new_ones_and_exits_0(tmp
 
 
 @pytest.fixture(scope="module")
-def engine(tmp_path_factory: pytest.TempPathFactory) -> RewardEngine:
-    cache = tmp_path_factory.mktemp("drain-cache")
+def engine(tmp_path_factory: pytest.TempPathFactory, tiny_warm_text: Path) -> RewardEngine:
+    cache = copy_warm_text(tiny_warm_text, tmp_path_factory.mktemp("drain-cache"))
     engine = RewardEngine.from_checkpoint("synthetic:0", config=TINY, cache_dir=cache)
     engine.warm_up()
     return engine

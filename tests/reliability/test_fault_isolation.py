@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import re
+from pathlib import Path
 
 import httpx
 import msgpack
@@ -21,6 +22,7 @@ from reward_service.app import create_app
 from reward_service.config import Settings
 from reward_service.engine import FrameFeatures, RewardEngine
 from reward_service.models.config import TINY
+from tests.conftest import copy_warm_text
 
 MSGPACK = {"Content-Type": "application/msgpack", "Accept": "application/msgpack"}
 BATCH = 8
@@ -41,8 +43,8 @@ class FaultyEngine(RewardEngine):
 
 
 @pytest.fixture(scope="module")
-def engine(tmp_path_factory: pytest.TempPathFactory) -> FaultyEngine:
-    cache = tmp_path_factory.mktemp("fault-cache")
+def engine(tmp_path_factory: pytest.TempPathFactory, tiny_warm_text: Path) -> FaultyEngine:
+    cache = copy_warm_text(tiny_warm_text, tmp_path_factory.mktemp("fault-cache"))
     engine = FaultyEngine.from_checkpoint("synthetic:0", config=TINY, cache_dir=cache)
     engine.warm_up()
     return engine

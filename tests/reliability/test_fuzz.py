@@ -15,6 +15,7 @@ import base64
 import json
 import math
 from collections import Counter
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -25,6 +26,7 @@ import schemathesis
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
+from tests.conftest import copy_warm_cache
 from tests.servers import REPO, ServerProcess
 
 SCHEMA = schemathesis.openapi.from_path(REPO / "openapi.yaml")
@@ -60,8 +62,9 @@ def _msgpack_body(ctx: Any, value: Any) -> bytes:
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory):
-    process = ServerProcess(tmp_path_factory.mktemp("fuzz"), args=("--log-level", "error")).start()
+def server(tmp_path_factory: pytest.TempPathFactory, tiny_warm_text: Path):
+    cache = copy_warm_cache(tiny_warm_text, tmp_path_factory.mktemp("fuzz"))
+    process = ServerProcess(cache, args=("--log-level", "error")).start()
     yield process
     process.stop()
     by_kind = Counter({kind: 0 for kind in ("schemathesis", "malformed", "scoring")})

@@ -20,6 +20,7 @@ from pathlib import Path
 import httpx
 import pytest
 
+from tests.conftest import copy_warm_cache
 from tests.reliability.helpers import MSGPACK_HEADERS, rss_mb, small_frames_body
 from tests.servers import ServerProcess
 
@@ -34,8 +35,10 @@ WAIT_S = 30.0  # far above every timeout configured here
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
-    cache = tmp_path_factory.mktemp("hostile-connections")
+def server(
+    tmp_path_factory: pytest.TempPathFactory, tiny_warm_text: Path
+) -> Iterator[ServerProcess]:
+    cache = copy_warm_cache(tiny_warm_text, tmp_path_factory.mktemp("hostile-connections"))
     args = (
         "--connections-header-timeout-s", str(HEADER_TIMEOUT_S),
         "--connections-body-timeout-s", str(BODY_TIMEOUT_S),
@@ -227,7 +230,7 @@ def test_hostile_malformed_request_flood_logs_once(server: ServerProcess) -> Non
     print(f"\nlog flood: 200 malformed requests -> {logged} log line(s)")
 
 
-def test_hostile_connection_cap_stays_below_the_descriptor_limit(tmp_path: Path) -> None:
+def test_hostile_connection_cap_stays_below_the_descriptor_limit(warm_cache_dir: Path) -> None:
     """With a low ``ulimit -n`` the cap is lowered to fit it, so a flood is refused cleanly
     instead of failing the accept loop (which logged a traceback per attempt)."""
     soft = 400
@@ -236,7 +239,7 @@ def test_hostile_connection_cap_stays_below_the_descriptor_limit(tmp_path: Path)
         def command(self) -> list[str]:
             return ["prlimit", f"--nofile={soft}:{soft}", "--", *super().command()]
 
-    with LimitedServer(tmp_path, args=("--connections-header-timeout-s", "60")) as limited:
+    with LimitedServer(warm_cache_dir, args=("--connections-header-timeout-s", "60")) as limited:
         # the admitted connections stay open for the whole flood (a shorter header deadline
         # would free their slots for the flood's last connections, which then time out: 408)
         sockets = [socket.create_connection(("127.0.0.1", limited.port)) for _ in range(600)]

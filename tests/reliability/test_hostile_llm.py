@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 
 from reward_service.targets import LLMResolver, TargetResolver
+from tests.conftest import copy_warm_cache
 from tests.servers import ServerProcess
 
 pytestmark = pytest.mark.slow
@@ -96,8 +97,10 @@ def llm() -> Iterator[TricklingLLM]:
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory, llm: TricklingLLM) -> Iterator[ServerProcess]:
-    cache = tmp_path_factory.mktemp("hostile-llm")
+def server(
+    tmp_path_factory: pytest.TempPathFactory, llm: TricklingLLM, tiny_warm_text: Path
+) -> Iterator[ServerProcess]:
+    cache = copy_warm_cache(tiny_warm_text, tmp_path_factory.mktemp("hostile-llm"))
     args = (
         "--llm-base-url", llm.base_url,
         "--llm-timeout-s", str(LLM_TIMEOUT_S),

@@ -21,6 +21,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from tests.conftest import copy_warm_cache
 from tests.contract.helpers import b64
 from tests.reliability.helpers import peak_rss_mb, reset_peak_rss, rss_mb, send_beside
 from tests.servers import ServerProcess
@@ -46,8 +47,9 @@ def rewards_json(frames: list[dict], **task: object) -> bytes:
 
 
 @pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tmp_path_factory.mktemp("hostile-payloads")
+def cache_dir(tmp_path_factory: pytest.TempPathFactory, tiny_warm_text: Path) -> Path:
+    """The module's servers warm up from a copy of the warm tiny text cache."""
+    return copy_warm_cache(tiny_warm_text, tmp_path_factory.mktemp("hostile-payloads"))
 
 
 def test_hostile_pixels_refused_from_headers_and_decoded_within_bounds(cache_dir: Path):

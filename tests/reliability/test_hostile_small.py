@@ -10,9 +10,11 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
+from tests.conftest import copy_warm_cache
 from tests.reliability.helpers import metric
 from tests.servers import ServerProcess
 
@@ -22,8 +24,10 @@ LLM_KEY = "llm-secret-on-argv"
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
-    cache = tmp_path_factory.mktemp("hostile-small")
+def server(
+    tmp_path_factory: pytest.TempPathFactory, tiny_warm_text: Path
+) -> Iterator[ServerProcess]:
+    cache = copy_warm_cache(tiny_warm_text, tmp_path_factory.mktemp("hostile-small"))
     # --log-level info: the observer logs every 4xx/5xx with its path
     args = ("--log-level", "info", "--llm-api-key", LLM_KEY)
     with ServerProcess(cache, args=args) as process:

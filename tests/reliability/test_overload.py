@@ -20,6 +20,7 @@ import httpx
 import numpy as np
 import pytest
 
+from tests.conftest import copy_warm_cache
 from tests.reliability.helpers import MSGPACK_HEADERS, metric, rss_mb, small_frames_body
 from tests.servers import ServerProcess
 
@@ -65,8 +66,9 @@ def p95(values: list[float]) -> float:
 
 
 @pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tmp_path_factory.mktemp("overload")
+def cache_dir(tmp_path_factory: pytest.TempPathFactory, tiny_warm_text: Path) -> Path:
+    """The module's servers warm up from a copy of the warm tiny text cache."""
+    return copy_warm_cache(tiny_warm_text, tmp_path_factory.mktemp("overload"))
 
 
 def test_overload_sheds_load_with_prompt_503s_and_recovers(cache_dir: Path):

@@ -25,7 +25,6 @@ import numpy as np
 import pytest
 
 from reward_service.engine import RewardEngine
-from reward_service.models.config import TINY
 from tests.contract.helpers import frames as real_frames
 from tests.reliability.helpers import metric, rss_mb
 from tests.servers import ServerProcess
@@ -60,16 +59,16 @@ def decode(response: httpx.Response) -> tuple[np.ndarray, list[str]]:
 
 
 @pytest.mark.slow
-def test_soak_eight_clients_get_their_own_results_with_flat_memory(tmp_path: Path):
+def test_soak_eight_clients_get_their_own_results_with_flat_memory(
+    tiny_engine: RewardEngine, warm_cache_dir: Path
+):
     pool = np.stack(real_frames(12))  # 12 distinct real 160×256 frames
-    engine = RewardEngine.from_checkpoint(
-        "synthetic:0", config=TINY, dtype="float32", cache_dir=tmp_path / "reference"
-    )
+    engine = tiny_engine  # the server's twin: tiny synthetic:0 in float32
     expected = {
         target: engine.rewards(pool, targets=target).rewards for target in TARGETS
     }  # expected[target][frame index]
 
-    server = ServerProcess(tmp_path, args=("--log-level", "error")).start()
+    server = ServerProcess(warm_cache_dir, args=("--log-level", "error")).start()
     assert server.process is not None
     pid = server.process.pid
     stop = threading.Event()
