@@ -1,21 +1,28 @@
-"""What the sync and async clients share: URLs, retries, request building, response parsing.
+"""What every client shares: retries, request planning, what the server said about itself.
 
-The twins (:mod:`._client`) only differ in how they send and sleep; everything that decides
-*what* to send and *whether* to retry lives here, once.
+* :class:`Attempts` — one call's tries under a :class:`RetryPolicy` (backoff, ``Retry-After``,
+  the give-up error), driven by the sync and async HTTP clients and the Ray handle client alike.
+* :class:`ClientCore` — the transport-neutral core: ``/v1/model``'s grid, input size and limits,
+  frames downsized to the model input and split into requests within the limits, the synthetic
+  warning. :mod:`.ray`'s ``RayRewardClient`` is built on it.
+* :class:`BaseClient` — the HTTP configuration on top (URLs, encoding, headers, status checks).
+
+The twins (:mod:`._client`) and the Ray client only differ in how they send and sleep;
+everything that decides *what* to send and *whether* to retry lives here, once.
 """
 
 from __future__ import annotations
 
 import logging
 import random
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import httpx
 import numpy as np
 
-from ._batches import Encoder, FramesCall, PreparedFrames, frames_per_request
+from ._batches import Chunk, Encoder, FramesCall, PreparedFrames, R, frames_per_request
 from ._errors import (
     BadRequestError,
     PayloadTooLargeError,
@@ -89,6 +96,49 @@ class RetryPolicy:
 INFO_PROBE = RetryPolicy(max_attempts=1)
 
 
+class Attempts:
+    """One call's tries under a :class:`RetryPolicy`, for every client's retry loop.
+
+    The clients differ only in how they send and sleep; how many tries, how long to wait
+    (backoff, the server's ``Retry-After``) and the error once they are spent are decided here::
+
+        attempts = Attempts(policy, "/v1/rewards")
+        for attempt in attempts:
+            ...                                  # send; return the answer if it is one
+            pause = attempts.failed(attempt, error, retry_after)
+            if pause is not None:
+                time.sleep(pause)                # or ``await asyncio.sleep(pause)``
+        raise attempts.give_up()
+    """
+
+    def __init__(self, policy: RetryPolicy, what: str) -> None:
+        self.policy = policy
+        self.what = what
+        self.error: RewardClientError | None = None
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(range(self.policy.max_attempts))
+
+    def failed(
+        self, attempt: int, error: RewardClientError | None, retry_after_s: float | None = None
+    ) -> float | None:
+        """Try ``attempt`` failed in a way worth retrying: the pause before the next try, or
+        ``None`` after the last one."""
+        self.error = error
+        if attempt + 1 >= self.policy.max_attempts:
+            return None
+        return self.policy.delay(attempt, retry_after_s)
+
+    def give_up(self) -> UnavailableError:
+        """The error of a call whose tries are spent (the last failure's code)."""
+        error = self.error
+        message = f"{self.what} failed after {self.policy.max_attempts} attempts: "
+        return UnavailableError(
+            message + (error.message if error else "?"),
+            code=error.code if error else "unavailable",
+        )
+
+
 def _retry_after(response: httpx.Response) -> float | None:
     value = response.headers.get("retry-after")
     try:
@@ -121,8 +171,193 @@ def rewards_task(
     return task, clean
 
 
-class BaseClient:
-    """Configuration and the pure parts of every call."""
+def split_task(task: dict[str, Any]) -> tuple[dict[str, list[Any]], dict[str, Any]]:
+    """(fields with one value per frame, sliced with the frames; fields for the whole call)."""
+    per_frame = {k: v for k, v in task.items() if k in PER_FRAME_TASKS}
+    shared = {k: v for k, v in task.items() if k not in PER_FRAME_TASKS}
+    return per_frame, shared
+
+
+class ClientCore:
+    """What a client knows and decides whatever carries its requests (HTTP or a Ray handle).
+
+    ``/v1/model``'s grid, input size and limits, read once before the first frames; frames
+    downsized to the model input; a call split into requests within the limits (and halved when
+    the service still refuses one as too large); the synthetic-weights warning; the count of
+    requests sent. A subclass says how one request goes out (``send`` in :meth:`_send_frames`)
+    and how the model is read (``model(retry=...)``).
+    """
+
+    def __init__(self, *, retry: RetryPolicy | None, downsize_frames: bool) -> None:
+        self.retry = retry or RetryPolicy()
+        self.downsize_frames = downsize_frames
+        self.requests_sent = 0
+        self._warned_synthetic = False
+        self._server_info: ServerInfo | None = None
+        self._info_refused = False  # /v1/model answered 4xx: an old or foreign server
+        self._info_wanted = True  # False after a failed read, until the service answers again
+        self._warned_split = False
+
+    def _where(self) -> str:
+        """The service, as log lines and errors name it."""
+        raise NotImplementedError
+
+    def _json_body(self) -> bool:
+        """Whether frames travel base64-encoded (a third larger) in the request body."""
+        return False
+
+    def _probe_model(self) -> None:
+        """Read ``/v1/model`` once, with a single attempt (the sync clients' ``model``)."""
+        raise NotImplementedError
+
+    # --- what the server said about itself ----------------------------------------------------
+
+    def _remember_model(self, model: Any) -> dict[str, Any]:
+        """Keep ``/v1/model``'s grid, input size and limits for shaping later calls."""
+        try:
+            self._server_info = ServerInfo.from_json(model)
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise ValueError(f"/v1/model does not describe a model: {exc!r}") from exc
+        return model
+
+    def _needs_info(self) -> bool:
+        return self._server_info is None and not self._info_refused and self._info_wanted
+
+    def _on_info_error(self, error: Exception) -> None:
+        """A failed read of ``/v1/model``: the call goes on without it (frames as they are).
+
+        A 4xx or an answer without a grid means this server will never say: stop asking. An
+        unreachable one is asked again after it next answers a call, not before every call of
+        an outage (each would cost an extra connection attempt).
+        """
+        if isinstance(error, BadRequestError | ValueError):
+            self._info_refused = True
+        else:
+            self._info_wanted = False
+        message = error.message if isinstance(error, RewardClientError) else repr(error)
+        log.info("reward service %s: no /v1/model (%s)", self._where(), message)
+
+    def _answered(self) -> None:
+        """A frames request was answered: ask ``/v1/model`` again if reading it failed."""
+        self._info_wanted = True
+
+    def _on_split(self, count: int, error: PayloadTooLargeError) -> None:
+        if not self._warned_split:  # once per client: the service's limits do not change
+            self._warned_split = True
+            log.warning(
+                "a request of %d frames is over the service's limits (%s): splitting it; "
+                "every call this large will be",
+                count,
+                error.message,
+            )
+
+    def _known_info(self) -> ServerInfo:
+        if self._server_info is None:
+            raise RewardClientError(
+                f"{self._where()}/v1/model does not describe the model (no grid)",
+                code="no_model_info",
+            )
+        return self._server_info
+
+    def _limits(self) -> RequestLimits:
+        return self._server_info.limits if self._server_info is not None else RequestLimits()
+
+    # --- planning a call's requests -----------------------------------------------------------
+
+    def _frames_call(
+        self,
+        frames: Any,
+        per_frame: dict[str, list[Any]],
+        encode: Encoder | None,
+        *,
+        fixed_bytes: int = 0,
+        per_frame_bytes: int = 0,
+    ) -> PreparedFrames:
+        """A call's checked frames and fields; planned into requests once the limits are known."""
+        array = as_frames(frames)
+        for name, values in per_frame.items():
+            if len(values) != len(array):
+                raise ValueError(f"got {len(values)} {name} for {len(array)} frames")
+        return PreparedFrames(array, per_frame, encode, fixed_bytes, per_frame_bytes)
+
+    def _plan(self, prepared: PreparedFrames) -> FramesCall[Any]:
+        """Downsize the frames to the model input and plan requests within the limits."""
+        array, info, resized = prepared.frames, self._server_info, False
+        if self.downsize_frames and info is not None and info.input_size is not None:
+            fitted = downsized(array, info.input_size)
+            resized, array = fitted is not array, fitted
+        limits = self._limits()
+        chunk_size = frames_per_request(
+            (array.shape[1], array.shape[2], array.shape[3]),
+            limits,
+            json_body=self._json_body(),
+            fixed_bytes=prepared.fixed_bytes,
+            per_frame_bytes=prepared.per_frame_bytes,
+        )
+        hint = self._too_large_hint(resized)
+        return FramesCall(
+            array, prepared.per_frame, prepared.encode, limits, chunk_size, hint, self._on_split
+        )
+
+    def _too_large_hint(self, resized: bool) -> str:
+        info = self._server_info
+        size = info.input_size if info is not None else None
+        model = f"{size[0]}×{size[1]}" if size else "its model input size"
+        if resized:
+            return (
+                f"even downsized to the model input ({model}) the frame is refused: raise the "
+                "service's limits (limits.max_body_bytes, limits.max_image_pixels)"
+            )
+        fix = (
+            "create the client with downsize_frames=True (the default) so it downsizes frames "
+            "to the model input"
+            if not self.downsize_frames
+            else "send smaller frames"
+        )
+        return (
+            f"{fix} ({model}: the service resizes every frame to it anyway), or raise the "
+            "service's limits (limits.max_body_bytes, limits.max_image_pixels)"
+        )
+
+    def _send_chunks(
+        self,
+        prepared: PreparedFrames,
+        send: Callable[[Chunk, RetryPolicy | None], Any],
+        parse: Callable[[Any], R],
+        retry: RetryPolicy | None,
+    ) -> list[R]:
+        """A frames call as its requests, for the sync clients (the async twin drives the same
+        :class:`~._batches.FramesCall` with awaits): ``send(chunk, retry)`` sends one with
+        retries, ``parse`` reads its answer; one refused as too large is split and sent again."""
+        if self._needs_info():
+            try:
+                self._probe_model()
+            except (RewardClientError, ValueError) as exc:
+                self._on_info_error(exc)
+        call: FramesCall[R] = self._plan(prepared)
+        while (chunk := call.next()) is not None:
+            try:
+                answer = send(chunk, retry)
+            except PayloadTooLargeError as exc:
+                call.too_large(chunk, exc)
+                continue
+            self._answered()
+            call.answered(parse(answer))
+        return call.results
+
+    def _warn_synthetic(self, model: ModelSummary) -> None:
+        if model.synthetic and not self._warned_synthetic:
+            self._warned_synthetic = True  # once per client: a run can't miss it, nor drown in it
+            log.warning(
+                "reward service %s runs SYNTHETIC (untrained) weights %s: its rewards are "
+                "meaningless noise",
+                self._where(),
+                model.fingerprint,
+            )
+
+
+class BaseClient(ClientCore):
+    """The HTTP clients' configuration and the pure parts of every HTTP call."""
 
     def __init__(
         self,
@@ -140,23 +375,16 @@ class BaseClient:
             raise ValueError("at least one base_url is needed")
         if encoding not in ("msgpack", "json"):
             raise ValueError("encoding must be 'msgpack' or 'json'")
+        super().__init__(retry=retry, downsize_frames=downsize_frames)
         self.base_urls = [url.rstrip("/") for url in urls]
         self.encoding = encoding
         self.timeout = timeout if isinstance(timeout, httpx.Timeout) else httpx.Timeout(timeout)
-        self.retry = retry or RetryPolicy()
         self.uds = uds
         self._headers = {"User-Agent": "reward-client/0.1"}
         if api_key:
             self._headers["Authorization"] = f"Bearer {api_key}"
         self._api_key = api_key
         self._next_url = 0
-        self.downsize_frames = downsize_frames
-        self.requests_sent = 0
-        self._warned_synthetic = False
-        self._server_info: ServerInfo | None = None
-        self._info_refused = False  # /v1/model answered 4xx: an old or foreign server
-        self._info_wanted = True  # False after a failed read, until the service answers again
-        self._warned_split = False
 
     def config(self) -> dict[str, Any]:
         """The constructor's arguments, to build an equal client: ``type(c)(**c.config())``.
@@ -174,6 +402,12 @@ class BaseClient:
             "uds": self.uds,
             "downsize_frames": self.downsize_frames,
         }
+
+    def _where(self) -> str:
+        return self.base_urls[0]
+
+    def _json_body(self) -> bool:
+        return self.encoding == "json"
 
     # --- URL rotation and retry decisions ------------------------------------------------
 
@@ -204,120 +438,7 @@ class BaseClient:
             return None, error, _retry_after(response)
         raise error
 
-    def _give_up(
-        self, error: RewardClientError | None, path: str, attempts: int
-    ) -> RewardClientError:
-        message = f"{path} failed after {attempts} attempts: {error.message if error else '?'}"
-        return UnavailableError(message, code=error.code if error else "unavailable")
-
-    # --- what the server said about itself ----------------------------------------------------
-
-    def _remember_model(self, model: Any) -> dict[str, Any]:
-        """Keep ``/v1/model``'s grid, input size and limits for shaping later calls."""
-        try:
-            self._server_info = ServerInfo.from_json(model)
-        except (KeyError, TypeError, ValueError, IndexError) as exc:
-            raise ValueError(f"/v1/model does not describe a model: {exc!r}") from exc
-        return model
-
-    def _needs_info(self) -> bool:
-        return self._server_info is None and not self._info_refused and self._info_wanted
-
-    def _on_info_error(self, error: Exception) -> None:
-        """A failed read of ``/v1/model``: the call goes on without it (frames as they are).
-
-        A 4xx or an answer without a grid means this server will never say: stop asking. An
-        unreachable one is asked again after it next answers a call, not before every call of
-        an outage (each would cost an extra connection attempt).
-        """
-        if isinstance(error, BadRequestError | ValueError):
-            self._info_refused = True
-        else:
-            self._info_wanted = False
-        message = error.message if isinstance(error, RewardClientError) else repr(error)
-        log.info("reward service %s: no /v1/model (%s)", self.base_urls[0], message)
-
-    def _answered(self) -> None:
-        """A frames request was answered: ask ``/v1/model`` again if reading it failed."""
-        self._info_wanted = True
-
-    def _on_split(self, count: int, error: PayloadTooLargeError) -> None:
-        if not self._warned_split:  # once per client: the service's limits do not change
-            self._warned_split = True
-            log.warning(
-                "a request of %d frames is over the service's limits (%s): splitting it; "
-                "every call this large will be",
-                count,
-                error.message,
-            )
-
-    def _known_info(self) -> ServerInfo:
-        if self._server_info is None:
-            raise RewardClientError(
-                f"{self.base_urls[0]}/v1/model does not describe the model (no grid)",
-                code="no_model_info",
-            )
-        return self._server_info
-
-    def _limits(self) -> RequestLimits:
-        return self._server_info.limits if self._server_info is not None else RequestLimits()
-
     # --- request builders and parsers ---------------------------------------------------------
-
-    def _frames_call(
-        self,
-        frames: Any,
-        per_frame: dict[str, list[Any]],
-        encode: Encoder,
-        *,
-        fixed_bytes: int = 0,
-        per_frame_bytes: int = 0,
-    ) -> PreparedFrames:
-        """A call's checked frames and fields; planned into requests once the limits are known."""
-        array = as_frames(frames)
-        for name, values in per_frame.items():
-            if len(values) != len(array):
-                raise ValueError(f"got {len(values)} {name} for {len(array)} frames")
-        return PreparedFrames(array, per_frame, encode, fixed_bytes, per_frame_bytes)
-
-    def _plan(self, prepared: PreparedFrames) -> FramesCall[Any]:
-        """Downsize the frames to the model input and plan requests within the limits."""
-        array, info, resized = prepared.frames, self._server_info, False
-        if self.downsize_frames and info is not None and info.input_size is not None:
-            fitted = downsized(array, info.input_size)
-            resized, array = fitted is not array, fitted
-        limits = self._limits()
-        chunk_size = frames_per_request(
-            (array.shape[1], array.shape[2], array.shape[3]),
-            limits,
-            json_body=self.encoding == "json",
-            fixed_bytes=prepared.fixed_bytes,
-            per_frame_bytes=prepared.per_frame_bytes,
-        )
-        hint = self._too_large_hint(resized)
-        return FramesCall(
-            array, prepared.per_frame, prepared.encode, limits, chunk_size, hint, self._on_split
-        )
-
-    def _too_large_hint(self, resized: bool) -> str:
-        info = self._server_info
-        size = info.input_size if info is not None else None
-        model = f"{size[0]}×{size[1]}" if size else "its model input size"
-        if resized:
-            return (
-                f"even downsized to the model input ({model}) the frame is refused: raise the "
-                "service's limits (limits.max_body_bytes, limits.max_image_pixels)"
-            )
-        fix = (
-            "create the client with downsize_frames=True (the default) so it downsizes frames "
-            "to the model input"
-            if not self.downsize_frames
-            else "send smaller frames"
-        )
-        return (
-            f"{fix} ({model}: the service resizes every frame to it anyway), or raise the "
-            "service's limits (limits.max_body_bytes, limits.max_image_pixels)"
-        )
 
     def _rewards_call(
         self,
@@ -329,8 +450,7 @@ class BaseClient:
         options: dict[str, Any],
     ) -> PreparedFrames:
         task, clean = rewards_task(instruction, instructions, target, targets, options)
-        per_frame = {k: v for k, v in task.items() if k in PER_FRAME_TASKS}
-        shared = {k: v for k, v in task.items() if k not in PER_FRAME_TASKS}
+        per_frame, shared = split_task(task)
         encoding = self.encoding
 
         def encode(chunk: np.ndarray, fields: dict[str, Any]) -> tuple[bytes, dict[str, str]]:
@@ -352,16 +472,6 @@ class BaseClient:
             return encode_embeddings_request(chunk, encoding)
 
         return self._frames_call(frames, {}, encode)
-
-    def _warn_synthetic(self, model: ModelSummary) -> None:
-        if model.synthetic and not self._warned_synthetic:
-            self._warned_synthetic = True  # once per client: a run can't miss it, nor drown in it
-            log.warning(
-                "reward service %s runs SYNTHETIC (untrained) weights %s: its rewards are "
-                "meaningless noise",
-                self.base_urls[0],
-                model.fingerprint,
-            )
 
     def _rewards_result(self, response: httpx.Response) -> RewardResult:
         result = decode_rewards_response(response.content, response.headers.get("content-type", ""))

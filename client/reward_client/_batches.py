@@ -7,7 +7,8 @@ depend on how frames are batched, so the chunks' results are joined in frame ord
 the service still refuses as too large (limits not advertised, or changed) is split in halves;
 a single frame over the limits raises :class:`~._errors.PayloadTooLargeError` saying what to do.
 
-The sync and async clients drive the same :class:`FramesCall`; only their sending differs.
+The sync and async HTTP clients and the Ray handle client drive the same :class:`FramesCall`;
+only their sending differs (a handle call takes the chunk's arrays as they are: no body).
 """
 
 from __future__ import annotations
@@ -35,25 +36,29 @@ FRAME_OVERHEAD_BYTES = 96
 class PreparedFrames:
     """A call's checked frames (uint8 [N, H, W, 3]) and fields, before downsizing and planning.
 
-    ``fixed_bytes`` / ``per_frame_bytes``: about how many bytes the request holds besides the
-    pixels, for the whole request and per frame (its target, say).
+    ``encode`` builds an HTTP body; ``None`` where the chunk's arrays are sent as they are (a
+    Ray handle call). ``fixed_bytes`` / ``per_frame_bytes``: about how many bytes the request
+    holds besides the pixels, for the whole request and per frame (its target, say).
     """
 
     frames: np.ndarray
     per_frame: dict[str, list[Any]]
-    encode: Encoder
+    encode: Encoder | None
     fixed_bytes: int = 0
     per_frame_bytes: int = 0
 
 
 @dataclass(frozen=True)
 class Chunk:
-    """Frames ``start:stop`` of a call, encoded as one request."""
+    """Frames ``start:stop`` of a call as one request: the frames and their per-frame fields,
+    and the encoded body (empty without an encoder)."""
 
     start: int
     stop: int
     body: bytes
     headers: dict[str, str]
+    frames: np.ndarray
+    fields: dict[str, list[Any]]
 
     @property
     def count(self) -> int:
@@ -89,7 +94,8 @@ class FramesCall(Generic[R]):
         frames: uint8 [N, H, W, 3], already downsized.
         per_frame: request fields with one value per frame (``targets``, ``instructions``),
             sliced with the frames; everything else is in ``encode``.
-        encode: (frames chunk, its per-frame fields) → (body, headers).
+        encode: (frames chunk, its per-frame fields) → (body, headers); ``None``: no body,
+            the chunk's arrays are the request (its size is then the frames' bytes).
         limits: the service's advertised limits.
         chunk_size: frames per request from the limits (``None``: all in one).
         hint: what the caller can do when one frame is too large (ends the error message).
@@ -100,7 +106,7 @@ class FramesCall(Generic[R]):
         self,
         frames: np.ndarray,
         per_frame: dict[str, list[Any]],
-        encode: Encoder,
+        encode: Encoder | None,
         limits: RequestLimits,
         chunk_size: int | None,
         hint: str,
@@ -119,15 +125,17 @@ class FramesCall(Generic[R]):
         """The next request to send, or ``None`` when every frame has its result."""
         while self.pending:
             start, stop = self.pending.popleft()
+            frames = self.frames[start:stop]
             fields = {k: v[start:stop] for k, v in self.per_frame.items()}
-            body, headers = self.encode(self.frames[start:stop], fields)
-            over = self._over_limits(stop - start, len(body))
+            body, headers = self.encode(frames, fields) if self.encode else (b"", {})
+            size = len(body) if self.encode else frames.nbytes
+            over = self._over_limits(stop - start, size)
             if over is not None and stop - start > 1:
                 self._halve(start, stop)
                 continue
             if over is not None:  # refused for sure: say so without sending it
-                raise self._single_frame_error(over, len(body))
-            return Chunk(start, stop, body, headers)
+                raise self._single_frame_error(over, size)
+            return Chunk(start, stop, body, headers, frames, fields)
         return None
 
     def _over_limits(self, count: int, body_bytes: int) -> str | None:
@@ -151,7 +159,8 @@ class FramesCall(Generic[R]):
             self.on_split(chunk.count, error)
             self._halve(chunk.start, chunk.stop)
             return
-        raise self._single_frame_error(error.message, len(chunk.body), error) from error
+        size = len(chunk.body) if self.encode else chunk.frames.nbytes
+        raise self._single_frame_error(error.message, size, error) from error
 
     def _single_frame_error(
         self, reason: str, body_bytes: int, refusal: PayloadTooLargeError | None = None

@@ -10,8 +10,8 @@ from typing import Any
 import httpx
 import numpy as np
 
-from ._base import INFO_PROBE, BaseClient, RetryPolicy
-from ._batches import FramesCall, PreparedFrames, R
+from ._base import INFO_PROBE, Attempts, BaseClient, RetryPolicy
+from ._batches import Chunk, FramesCall, PreparedFrames, R
 from ._errors import PayloadTooLargeError, RewardClientError
 from ._server import ServerInfo
 from ._wire import EmbeddingsResult, RewardResult, joined_embeddings, joined_rewards
@@ -55,9 +55,8 @@ class RewardClient(BaseClient):
         headers: dict | None = None,
         retry: RetryPolicy | None = None,
     ) -> httpx.Response:
-        policy = retry or self.retry
-        error: RewardClientError | None = None
-        for attempt in range(policy.max_attempts):
+        attempts = Attempts(retry or self.retry, path)
+        for attempt in attempts:
             url = self._url_for(attempt)
             retry_after = None
             try:
@@ -68,9 +67,9 @@ class RewardClient(BaseClient):
                     return ok
             except httpx.TransportError as exc:
                 error = self._on_transport_error(exc, url)
-            if attempt + 1 < policy.max_attempts:
-                time.sleep(policy.delay(attempt, retry_after))
-        raise self._give_up(error, path, policy.max_attempts)
+            if (pause := attempts.failed(attempt, error, retry_after)) is not None:
+                time.sleep(pause)
+        raise attempts.give_up()
 
     def rewards(
         self,
@@ -110,21 +109,13 @@ class RewardClient(BaseClient):
         parse: Callable[[httpx.Response], R],
         retry: RetryPolicy | None,
     ) -> list[R]:
-        if self._needs_info():
-            try:
-                self.model(retry=INFO_PROBE)
-            except (RewardClientError, ValueError) as exc:
-                self._on_info_error(exc)
-        call: FramesCall[R] = self._plan(prepared)
-        while (chunk := call.next()) is not None:
-            try:
-                response = self._request("POST", path, chunk.body, chunk.headers, retry)
-            except PayloadTooLargeError as exc:
-                call.too_large(chunk, exc)
-                continue
-            self._answered()
-            call.answered(parse(response))
-        return call.results
+        def send(chunk: Chunk, retry: RetryPolicy | None) -> httpx.Response:
+            return self._request("POST", path, chunk.body, chunk.headers, retry)
+
+        return self._send_chunks(prepared, send, parse, retry)
+
+    def _probe_model(self) -> None:
+        self.model(retry=INFO_PROBE)
 
     def targets(self, instruction: str) -> dict[str, Any]:
         """``{"target", "object_centric", "source"}`` for an instruction."""
@@ -185,9 +176,8 @@ class AsyncRewardClient(BaseClient):
         headers: dict | None = None,
         retry: RetryPolicy | None = None,
     ) -> httpx.Response:
-        policy = retry or self.retry
-        error: RewardClientError | None = None
-        for attempt in range(policy.max_attempts):
+        attempts = Attempts(retry or self.retry, path)
+        for attempt in attempts:
             url = self._url_for(attempt)
             retry_after = None
             try:
@@ -200,9 +190,9 @@ class AsyncRewardClient(BaseClient):
                     return ok
             except httpx.TransportError as exc:
                 error = self._on_transport_error(exc, url)
-            if attempt + 1 < policy.max_attempts:
-                await asyncio.sleep(policy.delay(attempt, retry_after))
-        raise self._give_up(error, path, policy.max_attempts)
+            if (pause := attempts.failed(attempt, error, retry_after)) is not None:
+                await asyncio.sleep(pause)
+        raise attempts.give_up()
 
     async def rewards(
         self,

@@ -39,10 +39,16 @@ def own_client(client: ClientLike) -> tuple[RewardClient, dict[str, Any]]:
     """(the client to use, its configuration to record in a wrapper's spec).
 
     A client object is used as it is: a :class:`RewardClient` or one with its methods
-    (``reward_client.ray.RayRewardClient``).
+    (``reward_client.ray.RayRewardClient``). A recorded configuration re-creates the client it
+    came from: one naming a Serve application (``app_name``, what ``RayRewardClient.config()``
+    holds) a Ray handle client, any other an HTTP client.
     """
     if isinstance(client, str):
-        built = RewardClient(client)
+        built: Any = RewardClient(client)
+    elif isinstance(client, Mapping) and "app_name" in client:
+        from .ray import RayRewardClient  # Ray itself is imported on the first call
+
+        built = RayRewardClient(**dict(client))
     elif isinstance(client, Mapping):
         built = RewardClient(**dict(client))
     else:

@@ -2,17 +2,20 @@
 
 Same methods and results as :class:`~reward_client.RewardClient` (``rewards``, ``embeddings``,
 ``targets``, ``mineclip_rewards``, ``model``, ``server_info``, ``health``, ``close``), so the
-Gymnasium and Stable-Baselines3 wrappers take either. Unlike the HTTP client it neither splits
-calls over the service's limits nor downsizes frames before sending (an over-limit call raises
-:class:`~reward_client.PayloadTooLargeError`). Frames go to the replica as numpy arrays
-through Ray's object store: no HTTP, no JSON, no base64.
+Gymnasium and Stable-Baselines3 wrappers take either, and built on the same core
+(:class:`~reward_client._base.ClientCore`): frames larger than the model input are downsized
+to it first (``downsize_frames=False`` sends them as they are), and a call is split into
+requests within the limits the deployment advertises (frames and pixels per request; a handle
+call has no body to bound). Frames go to the replica as numpy arrays through Ray's object
+store: no HTTP, no JSON, no base64.
 
 Errors are the client's own tree (:mod:`reward_client._errors`): the deployment answers a refused
 request with the HTTP error envelope and status, mapped here exactly as an HTTP answer is. A
 replica that dies or is not reachable (``ray.kill``, a node lost, Serve back-pressure) and 503
-answers are retried with the client's :class:`~reward_client.RetryPolicy`; the handle routes the
-retry to a live replica. Ray (extra ``ray``) is imported on the first call, not with this module:
-``reward_client`` stays light for trainers without Ray.
+answers are retried with the client's :class:`~reward_client.RetryPolicy` (the HTTP clients'
+:class:`~reward_client._base.Attempts`); the handle routes the retry to a live replica. Ray
+(extra ``ray``) is imported on the first call, not with this module: ``reward_client`` stays
+light for trainers without Ray.
 
 Example:
     >>> from reward_client.ray import RayRewardClient
@@ -22,6 +25,7 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -29,10 +33,17 @@ from typing import Any
 
 import numpy as np
 
-from ._base import RetryPolicy, rewards_task
+from ._base import INFO_PROBE, Attempts, ClientCore, RetryPolicy, rewards_task, split_task
+from ._batches import Chunk
 from ._errors import RewardClientError, UnavailableError, error_from_response
-from ._server import ServerInfo
-from ._wire import EmbeddingsResult, ModelSummary, RewardResult, as_frames
+from ._server import RequestLimits, ServerInfo
+from ._wire import (
+    EmbeddingsResult,
+    ModelSummary,
+    RewardResult,
+    joined_embeddings,
+    joined_rewards,
+)
 
 log = logging.getLogger("reward_client")
 
@@ -48,7 +59,7 @@ def replica_failures() -> tuple[type[BaseException], ...]:
     return (RayActorError, GetTimeoutError, BackPressureError, DeploymentUnavailableError)
 
 
-class RayRewardClient:
+class RayRewardClient(ClientCore):
     """Score frames through a ``reward_service.ray`` Serve application's handle.
 
     Args:
@@ -56,6 +67,9 @@ class RayRewardClient:
         handle: a ``DeploymentHandle`` to use instead of looking the application up.
         retry: attempts and backoff for lost replicas and 503 answers.
         timeout_s: deadline of one attempt.
+        downsize_frames: downsize frames larger than the model input before sending (as
+            :class:`~reward_client.RewardClient` does: fewer bytes through the object store,
+            the same results).
 
     The client holds only the handle, so it pickles into rollout actors.
     """
@@ -67,14 +81,12 @@ class RayRewardClient:
         handle: Any = None,
         retry: RetryPolicy | None = None,
         timeout_s: float = 60.0,
+        downsize_frames: bool = True,
     ) -> None:
+        super().__init__(retry=retry, downsize_frames=downsize_frames)
         self.app_name = app_name
-        self.retry = retry or RetryPolicy()
         self.timeout_s = timeout_s
         self._handle = handle
-        self._server_info: ServerInfo | None = None
-        self.requests_sent = 0
-        self._warned_synthetic = False
 
     @property
     def handle(self) -> Any:
@@ -85,8 +97,14 @@ class RayRewardClient:
         return self._handle
 
     def config(self) -> dict[str, Any]:
-        """The constructor's arguments (``RayRewardClient(**c.config())`` is an equal client)."""
-        return {"app_name": self.app_name, "retry": self.retry, "timeout_s": self.timeout_s}
+        """The constructor's arguments (``RayRewardClient(**c.config())`` is an equal client);
+        a wrapper's spec records them, and ``app_name`` tells it to re-create this client."""
+        return {
+            "app_name": self.app_name,
+            "retry": self.retry,
+            "timeout_s": self.timeout_s,
+            "downsize_frames": self.downsize_frames,
+        }
 
     def close(self) -> None:
         """Nothing to release: the handle belongs to Serve."""
@@ -112,19 +130,25 @@ class RayRewardClient:
     ) -> RewardResult:
         """Focal rewards and maps for uint8 RGB frames [N, H, W, 3] (or one [H, W, 3] frame)."""
         task, clean = rewards_task(instruction, instructions, target, targets, options)
-        array = as_frames(frames)
-        answer = self._call(lambda h: h.rewards.remote(array, task, clean), "rewards", retry)
-        return self._result(answer)
+        per_frame, shared = split_task(task)
+        prepared = self._frames_call(frames, per_frame, None)
+
+        def send(chunk: Chunk, retry: RetryPolicy | None) -> Any:
+            fields = {**shared, **chunk.fields}
+            return self._call(
+                lambda h: h.rewards.remote(chunk.frames, fields, clean), "rewards", retry
+            )
+
+        return joined_rewards(self._send_chunks(prepared, send, self._result, retry))
 
     def embeddings(self, frames: Any, *, retry: RetryPolicy | None = None) -> EmbeddingsResult:
         """CLS image embeddings of uint8 RGB frames [N, H, W, 3] → float32 [N, E]."""
-        array = as_frames(frames)
-        answer = self._call(lambda h: h.embeddings.remote(array), "embeddings", retry)
-        return EmbeddingsResult(
-            embeddings=np.asarray(answer["embeddings"], dtype=np.float32),
-            model=_summary(answer["model"]),
-            timings_ms=dict(answer.get("timings_ms", {})),
-        )
+
+        def send(chunk: Chunk, retry: RetryPolicy | None) -> Any:
+            return self._call(lambda h: h.embeddings.remote(chunk.frames), "embeddings", retry)
+
+        prepared = self._frames_call(frames, {}, None)
+        return joined_embeddings(self._send_chunks(prepared, send, self._embeddings, retry))
 
     def targets(self, instruction: str) -> dict[str, Any]:
         """``{"target", "object_centric", "source"}`` for an instruction."""
@@ -143,25 +167,35 @@ class RayRewardClient:
         )
         return np.asarray(answer["rewards"], dtype=np.float32)
 
-    def model(self) -> dict[str, Any]:
+    def model(self, *, retry: RetryPolicy | None = None) -> dict[str, Any]:
         """What the deployment has loaded (``synthetic`` true = untrained weights)."""
-        model: dict[str, Any] = self._call(lambda h: h.model.remote(), "model")
-        self._server_info = ServerInfo.from_json(model)
-        return model
+        return self._remember_model(self._call(lambda h: h.model.remote(), "model", retry))
 
     def server_info(self) -> ServerInfo:
         """Grid, input size and limits of the deployment (read once and kept)."""
         if self._server_info is None:
             self.model()
-        assert self._server_info is not None
-        return self._server_info
+        return self._known_info()
 
     def health(self) -> bool:
         """True when a replica answers that it is ready, without retrying."""
         try:
-            return bool(self._call(lambda h: h.model.remote(), "model", PROBE)["ready"])
+            return bool(self._call(lambda h: h.model.remote(), "model", INFO_PROBE)["ready"])
         except RewardClientError:
             return False
+
+    # --- what the core asks of a transport ------------------------------------------------
+
+    def _where(self) -> str:
+        return f"deployment {self.app_name}"
+
+    def _probe_model(self) -> None:
+        self.model(retry=INFO_PROBE)
+
+    def _limits(self) -> RequestLimits:
+        """The advertised limits a handle call is held to: the frames travel as an array
+        through the object store, so the HTTP body limit does not apply."""
+        return dataclasses.replace(super()._limits(), max_body_bytes=None)
 
     # --- calls, retries, results ----------------------------------------------------------
 
@@ -169,11 +203,11 @@ class RayRewardClient:
         self, send: Callable[[Any], Any], method: str, retry: RetryPolicy | None = None
     ) -> Any:
         """One handle call with retries; an error answer raises the client's exception."""
-        policy = retry or self.retry
+        attempts = Attempts(retry or self.retry, method)
         failures = replica_failures()
-        error: RewardClientError | None = None
-        for attempt in range(policy.max_attempts):
+        for attempt in attempts:
             retry_after = None
+            error: RewardClientError
             try:
                 self.requests_sent += 1
                 answer = send(self.handle).result(timeout_s=self.timeout_s)
@@ -186,14 +220,10 @@ class RayRewardClient:
                 error = error_from_response(int(answer.get("status", 500)), answer)
                 if not isinstance(error, UnavailableError):
                     raise error
-                retry_after = 1.0
-            if attempt + 1 < policy.max_attempts:
-                time.sleep(policy.delay(attempt, retry_after))
-        message = f"{method} failed after {policy.max_attempts} attempts: "
-        raise UnavailableError(
-            message + (error.message if error else "?"),
-            code=error.code if error else "unavailable",
-        )
+                retry_after = BUSY_RETRY_AFTER_S
+            if (pause := attempts.failed(attempt, error, retry_after)) is not None:
+                time.sleep(pause)
+        raise attempts.give_up()
 
     def _result(self, answer: dict[str, Any]) -> RewardResult:
         result = RewardResult(
@@ -204,18 +234,22 @@ class RayRewardClient:
             model=_summary(answer["model"]),
             timings_ms=dict(answer.get("timings_ms", {})),
         )
-        if result.synthetic and not self._warned_synthetic:
-            self._warned_synthetic = True  # once per client, as the HTTP client does
-            log.warning(
-                "reward deployment %s runs SYNTHETIC (untrained) weights %s: its rewards are "
-                "meaningless noise",
-                self.app_name,
-                result.model.fingerprint,
-            )
+        self._warn_synthetic(result.model)
+        return result
+
+    def _embeddings(self, answer: dict[str, Any]) -> EmbeddingsResult:
+        result = EmbeddingsResult(
+            embeddings=np.asarray(answer["embeddings"], dtype=np.float32),
+            model=_summary(answer["model"]),
+            timings_ms=dict(answer.get("timings_ms", {})),
+        )
+        self._warn_synthetic(result.model)
         return result
 
 
-PROBE = RetryPolicy(max_attempts=1)
+# A 503 answer through a handle carries no Retry-After header: wait about what the service's
+# own 503s ask for before trying again.
+BUSY_RETRY_AFTER_S = 1.0
 
 
 def _summary(stamp: dict[str, Any]) -> ModelSummary:

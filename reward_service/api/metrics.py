@@ -12,6 +12,11 @@ from prometheus_client.registry import Collector
 
 from ..service import RewardService
 
+HANDLE_METHOD = "handle"
+"""The ``method`` label of calls through a Ray Serve handle (``reward_service.ray``): counted with
+the HTTP requests of the same route, apart from them by this label (no HTTP method is written in
+lower case, and odd ones count as ``other``)."""
+
 LATENCY_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60)
 FRAME_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
 
@@ -54,14 +59,14 @@ class Metrics:
         self.registry = CollectorRegistry()
         self.requests = Counter(
             "reward_http_requests",
-            "HTTP requests",
+            'HTTP requests, and Ray Serve handle calls (method="handle") by their route',
             ["route", "method", "status"],
             registry=self.registry,
         )
         self.latency = Histogram(
             "reward_http_request_seconds",
-            "HTTP request latency",
-            ["route"],
+            'HTTP request latency, and Ray Serve handle calls\' (method="handle")',
+            ["route", "method"],
             buckets=LATENCY_BUCKETS,
             registry=self.registry,
         )
@@ -92,6 +97,11 @@ class Metrics:
         :meth:`observe_batch`, the service's ``on_batch`` observer)."""
         self._service_collector.service = service
         self.queue_frames.set_function(lambda: service.stats().queued_frames)
+
+    def observe_request(self, route: str, method: str, status: int, seconds: float) -> None:
+        """One answered request: an HTTP one (the request observer) or a handle call."""
+        self.requests.labels(route, method, str(status)).inc()
+        self.latency.labels(route, method).observe(seconds)
 
     def observe_batch(self, frames: int, seconds: float) -> None:
         """The service's :data:`~reward_service.service.BatchObserver`: one model batch."""

@@ -13,7 +13,7 @@ import time
 import uuid
 
 from .guard import ASGIApp, Message, Receive, Scope, Send
-from .metrics import Metrics
+from .metrics import HANDLE_METHOD, Metrics
 
 log = logging.getLogger("reward_service")
 
@@ -26,6 +26,10 @@ METHODS = frozenset(
 )
 """Method label values; any other method name counts as ``other`` (one series per odd name
 would let a client grow the metrics without bound)."""
+
+HANDLE_SCOPE_KEY = "reward_service.handle_call"
+"""Set in the scope of requests a Ray Serve replica makes to its own app for a handle call
+(``reward_service.ray``): counted as ``method="handle"``. Only in-process code can set it."""
 
 CLIENT_CLOSED = 499
 """Recorded (never sent) when the client went away before the answer: not the server's fault."""
@@ -84,8 +88,9 @@ class RequestObserver:
         route = scope.get("route")
         path = getattr(route, "path", "unmatched")
         method = scope["method"] if scope["method"] in METHODS else "other"
-        self.metrics.requests.labels(path, method, str(status)).inc()
-        self.metrics.latency.labels(path).observe(seconds)
+        if scope.get(HANDLE_SCOPE_KEY):
+            method = HANDLE_METHOD
+        self.metrics.observe_request(path, method, status, seconds)
         if status >= 400:
             log.log(
                 logging.DEBUG if _probe_not_ready(path, status) else logging.INFO,

@@ -11,6 +11,10 @@ Handle methods never raise a domain error: they return the HTTP error envelope w
 (``{"status": 422, "error": {...}}``), so a Ray client maps it onto the same exception tree as an
 HTTP client, and a Ray exception always means a replica failed (the client retries those).
 
+Handle calls count in the replica's ``/metrics`` like HTTP requests: the same request counter,
+latency histogram and in-flight gauge, under the route the call stands for (``/v1/rewards``) and
+``method="handle"``, so a Ray user's dashboards see all the traffic.
+
 A replica finishes initialising only once its weights are loaded and the default vocabulary is
 warm, so Serve routes nothing to a replica that would answer 503 ``not_ready``; its health check
 then reports what ``/readyz`` reports.
@@ -20,6 +24,8 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import time
+from collections.abc import Awaitable
 from typing import Any
 
 import httpx
@@ -31,6 +37,8 @@ from ..api.codecs import decode_frames
 from ..api.convert import model_stamp, reward_options
 from ..api.deps import validate
 from ..api.errors import STATUS_BY_CODE, error_envelope
+from ..api.metrics import HANDLE_METHOD, Metrics
+from ..api.observe import CLIENT_CLOSED, HANDLE_SCOPE_KEY
 from ..api.schemas import RewardsTask
 from ..app import build_engine, create_app
 from ..config import Settings
@@ -86,10 +94,15 @@ class RewardDeployment:
         loop = asyncio.get_running_loop()
         engine = await loop.run_in_executor(None, load_warm_engine, self.settings)
         self.fastapi = create_app(self.settings, engine=engine, warm_up=False)
+        self.metrics: Metrics = self.fastapi.state.metrics
         # In-process requests to this replica's own app for the rarely called handle methods
         # (targets, model, the video reward): the routes answer them, not a copy of the routes.
+        # They are marked as handle calls for the metrics, and carry a key when auth is on.
+        keys = self.settings.auth.keys()
         self._local = httpx.AsyncClient(
-            transport=httpx.ASGITransport(app=self.fastapi), base_url="http://replica"
+            transport=httpx.ASGITransport(app=handle_scoped(self.fastapi)),
+            base_url="http://replica",
+            headers={"Authorization": f"Bearer {keys[0]}"} if keys else None,
         )
 
     def __serve_build_asgi_app__(self) -> Any:
@@ -119,6 +132,11 @@ class RewardDeployment:
             ``{"rewards": float32 [N], "maps": float32 [N, rows, cols] | None, "targets",
             "embeddings": float32 [N, E] | None, "model", "timings_ms"}``, or an error answer.
         """
+        return await self._observed("/v1/rewards", self._rewards(frames, task, options))
+
+    async def _rewards(
+        self, frames: np.ndarray, task: dict[str, Any], options: dict[str, Any] | None
+    ) -> dict[str, Any]:
         try:
             service = self._service()
             parsed = validate(RewardsTask, {**task, "options": options or {}})
@@ -153,6 +171,9 @@ class RewardDeployment:
     async def embeddings(self, frames: np.ndarray) -> dict[str, Any]:
         """CLS embeddings of uint8 frames [N, H, W, 3], as ``POST /v1/embeddings`` computes
         them: ``{"embeddings": float32 [N, E], "model", "timings_ms"}`` or an error answer."""
+        return await self._observed("/v1/embeddings", self._embeddings(frames))
+
+    async def _embeddings(self, frames: np.ndarray) -> dict[str, Any]:
         try:
             service = self._service()
             outcome = await service.embeddings(self._decode(frames))
@@ -163,6 +184,23 @@ class RewardDeployment:
             "model": model_stamp(service.model),
             "timings_ms": outcome.timings_ms,
         }
+
+    async def _observed(self, route: str, answer: Awaitable[dict[str, Any]]) -> dict[str, Any]:
+        """``answer`` counted as the request observer counts an HTTP request to ``route``."""
+        started = time.perf_counter()
+        status = 500  # what the observer records when the app raised before answering
+        self.metrics.in_flight.inc()
+        try:
+            result = await answer
+            status = int(result.get("status", 200))
+            return result
+        except asyncio.CancelledError:  # the caller gave up (a Ray cancel): not the server's
+            status = CLIENT_CLOSED
+            raise
+        finally:
+            self.metrics.in_flight.dec()
+            seconds = time.perf_counter() - started
+            self.metrics.observe_request(route, HANDLE_METHOD, status, seconds)
 
     def _decode(self, frames: Any) -> np.ndarray | list[np.ndarray]:
         """The array through the HTTP path's raw-block checks (frame count, pixels)."""
@@ -202,8 +240,18 @@ class RewardDeployment:
         return answer
 
     async def _call(self, method: str, path: str, **kwargs: Any) -> dict[str, Any]:
+        """A request to this replica's own app (counted there as a handle call)."""
         response = await self._local.request(method, path, **kwargs)
         body: dict[str, Any] = response.json()
         if response.status_code >= 400:
             return {"status": response.status_code, **body}
         return body
+
+
+def handle_scoped(app: Any) -> Any:
+    """``app`` with every request marked as a handle call (``method="handle"`` in metrics)."""
+
+    async def marked(scope: dict[str, Any], receive: Any, send: Any) -> None:
+        await app({**scope, HANDLE_SCOPE_KEY: True}, receive, send)
+
+    return marked

@@ -21,7 +21,6 @@ pytest.importorskip("ray", reason="the ray extra is not installed")
 from reward_client import (
     BadRequestError,
     NotObjectCentricError,
-    PayloadTooLargeError,
     RewardClient,
 )
 from reward_client.ray import RayRewardClient
@@ -147,15 +146,16 @@ def test_ray_handle_path_equals_http_path(http: RewardClient, handle_client: Ray
 
 
 def test_ray_handle_errors_are_the_http_clients(handle_client: RayRewardClient):
-    """The handle answers refusals with the envelope: the same exceptions as over HTTP."""
+    """The handle answers refusals with the envelope: the same exceptions as over HTTP (the
+    client splits a call over the frame limit, as the HTTP client does: test_handle_parity)."""
     with pytest.raises(NotObjectCentricError) as not_object:
         handle_client.rewards(frames(1), instruction="dig a hole")
     assert not_object.value.status == 422 and not_object.value.code == "not_object_centric"
-    with pytest.raises(PayloadTooLargeError):
-        handle_client.rewards(frames(MAX_FRAMES + 1), target="cow")
     with pytest.raises(BadRequestError, match="kernel"):
         handle_client.rewards(frames(1), target="cow", kernel="no-such-kernel")
     handle = handle_client.handle  # the deployment answers refusals, it does not raise them
+    too_many = handle.rewards.remote(frames(MAX_FRAMES + 1), {"target": "cow"}).result(timeout_s=30)
+    assert too_many["status"] == 413 and too_many["error"]["code"] == "payload_too_large"
     no_task = handle.rewards.remote(frames(1), {}).result(timeout_s=30)
     assert no_task["status"] == 422 and no_task["error"]["code"] == "invalid_input"
     floats = handle.rewards.remote(frames(1).astype(np.float32), {"target": "cow"})
