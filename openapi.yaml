@@ -349,6 +349,13 @@ components:
           - type: 'null'
           title: Warning
           description: set when the weights are synthetic
+        warnings:
+          items:
+            type: string
+          type: array
+          title: Warnings
+          description: about the frames, e.g. those whose aspect ratio the resize to the model input changes
+            (naming the frame indices and sizes); empty when there is nothing to say
         timings_ms:
           additionalProperties:
             type: number
@@ -625,6 +632,13 @@ components:
           - type: 'null'
           title: Warning
           description: set when the weights are synthetic
+        warnings:
+          items:
+            type: string
+          type: array
+          title: Warnings
+          description: about the frames, e.g. those whose aspect ratio the resize to the model input changes
+            (naming the frame indices and sizes); empty when there is nothing to say
         timings_ms:
           additionalProperties:
             type: number
@@ -715,14 +729,14 @@ components:
           - type: string
           - type: 'null'
           default: null
-          description: base64 PNG file (RGB or gray)
+          description: base64 PNG file (RGB or gray), or a data URI data:image/png;base64,...
           title: Png
         jpeg:
           anyOf:
           - type: string
           - type: 'null'
           default: null
-          description: base64 JPEG file
+          description: base64 JPEG file, or a data URI data:image/jpeg;base64,...
           title: Jpeg
         raw:
           anyOf:

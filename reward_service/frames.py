@@ -13,6 +13,7 @@ without torch work, for the event loop.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -20,7 +21,71 @@ import torch.nn.functional as F
 
 from .errors import InvalidInputError
 
-__all__ = ["count_frames", "frames_to_tensor", "resize_uint8"]
+__all__ = [
+    "ASPECT_TOLERANCE",
+    "aspect_changed",
+    "count_frames",
+    "frames_to_tensor",
+    "resize_uint8",
+    "stretch_warnings",
+]
+
+ASPECT_TOLERANCE = 0.02
+"""Largest relative difference of width/height from the model input's that is not a stretch.
+
+A frame rescaled from the model's shape to whole pixels is off by at most a pixel a side (under
+1 % at any size frames come in, e.g. 100×160 or 90×144 for 160×256), and 2 % moves the edge of a
+16-pixel patch by a third of a pixel: no visible distortion. Past it (64×64, 360×640) objects are
+squeezed or widened by the resize, which the maps then reflect."""
+
+MAX_LISTED_INDICES = 8
+"""Frame indices quoted per warning (a 4096-frame request names a few, then counts the rest)."""
+
+MAX_WARNED_SIZES = 8
+"""Distinct frame sizes given a warning each per request; further sizes are counted in one."""
+
+
+def aspect_changed(size: tuple[int, int], input_size: tuple[int, int]) -> bool:
+    """Whether resizing an (H, W) frame to ``input_size`` changes its aspect ratio by more than
+    :data:`ASPECT_TOLERANCE`."""
+    (height, width), (in_height, in_width) = size, input_size
+    ratio = (width / height) / (in_width / in_height)
+    return abs(ratio - 1.0) > ASPECT_TOLERANCE
+
+
+def stretch_warnings(
+    sizes: Sequence[tuple[int, int]], input_size: tuple[int, int]
+) -> tuple[list[str], list[tuple[int, int]]]:
+    """Warnings for the frames (sizes in frame order) that a resize to ``input_size`` stretches,
+    one per distinct size (at most :data:`MAX_WARNED_SIZES`, then one counting the rest), and
+    the distinct stretched sizes.
+
+    Example::
+
+        stretch_warnings([(64, 64), (160, 256), (64, 64)], (160, 256))[0]
+        # ['frames 0, 2: 64×64 (aspect 1.00) stretched to 160×256 (aspect 1.60) ...']
+    """
+    by_size: dict[tuple[int, int], list[int]] = {}
+    for index, size in enumerate(sizes):
+        size = (int(size[0]), int(size[1]))
+        if size != tuple(input_size) and aspect_changed(size, input_size):
+            by_size.setdefault(size, []).append(index)
+    in_height, in_width = input_size
+    messages = []
+    for (height, width), indices in list(by_size.items())[:MAX_WARNED_SIZES]:
+        listed = ", ".join(str(i) for i in indices[:MAX_LISTED_INDICES])
+        if len(indices) > MAX_LISTED_INDICES:
+            listed += f" and {len(indices) - MAX_LISTED_INDICES} more"
+        messages.append(
+            f"frame{'s' if len(indices) > 1 else ''} {listed}: {height}×{width} (aspect "
+            f"{width / height:.2f}) stretched to the model's {in_height}×{in_width} (aspect "
+            f"{in_width / in_height:.2f}); objects are distorted: crop or pad frames to the "
+            "model's aspect ratio first"
+        )
+    if len(by_size) > MAX_WARNED_SIZES:
+        rest = len(by_size) - MAX_WARNED_SIZES
+        messages.append(f"{rest} more frame sizes are stretched to {in_height}×{in_width}")
+    return messages, list(by_size)
 
 
 def frames_to_tensor(

@@ -35,6 +35,7 @@ from typing import Any, TypeVar
 import numpy as np
 import torch
 
+from . import frames as frame_input
 from .batching import BatcherStats, BatchTiming, MicroBatcher
 from .config import LimitSettings, Settings
 from .engine import FrameFeatures, ModelInfo, RewardEngine, RewardOptions, RewardResult
@@ -44,6 +45,9 @@ from .text_cache import CacheStats
 from .warm_up import WarmUpProgress
 
 log = logging.getLogger(__name__)
+
+MAX_LOGGED_SIZES = 64
+"""Distinct stretched frame sizes logged per process (each once); later ones only in responses."""
 
 T = TypeVar("T")
 
@@ -158,6 +162,7 @@ class RewardService:
         self._draining = False
         self._warm_task: asyncio.Task[None] | None = None
         self.warm_up_progress = WarmUpProgress()  # written on the model thread, read by /readyz
+        self._logged_sizes: set[tuple[int, int]] = set()  # stretched frame sizes already logged
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -250,6 +255,27 @@ class RewardService:
         if torch.get_num_threads() != 1:
             torch.set_num_threads(1)
         return self.engine.fit_frame(frame)
+
+    def stretch_warnings(self, sizes: Sequence[tuple[int, int]]) -> list[str]:
+        """The response warnings of a request whose decoded frames had these (H, W) sizes (in
+        frame order): one per distinct size whose aspect ratio the resize to the model input
+        changes. Each such size is also logged once per process (at most
+        :data:`MAX_LOGGED_SIZES` sizes: a client cannot grow the set without bound)."""
+        messages, stretched = frame_input.stretch_warnings(sizes, self.model.input_size)
+        for height, width in stretched:
+            if (height, width) in self._logged_sizes or len(self._logged_sizes) >= MAX_LOGGED_SIZES:
+                continue
+            self._logged_sizes.add((height, width))
+            in_height, in_width = self.model.input_size
+            log.warning(
+                "frames of %d×%d are stretched to the model's %d×%d (another aspect ratio; "
+                "responses carry a warning; logged once per size)",
+                height,
+                width,
+                in_height,
+                in_width,
+            )
+        return messages
 
     # ------------------------------------------------------------- 2. resolve
 

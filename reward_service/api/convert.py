@@ -168,13 +168,20 @@ def reply(
     json_payload: Callable[[], dict[str, Any]],
     msgpack_payload: Callable[[], dict[str, Any]],
     model: ModelInfo,
+    *,
+    warnings: list[str] | None = None,
 ) -> Response:
     """Answer in the format the caller's ``Accept`` asks for, with the model headers.
 
     ``json_payload`` / ``msgpack_payload`` are called with no arguments; only the chosen one
-    is built.
+    is built. ``warnings`` (responses about frames: ``[]`` when there is nothing to say) is the
+    payload's ``warnings`` field in both formats.
     """
     headers = model_headers(model)
-    if wants_msgpack(request.headers.get("accept")):
-        return Response(pack_msgpack(msgpack_payload()), media_type=MEDIA_MSGPACK, headers=headers)
-    return JSONResponse(json_payload(), headers=headers)
+    binary = wants_msgpack(request.headers.get("accept"))
+    payload = msgpack_payload() if binary else json_payload()
+    if warnings is not None:
+        payload["warnings"] = warnings
+    if binary:
+        return Response(pack_msgpack(payload), media_type=MEDIA_MSGPACK, headers=headers)
+    return JSONResponse(payload, headers=headers)

@@ -43,8 +43,12 @@ class FrameModel(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    png: str | None = Field(None, description="base64 PNG file (RGB or gray)")
-    jpeg: str | None = Field(None, description="base64 JPEG file")
+    png: str | None = Field(
+        None, description="base64 PNG file (RGB or gray), or a data URI data:image/png;base64,..."
+    )
+    jpeg: str | None = Field(
+        None, description="base64 JPEG file, or a data URI data:image/jpeg;base64,..."
+    )
     raw: str | None = Field(None, description="base64 of H×W×3 uint8 RGB bytes, row-major")
     shape: list[int] | None = Field(
         None, description="[H, W, 3] for raw frames", examples=[[160, 256, 3]], max_length=4
@@ -189,10 +193,17 @@ class RewardResultModel(BaseModel):
     )
 
 
+FRAME_WARNINGS_DESCRIPTION = (
+    "about the frames, e.g. those whose aspect ratio the resize to the model input changes "
+    "(naming the frame indices and sizes); empty when there is nothing to say"
+)
+
+
 class RewardsResponse(BaseModel):
     results: list[RewardResultModel]
     model: ModelStamp
     warning: str | None = Field(None, description="set when the weights are synthetic")
+    warnings: list[str] = Field(default_factory=list, description=FRAME_WARNINGS_DESCRIPTION)
     timings_ms: dict[str, float]
 
 
@@ -320,6 +331,7 @@ class EmbeddingsResponse(BaseModel):
     )
     model: ModelStamp
     warning: str | None = Field(None, description="set when the weights are synthetic")
+    warnings: list[str] = Field(default_factory=list, description=FRAME_WARNINGS_DESCRIPTION)
     timings_ms: dict[str, float]
 
 

@@ -47,7 +47,7 @@ def embeddings_json(response: httpx.Response) -> np.ndarray:
     assert response.status_code == 200, response.text
     assert response.headers["content-type"].startswith("application/json")
     body = response.json()
-    assert set(body) == {"embeddings", "model", "warning", "timings_ms"}
+    assert set(body) == {"embeddings", "model", "warning", "warnings", "timings_ms"}
     return np.asarray(body["embeddings"], dtype=np.float32)
 
 

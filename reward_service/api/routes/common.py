@@ -6,6 +6,7 @@ import time
 from functools import partial
 from typing import Any, TypeVar
 
+import numpy as np
 from fastapi import Request
 from pydantic import BaseModel
 
@@ -92,9 +93,11 @@ async def read_frames_request(
     settings: Settings,
     json_model: type[TaskT],
     msgpack_task: type[BaseModel],
-) -> tuple[TaskT | BaseModel, Any, float]:
+) -> tuple[TaskT | BaseModel, Any, float, list[str]]:
     """A frames-carrying body (``/v1/rewards``, ``/v1/embeddings``) → (its other fields
-    validated, the decoded frames, when decoding ended), within the request limits.
+    validated, the decoded frames, when decoding ended, the response's ``warnings``), within
+    the request limits. The warnings name frames whose aspect ratio the resize to the model
+    input changes (their sizes are known only here: frames are resized as they are decoded).
 
     The JSON form validates as ``json_model`` (frames included); the msgpack form carries its
     frames as bytes, so they are taken out before the rest validates as ``msgpack_task``.
@@ -110,15 +113,24 @@ async def read_frames_request(
         parsed = await parse_json(service, json_model, body, max_values=rewards_json_values())
         raw_frames = [frame.model_dump() for frame in parsed.frames]  # type: ignore[attr-defined]
         task = parsed
+    sizes: list[tuple[int, int]] = []
+
+    def fit(frame: np.ndarray) -> np.ndarray:  # each decoded frame, in order, on one thread
+        sizes.append((frame.shape[0], frame.shape[1]))
+        return service.fit_frame(frame)
+
     decode = partial(
         decode_frames,
         raw_frames,
         limits.max_image_pixels,
         limits.max_frames_per_request,
         max_request_pixels=limits.max_request_pixels,
-        fit=service.fit_frame,
+        fit=fit,
     )
     # A raw msgpack block decodes to a view of the body: inline is cheaper than a thread hop.
     # Images (PNG/JPEG, base64) decode on the decoding threads; the event loop keeps serving.
     frames = decode() if is_raw_block(raw_frames) else await service.in_decode_pool(decode)
-    return task, frames, time.perf_counter()
+    decoded_at = time.perf_counter()
+    if isinstance(frames, np.ndarray):  # one raw block: every frame has its size
+        sizes = [(frames.shape[1], frames.shape[2])] * frames.shape[0]
+    return task, frames, decoded_at, service.stretch_warnings(sizes)

@@ -38,7 +38,7 @@ MSGPACK_NOTE = (
 )
 async def embeddings(request: Request, service: ServiceDep, settings: SettingsDep) -> Response:
     started = time.perf_counter()
-    _, frames, decoded_at = await read_frames_request(
+    _, frames, decoded_at, warnings = await read_frames_request(
         request, service, settings, EmbeddingsRequest, EmbeddingsTask
     )
     outcome = await service.embeddings(frames)
@@ -49,4 +49,5 @@ async def embeddings(request: Request, service: ServiceDep, settings: SettingsDe
         partial(embeddings_payload, outcome.embeddings, model, timings, binary=False),
         partial(embeddings_payload, outcome.embeddings, model, timings, binary=True),
         model,
+        warnings=warnings,
     )

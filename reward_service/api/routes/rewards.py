@@ -37,7 +37,7 @@ MSGPACK_NOTE = (
 )
 async def rewards(request: Request, service: ServiceDep, settings: SettingsDep) -> Response:
     started = time.perf_counter()
-    parsed, frames, decoded_at = await read_frames_request(
+    parsed, frames, decoded_at, warnings = await read_frames_request(
         request, service, settings, RewardsRequest, RewardsTask
     )
     task = cast(RewardsTask, parsed)  # RewardsRequest is a RewardsTask with its frames
@@ -56,4 +56,5 @@ async def rewards(request: Request, service: ServiceDep, settings: SettingsDep) 
         partial(rewards_json, outcome.result, task, model, timings),
         partial(rewards_msgpack, outcome.result, task, model, timings),
         model,
+        warnings=warnings,
     )
