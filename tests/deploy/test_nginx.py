@@ -23,10 +23,11 @@ def nginx_available() -> None:
         pytest.skip("nginx is not installed (apt-get install nginx-light)")
 
 
-def test_nginx_balances_and_survives_a_replica_killed_mid_run(nginx_available, tmp_path):
+def test_nginx_balances_and_survives_a_replica_killed_mid_run(
+    nginx_available, tmp_path, warm_cache_dir
+):
     frames = np.stack([read_frame("pig_hunt/000.png"), read_frame("cow_hunt/040.png")])
-    cache = tmp_path / "cache"
-    cache.mkdir()
+    cache = warm_cache_dir  # both replicas warm up from disk
     with ServerProcess(cache) as first, ServerProcess(cache) as second:
         proxy = NginxProcess(
             tmp_path / "nginx", [f"127.0.0.1:{first.port}", f"127.0.0.1:{second.port}"]
@@ -60,9 +61,8 @@ def test_nginx_balances_and_survives_a_replica_killed_mid_run(nginx_available, t
     assert all(line.endswith(f"127.0.0.1:{second.port}") for line in after[-10:])
 
 
-def test_nginx_body_limit_matches_the_service(nginx_available, tmp_path):
-    cache = tmp_path / "cache"
-    cache.mkdir()
+def test_nginx_body_limit_matches_the_service(nginx_available, tmp_path, warm_cache_dir):
+    cache = warm_cache_dir
     with ServerProcess(cache) as server:
         proxy = NginxProcess(tmp_path / "nginx", [f"127.0.0.1:{server.port}"], max_body="1k")
         proxy.start()
