@@ -430,6 +430,18 @@ components:
         name:
           type: string
           title: Name
+        backend:
+          type: string
+          title: Backend
+          description: 'the --backend kind: mineclip or openclip'
+          examples:
+          - openclip
+        architecture:
+          type: string
+          title: Architecture
+          description: the model within that kind (mineclip-attn...)
+          examples:
+          - ViT-B-16
         fingerprint:
           type: string
           title: Fingerprint
@@ -468,6 +480,7 @@ components:
         templates:
           type: integer
           title: Templates
+          description: prompt templates in each word's text ensemble
         device:
           type: string
           title: Device
@@ -505,6 +518,8 @@ components:
       type: object
       required:
       - name
+      - backend
+      - architecture
       - fingerprint
       - weights
       - synthetic

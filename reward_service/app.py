@@ -80,6 +80,7 @@ def build_engine(settings: Settings) -> RewardEngine:
             max_concurrent_calls=settings.llm.max_concurrent_calls,
             circuit_failures=settings.llm.circuit_failures,
             circuit_open_s=settings.llm.circuit_open_s,
+            domain=_resolver_domain(settings.backend),
         )
     common: dict[str, Any] = {
         "batch_invariant": settings.batch_invariant,

@@ -87,6 +87,8 @@ class ModelInfo:
     device: str
     dtype: str
     input_size: tuple[int, int]  # (H, W) every frame is resized to
+    backend: str = "custom"  # the backend's kind: mineclip, openclip
+    architecture: str = ""  # within that kind: mineclip-attn, ViT-B-16
 
 
 @dataclass(frozen=True)
@@ -295,6 +297,8 @@ class RewardEngine:
             device=info.device,
             dtype=info.dtype,
             input_size=backend.input_size,
+            backend=info.backend,
+            architecture=info.architecture or info.name,
         )
 
     @property

@@ -73,11 +73,39 @@ def test_openclip_bad_checkpoints_are_clear_errors(tmp_path: Path) -> None:
 
 
 def test_openclip_pretrained_offline_is_a_clear_error(monkeypatch, tmp_path: Path) -> None:
-    """The real download call runs; offline (as here, forced) it fails with a CheckpointError."""
+    """The real download call runs; offline (as here, forced) it fails with a CheckpointError.
+
+    huggingface_hub reads ``HF_HUB_OFFLINE`` and its cache directory once, when imported (and
+    open_clip, imported by the module's fixtures, imports it): the environment variables alone
+    come too late, so the hub made its real HEAD requests with five back-off retries per file
+    (most of a minute offline) before failing. Its own settings are set as well."""
+    import huggingface_hub.constants
+
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
+    monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)
+    monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_CACHE", str(tmp_path / "hf" / "hub"))
     with pytest.raises(CheckpointError, match="could not fetch open_clip weights ViT-B-16/openai"):
         load_openclip("ViT-B-16", "pretrained:openai")
+
+
+def test_openclip_text_features_cut_after_the_last_eot_equal_the_full_context(tiny) -> None:
+    """The text tower runs only up to the batch's longest prompt: each row equals open_clip's own
+    ``encode_text`` on the full 77-token context, in a batch of mixed lengths and alone (within
+    the reference's feature tolerance: shorter matrix products round differently)."""
+    from reward_service.backends.openclip import encode_text
+
+    backend = OpenCLIPBackend(tiny)
+    texts = ["a door.", "a photo of the big red health pack on the floor of a dark room.", "sky"]
+    ids = backend.tokenizer(texts)
+    assert int(ids.argmax(dim=-1).max()) + 1 < ids.shape[1]  # there is padding to cut
+    with torch.inference_mode():
+        full = backend.model.encode_text(ids)
+        cut = encode_text(backend.model, ids)
+        alone = encode_text(backend.model, ids[:1])
+    torch.testing.assert_close(cut, full, rtol=0, atol=1e-5)
+    torch.testing.assert_close(alone[0], full[0], rtol=0, atol=1e-5)
+    torch.testing.assert_close(backend.encode_texts(texts), full, rtol=0, atol=1e-5)
 
 
 def test_openclip_backend_shapes_and_protocol(tiny) -> None:
@@ -151,9 +179,34 @@ def test_openclip_frame_features_do_not_depend_on_the_batch(tiny) -> None:
     torch.testing.assert_close(together[2:3], alone, rtol=0, atol=1e-6)
 
 
-def test_openclip_other_precisions_refused(tiny) -> None:
-    with pytest.raises(InvalidInputError, match="float32 only"):
-        OpenCLIPBackend(tiny, dtype="bfloat16")
+def test_openclip_bfloat16_stays_within_the_bf16_bound_of_float32(tiny) -> None:
+    """The image tower in bfloat16 (a converted copy; texts stay float32) against float32, with
+    the bounds the README states for MineCLIP's bf16 (maps ≤ 1e-2, rewards ≤ 5e-4, CLS cosine
+    ≥ 0.9998); the tiny arch measured 7e-4 / 1e-4 / > 0.9999 here. Tiny frames: this CPU
+    emulates bf16."""
+    from reward_service.engine import RewardEngine
+    from reward_service.targets import TargetResolver
+
+    frames = _frames(3, (64, 64), seed=7).numpy()
+    results, features = {}, {}
+    for dtype in ("float32", "bfloat16"):
+        backend = OpenCLIPBackend(tiny, dtype=dtype)
+        assert backend.info.dtype == dtype
+        features[dtype] = backend.encode_frames(torch.from_numpy(frames))
+        engine = RewardEngine(backend, resolver=TargetResolver(domain="general"))
+        results[dtype] = engine.rewards(frames, targets="monster", return_embeddings=True)
+    full, half = results["float32"], results["bfloat16"]
+    assert features["bfloat16"].patch_features.dtype == torch.float32  # crosses as float32
+    assert not np.array_equal(full.maps, half.maps)  # bf16 really ran
+    np.testing.assert_allclose(half.maps, full.maps, rtol=0, atol=1e-2)
+    np.testing.assert_allclose(half.rewards, full.rewards, rtol=0, atol=5e-4)
+    cosine = torch.nn.functional.cosine_similarity(
+        torch.from_numpy(half.embeddings), torch.from_numpy(full.embeddings), dim=-1
+    )
+    assert float(cosine.min()) >= 0.9998
+    # the shared loaded model stays float32: a float32 backend built after it is unchanged
+    again = OpenCLIPBackend(tiny).encode_frames(torch.from_numpy(frames))
+    assert torch.equal(again.patch_features, features["float32"].patch_features)
 
 
 def test_openclip_doctests() -> None:
@@ -199,8 +252,11 @@ def test_vocabulary_file_read_like_request_words(tmp_path: Path) -> None:
 
 def test_openclip_backend_spec_is_checked() -> None:
     from reward_service.backends.openclip import openclip_backend
+    from reward_service.hardware import auto_dtype
 
     with pytest.raises(InvalidInputError, match="openclip:<arch>"):
         openclip_backend("clip:ViT-B-16", "synthetic:0")
-    with pytest.raises(InvalidInputError, match="float32 only"):
-        openclip_backend(f"openclip:{TINY_ARCH}", "synthetic:0", dtype="bfloat16")
+    with pytest.raises(InvalidInputError, match="float16 is only supported on CUDA"):
+        openclip_backend(f"openclip:{TINY_ARCH}", "synthetic:0", dtype="float16")
+    auto = openclip_backend(f"openclip:{TINY_ARCH}", "synthetic:0", dtype="auto")
+    assert auto.info.dtype == auto_dtype("cpu")  # MineCLIP's rule: bf16 only where it is fast

@@ -11,6 +11,7 @@ import doctest
 import importlib.util
 import json
 import logging
+import re
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -420,6 +421,27 @@ def llm_server(monkeypatch: pytest.MonkeyPatch) -> Iterator[FakeLLMServer]:
 
 def _llm(server: FakeLLMServer, key: str | None = API_KEY, timeout_s: float = 2.0) -> LLMResolver:
     return LLMResolver(server.base_url, "test-model", key, timeout_s=timeout_s)
+
+
+def test_targets_llm_prompt_speaks_of_minecraft_only_for_mineclip(
+    llm_server: FakeLLMServer,
+) -> None:
+    """Other backends resolve with a domain-neutral system prompt (and the general rules when
+    the LLM fails); a resolver cannot pair an LLM of one domain with the rules of another."""
+    llm_server.content = '{"target": "red box", "object_centric": true}'
+    prompts = {}
+    for domain in ("minecraft", "general"):
+        client = LLMResolver(llm_server.base_url, "m", API_KEY, timeout_s=2.0, domain=domain)
+        resolver = TargetResolver(llm=client, domain=domain)
+        assert resolver.resolve("go to the red box").resolver == "llm"
+        prompts[domain] = llm_server.requests[-1]["body"]["messages"][0]["content"]
+    assert "Minecraft" in prompts["minecraft"]
+    assert not re.search(r"minecraft|minedojo|creeper|zombie|cow", prompts["general"], re.I)
+    assert '"object_centric"' in prompts["general"] and '"red box"' in prompts["general"]
+    with pytest.raises(InvalidInputError, match="domain is minecraft, not general"):
+        TargetResolver(llm=_llm(llm_server), domain="general")
+    with pytest.raises(ValueError, match="domain must be one of"):
+        LLMResolver(llm_server.base_url, "m", None, domain="doom")
 
 
 def test_targets_llm_answer_used_with_bearer_key(llm_server: FakeLLMServer) -> None:

@@ -276,6 +276,12 @@ class RequestLimitsModel(BaseModel):
 
 class ModelInfoResponse(BaseModel):
     name: str
+    backend: str = Field(
+        ..., examples=["openclip"], description="the --backend kind: mineclip or openclip"
+    )
+    architecture: str = Field(
+        ..., examples=["ViT-B-16"], description="the model within that kind (mineclip-attn...)"
+    )
     fingerprint: str
     weights: WeightsKind
     synthetic: bool
@@ -284,7 +290,7 @@ class ModelInfoResponse(BaseModel):
     grid: list[int] = Field(..., examples=[[10, 16]])
     embed_dim: int
     vocabulary_size: int
-    templates: int
+    templates: int = Field(..., description="prompt templates in each word's text ensemble")
     device: str
     dtype: str
     ready: bool

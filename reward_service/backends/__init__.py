@@ -88,6 +88,10 @@ class BackendInfo:
         device: where the model runs (``cpu``, ``cuda:0``).
         dtype: the precision the image side runs in (``float32``, ``bfloat16``, ``float16``);
             texts may run in another one (MineCLIP keeps its text tower in float32).
+        backend: the backend's kind as ``--backend`` spells it (``mineclip``, ``openclip``), so
+            a client need not parse :attr:`name`.
+        architecture: the model architecture within that kind (``mineclip-attn``,
+            ``ViT-B-16``); empty = the same as :attr:`name`.
     """
 
     name: str
@@ -96,6 +100,8 @@ class BackendInfo:
     source: str
     device: str
     dtype: str
+    backend: str = "custom"
+    architecture: str = ""
 
     @property
     def synthetic(self) -> bool:

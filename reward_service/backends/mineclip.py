@@ -66,6 +66,8 @@ class MineCLIPBackend:
             source=loaded.source,
             device=str(self.device),
             dtype=dtype,
+            backend="mineclip",
+            architecture=config.name,
         )
 
     @torch.inference_mode()

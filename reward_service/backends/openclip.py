@@ -23,6 +23,7 @@ pretrained=None)``: untrained, for tests and goldens), a local open_clip checkpo
 
 from __future__ import annotations
 
+import copy
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -33,9 +34,11 @@ import torch
 import torch.nn.functional as F
 
 from ..errors import CheckpointError, InvalidInputError
+from ..hardware import resolve_precision
 from ..models.digest import file_md5
 from ..options import WeightsKind
 from . import BackendInfo, FrameFeatures
+from .mineclip import TORCH_DTYPES
 from .openclip_import import import_open_clip
 
 __all__ = [
@@ -44,6 +47,7 @@ __all__ = [
     "LoadedOpenCLIP",
     "OpenCLIPBackend",
     "dense_features",
+    "encode_text",
     "load_openclip",
     "openclip_backend",
     "parse_input_size",
@@ -149,7 +153,8 @@ def openclip_backend(
 ) -> OpenCLIPBackend:
     """The service's ``--backend openclip:<arch> --checkpoint ... --input-size HxW``.
 
-    ``dtype="auto"`` is float32 here: the only precision this backend is measured in.
+    ``dtype="auto"`` follows MineCLIP's rule (:func:`reward_service.hardware.resolve_precision`):
+    bfloat16 on CUDA and on CPUs with AMX/AVX-512-BF16, float32 where bf16 would be emulated.
 
     Example:
         >>> backend = openclip_backend(f"openclip:{TINY_ARCH}", "synthetic:0", input_size="48x96")
@@ -160,8 +165,8 @@ def openclip_backend(
     if kind != "openclip" or not arch:
         raise InvalidInputError(f"backend must look like openclip:<arch>, got {spec!r}")
     size = parse_input_size(input_size) if input_size is not None else None
-    precision = "float32" if dtype == "auto" else dtype
-    return OpenCLIPBackend(load_openclip(arch, checkpoint), device, precision, size)
+    placed, precision = resolve_precision(device, dtype)
+    return OpenCLIPBackend(load_openclip(arch, checkpoint), placed, precision, size)
 
 
 def parse_input_size(text: str) -> tuple[int, int]:
@@ -206,15 +211,45 @@ def dense_features(
     *blocks, last = transformer.resblocks
     for block in blocks:
         x = block(x)
-    cls = visual.ln_post(last(x)[:, 0]) @ visual.proj  # [n, E]
+    cls = (visual.ln_post(last(x)[:, 0]) @ visual.proj).float()  # [n, E]
     width = x.shape[-1]
     values = F.linear(
         last.ln_1(x), last.attn.in_proj_weight[2 * width :], last.attn.in_proj_bias[2 * width :]
     )  # [n, 1 + h·w, D]: the value path, each token attending only to itself
     v = x + last.ls_1(last.attn.out_proj(values))
     v = v + last.ls_2(last.mlp(last.ln_2(v)))
-    patches = F.normalize(visual.ln_post(v[:, 1:]) @ visual.proj, dim=-1)  # [n, h·w, E]
+    projected = (visual.ln_post(v[:, 1:]) @ visual.proj).float()  # normalised in float32
+    patches = F.normalize(projected, dim=-1)  # [n, h·w, E]
     return cls, patches.reshape(x.shape[0], rows, cols, -1)
+
+
+def encode_text(model: Any, ids: torch.Tensor) -> torch.Tensor:
+    """open_clip's ``model.encode_text(ids)``, run only up to the batch's last pooled token.
+
+    A CLIP text tower is causal and pools the row at its end-of-text token (``argmax`` / ``eos``
+    pooling), so the padding after the longest prompt of the batch never reaches a pooled row:
+    cutting the sequence there (and the position embeddings and causal mask with it) gives the
+    same features at a fraction of the full context's cost, as MineCLIP's text tower does.
+    Towers where the padding can matter (no causal mask, ``first``/``last`` pooling, custom
+    text towers) run open_clip's own ``encode_text`` on the full context.
+    """
+    pool = getattr(model, "text_pool_type", None)
+    mask = getattr(model, "attn_mask", None)
+    if pool not in ("argmax", "eos") or mask is None or not hasattr(model, "token_embedding"):
+        return model.encode_text(ids)
+    open_clip = import_open_clip()
+    ends = ids.argmax(dim=-1) if pool == "argmax" else (ids == model.text_eos_id).int().argmax(-1)
+    length = int(ends.max()) + 1 if ids.shape[0] else ids.shape[1]
+    ids = ids[:, :length]
+    cast_dtype = model.transformer.get_cast_dtype()
+    x = model.token_embedding(ids).to(cast_dtype)  # [P, length, width]
+    x = x + model.positional_embedding[:length].to(cast_dtype)
+    x = model.ln_final(model.transformer(x, attn_mask=mask[:length, :length]))
+    x = open_clip.transformer.text_global_pool(x, ids, pool, eos_token_id=model.text_eos_id)
+    projection = model.text_projection
+    if projection is None:
+        return x
+    return projection(x) if isinstance(projection, torch.nn.Linear) else x @ projection
 
 
 class OpenCLIPBackend:
@@ -223,7 +258,10 @@ class OpenCLIPBackend:
     Args:
         loaded: from :func:`load_openclip`.
         device: a torch device.
-        dtype: ``float32`` (other precisions are not measured for this backend yet).
+        dtype: the image tower's precision, a concrete one (``float32``, ``bfloat16``,
+            ``float16``; see :func:`openclip_backend` for ``auto``). As for MineCLIP, the image
+            tower runs in it (a converted copy; the loaded model stays float32) and the text
+            tower stays float32, so cached text features do not depend on it.
         input_size: (height, width), multiples of the patch size; ``None`` = the model's own.
     """
 
@@ -234,13 +272,19 @@ class OpenCLIPBackend:
         dtype: str = "float32",
         input_size: tuple[int, int] | None = None,
     ) -> None:
-        if dtype != "float32":
-            raise InvalidInputError(f"the openclip backend runs in float32 only, not {dtype}")
+        if dtype not in TORCH_DTYPES:
+            raise InvalidInputError(f"dtype must be one of {', '.join(TORCH_DTYPES)}, not {dtype}")
         open_clip = import_open_clip()
         self.loaded = loaded
         self.device = torch.device(device)
         self.model = loaded.model.to(self.device).eval()
         visual = self.model.visual
+        self.compute_dtype = TORCH_DTYPES[dtype]
+        self.visual = (
+            visual
+            if self.compute_dtype == torch.float32
+            else copy.deepcopy(visual).to(self.compute_dtype).eval()
+        )
         patch = tuple(visual.patch_size)
         native_grid = tuple(visual.grid_size)
         self.native_size: tuple[int, int] = tuple(visual.image_size)
@@ -271,12 +315,19 @@ class OpenCLIPBackend:
             source=loaded.source,
             device=str(self.device),
             dtype=dtype,
+            backend="openclip",
+            architecture=loaded.arch,
         )
 
     def pixels(self, frames: torch.Tensor) -> torch.Tensor:
         """uint8 [n, H, W, 3] → normalised float32 [n, 3, H, W] on the device."""
         x = frames.to(self.device).permute(0, 3, 1, 2).float() / 255.0
         return (x - self._mean) / self._std
+
+    def image_features(self, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised float32 pixels → (CLS [n, E], unit patches [n, h, w, E]), float32, the
+        image tower run in :attr:`compute_dtype`."""
+        return dense_features(self.visual, pixels.to(self.compute_dtype), self.positional)
 
     @torch.inference_mode()
     def encode_frames(self, frames: torch.Tensor) -> FrameFeatures:
@@ -285,14 +336,14 @@ class OpenCLIPBackend:
             raise InvalidInputError(
                 f"frames are {tuple(frames.shape[1:3])}, the backend takes {self.input_size}"
             )
-        cls, patches = dense_features(self.model.visual, self.pixels(frames), self.positional)
-        return FrameFeatures(patches.float().cpu(), cls.float().cpu())
+        cls, patches = self.image_features(self.pixels(frames))
+        return FrameFeatures(patches.cpu(), cls.cpu())
 
     @torch.inference_mode()
     def encode_texts(self, texts: Sequence[str]) -> torch.Tensor:
         """Prompts → raw text embeddings float32 [P, E] (the arch's tokenizer and context)."""
         ids = self.tokenizer(list(texts)).to(self.device)  # [P, context]
-        return self.model.encode_text(ids).float().cpu()
+        return encode_text(self.model, ids).float().cpu()
 
     @torch.inference_mode()
     def encode_image(self, frames: torch.Tensor) -> torch.Tensor:

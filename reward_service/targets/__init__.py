@@ -105,6 +105,8 @@ class TargetResolver:
             raise InvalidInputError(f"cache_size must be >= 0, got {cache_size}")
         if domain not in _RULES:
             raise InvalidInputError(f"domain must be one of {DOMAINS}, got {domain!r}")
+        if llm is not None and llm.domain != domain:  # its prompt would speak of another world
+            raise InvalidInputError(f"the LLM resolver's domain is {llm.domain}, not {domain}")
         self.domain: Domain = domain
         self.llm = llm
         self.cache_size = cache_size

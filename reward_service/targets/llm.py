@@ -59,6 +59,31 @@ Examples:
 "Explore the world to find village." -> {"target": "village", "object_centric": true}
 """
 
+GENERAL_SYSTEM_PROMPT = """\
+You resolve task instructions of a first-person environment (a game, a simulator or a robot's \
+camera) for an RL reward that centres ONE visible object in the agent's view.
+Answer with JSON only: {"target": string or null, "object_centric": true or false}.
+Rules:
+- object_centric is true when the task is approaching, facing, reaching, touching, picking up, \
+collecting, attacking, shooting, opening or finding one visible thing.
+- The target is the thing to walk up to, as the instruction names it; keep its attributes with \
+the noun ("go to the red box" -> "red box").
+- Not object-centric (target null): surviving, exploring, moving or navigating without a goal \
+object, maximising a score, waiting, building or crafting, even when an object is named.
+- Ignore negated or distractor objects ("don't touch the wall, go to the door" -> door) and \
+tools or weapons ("with the shotgun").
+- target: lowercase, singular, words separated by spaces.
+Examples:
+"pick up the blue ball" -> {"target": "blue ball", "object_centric": true}
+"shoot the monster with the pistol" -> {"target": "monster", "object_centric": true}
+"survive as long as you can" -> {"target": null, "object_centric": false}
+"""
+"""The prompt for backends other than MineCLIP: no Minecraft knowledge (the general rules'
+counterpart)."""
+
+SYSTEM_PROMPTS = {"minecraft": SYSTEM_PROMPT, "general": GENERAL_SYSTEM_PROMPT}
+"""The system prompt of each resolver domain (:data:`reward_service.targets.Domain`)."""
+
 MAX_RESPONSE_BYTES = 256 * 1024
 """A chat answer is a few dozen tokens; a longer body is a broken or hostile server."""
 
@@ -166,6 +191,8 @@ class LLMResolver:
         transport: optional async httpx transport (tests, proxies, custom TLS).
         max_concurrent_calls: calls in flight at once.
         circuit_failures, circuit_open_s: the circuit breaker (see above).
+        domain: ``"minecraft"`` (MineCLIP: the prompt knows Minecraft's drops and names) or
+            ``"general"`` (any other backend: a domain-neutral prompt).
     """
 
     def __init__(
@@ -179,7 +206,12 @@ class LLMResolver:
         max_concurrent_calls: int = 4,
         circuit_failures: int = 3,
         circuit_open_s: float = 30.0,
+        domain: str = "minecraft",
     ) -> None:
+        if domain not in SYSTEM_PROMPTS:
+            raise ValueError(f"domain must be one of {sorted(SYSTEM_PROMPTS)}, got {domain!r}")
+        self.domain = domain
+        self.system_prompt = SYSTEM_PROMPTS[domain]
         self.url = base_url.rstrip("/") + "/chat/completions"
         self.model = model
         self.timeout_s = timeout_s
@@ -229,7 +261,7 @@ class LLMResolver:
             "temperature": 0,
             "max_tokens": 64,
             "messages": [
-                {"role": "system", "content": SYSTEM_PROMPT},
+                {"role": "system", "content": self.system_prompt},
                 {"role": "user", "content": instruction},
             ],
         }

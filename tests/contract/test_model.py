@@ -27,6 +27,7 @@ def test_model_describes_the_loaded_weights(api: Api, engine: RewardEngine) -> N
     assert body["warning"] and "synthetic" in body["warning"].lower()
     assert body["ready"] is True
     assert body["name"] == engine.info.name == "mineclip-tiny"
+    assert (body["backend"], body["architecture"]) == ("mineclip", "mineclip-tiny")
     assert body["fingerprint"] == engine.info.fingerprint
     assert body["embed_dim"] == TINY_EMBED_DIM
     assert body["vocabulary_size"] == 66
