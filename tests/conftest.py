@@ -46,8 +46,6 @@ SLOW_TESTS = (
     # tests that start a process without a fixture saying so (fnmatch patterns on node ids)
     # `reward-service serve` in a subprocess (ServerProcess, _serve_exits)
     "tests/test_cli.py::test_cli_serve_*checkpoint*",
-    # builds the full-size ViT-B-16 before the (offline) download fails
-    "tests/test_openclip_backend.py::test_openclip_pretrained_offline_*",
 )
 
 
