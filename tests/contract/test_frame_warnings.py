@@ -10,6 +10,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from reward_service import service as service_module
 from reward_service.frames import ASPECT_TOLERANCE, aspect_changed, stretch_warnings
 
 from .conftest import AsgiApi
@@ -101,11 +102,12 @@ def test_frame_warnings_in_msgpack_block_and_embeddings(asgi_api: AsgiApi) -> No
 
 
 def test_frame_warnings_logged_once_per_size_and_bounded(
-    run_app: Any, caplog: pytest.LogCaptureFixture
+    run_app: Any, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """A fresh app (its own set of logged sizes): a size is logged once however many requests
-    bring it, and at most 64 sizes are ever logged."""
-    odd = [raw_frame(noise(8, 9 + i)) for i in range(70)]  # 70 distinct stretched sizes
+    bring it, and no more sizes than the cap are ever logged (the cap lowered to 3 here)."""
+    monkeypatch.setattr(service_module, "MAX_LOGGED_SIZES", 3)
+    odd = [raw_frame(noise(8, 20 + i)) for i in range(5)]  # 5 distinct stretched sizes
 
     async def send(client: Any, _app: Any) -> list[list[str]]:
         answers = []
@@ -118,6 +120,58 @@ def test_frame_warnings_logged_once_per_size_and_bounded(
     with caplog.at_level(logging.WARNING, logger="reward_service.service"):
         answers = run_app(send)
     lines = [r.getMessage() for r in caplog.records if "are stretched" in r.getMessage()]
-    assert sum("frames of 8×9 " in line for line in lines) == 1
-    assert len(lines) == 64
-    assert [len(a) for a in answers] == [1, 1, 9]  # every response still says it
+    assert sum("frames of 8×20 " in line for line in lines) == 1
+    assert len(lines) == 3
+    assert [len(a) for a in answers] == [1, 1, 5]  # every response still says it
+
+
+def test_frame_warnings_client_tolerance_is_the_services() -> None:
+    from reward_client import _resize
+
+    assert _resize.ASPECT_TOLERANCE == ASPECT_TOLERANCE
+    sizes = [(64, 64), (360, 640), (160, 264), (120, 190), (240, 384)]
+    assert [_resize.aspect_changed(s, INPUT) for s in sizes] == [
+        aspect_changed(s, INPUT) for s in sizes
+    ]
+
+
+@pytest.mark.parametrize("encoding", ["msgpack", "json"])
+def test_frame_warnings_client_logs_each_server_warning_once(
+    server_url: str, encoding: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A real server stretches 64×64 frames (smaller than the input: the client sends them as
+    they are); the client returns the warning with every result and logs it once."""
+    from reward_client import RewardClient
+
+    small = np.stack([noise(64, 64, seed=3), noise(64, 64, seed=4)])
+    with (
+        caplog.at_level(logging.WARNING, logger="reward_client"),
+        RewardClient(server_url, encoding=encoding) as client,
+    ):
+        first = client.rewards(small, target="cow")
+        second = client.rewards(small, target="cow")
+        embedded = client.embeddings(small)
+    assert first.warnings == second.warnings == embedded.warnings
+    (warning,) = first.warnings
+    assert warning.startswith("frames 0, 1: 64×64 (aspect 1.00) stretched")
+    logged = [r.getMessage() for r in caplog.records if "stretched" in r.getMessage()]
+    assert len(logged) == 1 and logged[0].endswith(warning)
+
+
+def test_frame_warnings_client_warns_when_its_own_downsizing_stretches(
+    server_url: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    """360×640 frames are downsized by the client to 160×256 (the server then sees the model's
+    size and has nothing to say): the client itself says, once, that they were stretched."""
+    from reward_client import RewardClient
+
+    wide = noise(360, 640, seed=5)[None]
+    with (
+        caplog.at_level(logging.WARNING, logger="reward_client"),
+        RewardClient(server_url) as client,
+    ):
+        results = [client.rewards(wide, target="cow") for _ in range(2)]
+    assert all(r.warnings == () for r in results)
+    logged = [r.getMessage() for r in caplog.records if "stretched" in r.getMessage()]
+    assert len(logged) == 1, logged
+    assert "frames of 360×640 are stretched to the model's 160×256" in logged[0]
