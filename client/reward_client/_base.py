@@ -30,6 +30,7 @@ from ._errors import (
     UnavailableError,
     error_from_response,
 )
+from ._resize import aspect_changed
 from ._resize import downsize_frames as downsized
 from ._server import RequestLimits, ServerInfo
 from ._wire import (
@@ -49,6 +50,8 @@ from ._wire import (
 log = logging.getLogger("reward_client")
 
 DEFAULT_TIMEOUT = httpx.Timeout(60.0, connect=5.0)
+MAX_WARNINGS_LOGGED = 32
+"""Distinct frame warnings one client logs (each once); later ones are only in the results."""
 PER_FRAME_TASKS = ("instructions", "targets")
 OPTION_NAMES = frozenset(
     {
@@ -193,6 +196,7 @@ class ClientCore:
         self.downsize_frames = downsize_frames
         self.requests_sent = 0
         self._warned_synthetic = False
+        self._warned: set[str] = set()  # frame warnings already logged (server's and own)
         self._server_info: ServerInfo | None = None
         self._info_refused = False  # /v1/model answered 4xx: an old or foreign server
         self._info_wanted = True  # False after a failed read, until the service answers again
@@ -286,6 +290,13 @@ class ClientCore:
         if self.downsize_frames and info is not None and info.input_size is not None:
             fitted = downsized(array, info.input_size)
             resized, array = fitted is not array, fitted
+            if resized and aspect_changed(prepared.frames.shape[1:3], info.input_size):
+                height, width = prepared.frames.shape[1:3]
+                self._warn_once(
+                    f"frames of {height}×{width} are stretched to the model's "
+                    f"{info.input_size[0]}×{info.input_size[1]} (another aspect ratio): objects "
+                    "are distorted; crop or pad frames to the model's aspect ratio first"
+                )
         limits = self._limits()
         chunk_size = frames_per_request(
             (array.shape[1], array.shape[2], array.shape[3]),
@@ -344,6 +355,14 @@ class ClientCore:
             self._answered()
             call.answered(parse(answer))
         return call.results
+
+    def _warn_once(self, message: str) -> None:
+        """Log a warning about the frames once per distinct message per client (at most
+        :data:`MAX_WARNINGS_LOGGED` messages: a long run is told, not flooded)."""
+        if message in self._warned or len(self._warned) >= MAX_WARNINGS_LOGGED:
+            return
+        self._warned.add(message)
+        log.warning("reward service %s: %s", self._where(), message)
 
     def _warn_synthetic(self, model: ModelSummary) -> None:
         if model.synthetic and not self._warned_synthetic:
@@ -476,12 +495,16 @@ class BaseClient(ClientCore):
     def _rewards_result(self, response: httpx.Response) -> RewardResult:
         result = decode_rewards_response(response.content, response.headers.get("content-type", ""))
         self._warn_synthetic(result.model)
+        for message in result.warnings:
+            self._warn_once(message)
         return result
 
     def _embeddings_result(self, response: httpx.Response) -> EmbeddingsResult:
         content_type = response.headers.get("content-type", "")
         result = decode_embeddings_response(response.content, content_type)
         self._warn_synthetic(result.model)
+        for message in result.warnings:
+            self._warn_once(message)
         return result
 
     @staticmethod

@@ -18,6 +18,20 @@ from __future__ import annotations
 import numpy as np
 
 F32 = np.float32
+
+ASPECT_TOLERANCE = 0.02
+"""The service's tolerance (``reward_service.frames.ASPECT_TOLERANCE``; a test keeps them equal):
+a frame whose width/height is within 2 % of the model input's is a same-shape frame rounded to
+whole pixels, not a stretch."""
+
+
+def aspect_changed(size: tuple[int, int], input_size: tuple[int, int]) -> bool:
+    """Whether resizing an (H, W) frame to ``input_size`` changes its aspect ratio by more than
+    :data:`ASPECT_TOLERANCE` (the client warns once when its own downsizing does)."""
+    ratio = (size[1] / size[0]) / (input_size[1] / input_size[0])
+    return abs(ratio - 1.0) > ASPECT_TOLERANCE
+
+
 # Output rows per matrix product. Small: a band of 4 rows multiplies few zeros, and a product
 # this small runs on the calling thread — larger ones start BLAS's thread pool, which next to an
 # RL trainer's busy cores made the same resize several times slower.

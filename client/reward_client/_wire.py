@@ -59,6 +59,8 @@ class RewardResult:
         model: the weights that produced them.
         timings_ms: server-side timings.
         top_words: one :class:`TopWords` per frame when ``top_words=k`` was asked for.
+        warnings: the service's words about the frames (e.g. ones it stretched to another
+            aspect ratio); frame indices count within each request of the call.
     """
 
     rewards: np.ndarray
@@ -68,6 +70,7 @@ class RewardResult:
     model: ModelSummary
     timings_ms: dict[str, float] = field(default_factory=dict)
     top_words: list[TopWords] | None = None
+    warnings: tuple[str, ...] = ()
 
     @property
     def synthetic(self) -> bool:
@@ -82,11 +85,13 @@ class EmbeddingsResult:
         embeddings: float32 [N, E] (E = ``embed_dim`` of ``/v1/model``; 512 for MineCLIP).
         model: the weights that produced them.
         timings_ms: server-side timings.
+        warnings: the service's words about the frames (see :class:`RewardResult`).
     """
 
     embeddings: np.ndarray
     model: ModelSummary
     timings_ms: dict[str, float] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
 
     @property
     def synthetic(self) -> bool:
@@ -197,6 +202,7 @@ def decode_rewards_response(content: bytes, content_type: str) -> RewardResult:
                 if data.get("top_words") is not None
                 else None
             ),
+            warnings=tuple(data.get("warnings") or ()),
         )
     data = json.loads(content)
     results = data["results"]
@@ -219,6 +225,7 @@ def decode_rewards_response(content: bytes, content_type: str) -> RewardResult:
             if results and all(t is not None for t in top)
             else None
         ),
+        warnings=tuple(data.get("warnings") or ()),
     )
 
 
@@ -230,7 +237,12 @@ def decode_embeddings_response(content: bytes, content_type: str) -> EmbeddingsR
         data = json.loads(content)
         embeddings = np.asarray(data["embeddings"], dtype=np.float32)
     assert embeddings is not None
-    return EmbeddingsResult(embeddings, _summary(data["model"]), data.get("timings_ms", {}))
+    return EmbeddingsResult(
+        embeddings,
+        _summary(data["model"]),
+        data.get("timings_ms", {}),
+        warnings=tuple(data.get("warnings") or ()),
+    )
 
 
 def _summed_timings(parts: Sequence[RewardResult | EmbeddingsResult]) -> dict[str, float]:
@@ -256,6 +268,7 @@ def joined_rewards(parts: Sequence[RewardResult]) -> RewardResult:
         model=parts[0].model,
         timings_ms=_summed_timings(parts),
         top_words=[t for words in top for t in words] if len(top) == len(parts) else None,
+        warnings=tuple(w for p in parts for w in p.warnings),
     )
 
 
@@ -264,7 +277,10 @@ def joined_embeddings(parts: Sequence[EmbeddingsResult]) -> EmbeddingsResult:
     if len(parts) == 1:
         return parts[0]
     return EmbeddingsResult(
-        np.concatenate([p.embeddings for p in parts]), parts[0].model, _summed_timings(parts)
+        np.concatenate([p.embeddings for p in parts]),
+        parts[0].model,
+        _summed_timings(parts),
+        warnings=tuple(w for p in parts for w in p.warnings),
     )
 
 
