@@ -59,3 +59,31 @@ def test_pages_load_without_a_key_and_the_api_still_needs_one(tiny_engine, tmp_p
     paths = ["/", "/inspector/inspector.js", "/v1/model", "/docs", "/openapi.json"]
     *responses, _ = fetch_all(tiny_engine, tmp_path, paths, auth={"api_keys": ["page-test-key"]})
     assert [r.status_code for r in responses] == [200, 200, 401, 401, 401]
+
+
+def test_pages_serve_every_module_the_scripts_import(tiny_engine, tmp_path) -> None:
+    """Each ``import ... from "/inspector/..."`` of the page's scripts (the vendored encoder
+    included) is served from its fixed list: an asset missing there breaks the page offline."""
+    imports: set[str] = set()
+    for script in STATIC.rglob("*.js"):
+        imports |= set(re.findall(r'from\s*"(/inspector/[^"]+)"', script.read_text()))
+    assert "/inspector/vendor/gifenc.esm.js" in imports and "/inspector/export.js" in imports
+    paths = sorted(imports)
+    *responses, _ = fetch_all(tiny_engine, tmp_path, paths)
+    for path, response in zip(paths, responses, strict=True):
+        assert response.status_code == 200, path
+        assert response.headers["content-type"].startswith("text/javascript"), path
+        assert response.content == (STATIC / path.removeprefix("/inspector/")).read_bytes()
+
+
+def test_pages_vendored_code_is_the_published_file() -> None:
+    """vendor/README.md names each vendored file's sha256 (as published on npm) and license."""
+    import hashlib
+
+    table = (STATIC / "vendor/README.md").read_text()
+    vendored = [p for p in (STATIC / "vendor").iterdir() if p.suffix == ".js"]
+    assert vendored
+    for path in vendored:
+        assert f"`{path.name}`" in table
+        assert f"`{hashlib.sha256(path.read_bytes()).hexdigest()}`" in table, path.name
+        assert (STATIC / "vendor" / path.name.replace(".esm.js", ".LICENSE.md")).exists()

@@ -3,9 +3,10 @@
 A real ``reward-service serve`` (tiny synthetic model) serves the page; Playwright drives Debian's
 ``chromium`` (it cannot download its own browser here). The page uploads real episode frames,
 scores them over the public API, and the test reads what a person would see: the curve's points,
-the colour bar, the overlay's pixels as the scrubber moves, the synthetic banner, and the
-exported CSV (checked against the API's own answer). It also renders ``docs/inspector.png``,
-the README's screenshot.
+the colour bar, the overlay's pixels as the scrubber moves, the top competing words of a hovered
+patch, the synthetic banner, the exported CSV (checked against the API's own answer) and the
+exported overlay GIF (one frame per episode frame, each the viewer's overlay of that frame). It
+also renders ``docs/inspector.png``, the README's screenshot.
 
 Without Chromium or Playwright the module is skipped, except in CI (``CI`` set), where it fails.
 """
@@ -37,6 +38,8 @@ SCREENSHOT = REPO / "docs/inspector.png"
 API_KEY = "inspector-test-key"
 MAX_FRAMES_PER_REQUEST = 4
 READY_TIMEOUT_S = 600.0  # the warm-up of a cold text cache, on a loaded CI machine
+TOP_WORDS = 3  # asked for on the page (its default is 5): the tooltip must follow the option
+LABEL_PX = 28  # the caption band under each exported GIF frame (export.js)
 
 
 def _browser_missing() -> str | None:
@@ -132,6 +135,76 @@ def api_rewards(server: ServerProcess, target: str, paths: list[Path] | None = N
     return rewards
 
 
+def api_top_words(server: ServerProcess, path: Path, target: str) -> dict:
+    response = httpx.post(
+        server.url + "/v1/rewards",
+        json={
+            "frames": [{"png": base64.b64encode(path.read_bytes()).decode()}],
+            "target": target,
+            "options": {"top_words": TOP_WORDS},
+        },
+        timeout=60,
+    )
+    response.raise_for_status()
+    return response.json()["results"][0]
+
+
+def check_tooltip(page, server: ServerProcess, frame: int, row: int, col: int) -> None:  # type: ignore[no-untyped-def]
+    """The hovered patch's tooltip lists the API's top words there, with their probabilities."""
+    page.wait_for_selector("#patch-tooltip:not([hidden])")
+    assert page.get_attribute("#patch-tooltip", "data-frame") == str(frame)
+    assert f"patch ({row}, {col})" in page.inner_text("#patch-tooltip .title")
+    items = page.eval_on_selector_all(
+        "#patch-tooltip li", "items => items.map(i => [i.dataset.word, Number(i.dataset.prob)])"
+    )
+    assert len(items) == TOP_WORDS
+    probs = [p for _, p in items]
+    assert probs == sorted(probs, reverse=True) and 0 < sum(probs) <= 1 + 1e-6
+    expected = api_top_words(server, FRAMES[frame], "cow")["top_words"]
+    words = [expected["words"][i] for i in expected["indices"][row][col]]
+    assert [w for w, _ in items] == words
+    assert probs == pytest.approx(expected["probs"][row][col], abs=1e-6)
+    # what a person reads: one line per word, its probability beside it
+    shown = [
+        re.fullmatch(r"(.+?)\s*(\d\.\d{4})", text.strip())
+        for text in page.locator("#patch-tooltip li").all_inner_texts()
+    ]
+    assert all(shown), shown
+    assert [m.group(1) for m in shown if m] == words
+    assert [float(m.group(2)) for m in shown if m] == pytest.approx(probs, abs=1e-4)
+    box = page.locator("#patch-tooltip").bounding_box()
+    assert box is not None and box["height"] < 40 + 20 * TOP_WORDS  # no word wrapped
+
+
+def check_gif_export(page) -> None:  # type: ignore[no-untyped-def]
+    """The exported GIF has one frame per episode frame, each the viewer's overlay of that frame
+    (as the page draws it now) above a caption band."""
+    overlays = []
+    for index in range(len(FRAMES)):
+        scrub_to(page, index)
+        overlays.append(canvas_pixels(page, "#view").astype(np.int64))
+    with page.expect_download() as download_info:
+        page.click("#export-gif")
+    download = download_info.value
+    assert download.suggested_filename == "overlay.gif"
+    path = Path(download.path())
+    assert path.read_bytes()[:6] == b"GIF89a"
+    ok, animation = cv2.imreadanimation(str(path))
+    assert ok
+    frames = [cv2.cvtColor(f, cv2.COLOR_BGR2RGB).astype(np.int64) for f in animation.frames]
+    assert len(frames) == len(FRAMES)
+    height, width = overlays[0].shape[:2]
+    captions = []
+    for index, frame in enumerate(frames):
+        assert frame.shape == (height + LABEL_PX, width, 3)
+        error = [np.abs(frame[:height] - overlay).mean() for overlay in overlays]
+        assert error[index] < 6 and error[index] == min(error), (index, error)  # its own frame
+        band = frame[height:]
+        assert band.std() > 10  # a caption is written on it
+        captions.append(band)
+    assert any((captions[0] != band).any() for band in captions[1:])  # each frame its own text
+
+
 def test_inspector_scores_an_episode_and_shows_it(browser, server: ServerProcess) -> None:
     external: list[str] = []
     page = offline_page(browser, external)
@@ -150,6 +223,7 @@ def test_inspector_scores_an_episode_and_shows_it(browser, server: ServerProcess
         "document.getElementById('resolved').textContent.includes('not object-centric')"
     )
     page.fill("#instruction", "hunt a cow")
+    page.fill("#top-words", str(TOP_WORDS))
 
     page.set_input_files("#frames-input", [str(path) for path in FRAMES])
     page.wait_for_function("!document.getElementById('score-button').disabled")
@@ -196,11 +270,16 @@ def test_inspector_scores_an_episode_and_shows_it(browser, server: ServerProcess
     assert page.inner_text("#colorbar-low").startswith("auto ")
     assert page.inner_text("#colorbar-high") != "1"
 
-    # hovering a patch names its probability of the target
+    # hovering a patch names its probability of the target and lists its top competing words
     box = page.locator("#view").bounding_box()
     assert box is not None
     page.mouse.move(box["x"] + box["width"] * 0.5 + 4, box["y"] + box["height"] * 0.5 + 4)
     assert re.fullmatch(r"patch \(5, 8\): p\(cow\) = 0\.\d{4}", page.inner_text("#hover-info"))
+    check_tooltip(page, server, 3, 5, 8)
+    scrub_to(page, 1)  # the reading follows the scrubber
+    check_tooltip(page, server, 1, 5, 8)
+    page.mouse.move(box["x"] + 40, box["y"] + 40)  # patch (1, 1)
+    check_tooltip(page, server, 1, 1, 1)
 
     # the exported CSV holds the rewards the API gives for the same frames, in frame order
     with page.expect_download() as download_info:
@@ -212,8 +291,14 @@ def test_inspector_scores_an_episode_and_shows_it(browser, server: ServerProcess
     assert [float(row["focal_reward"]) for row in rows] == pytest.approx(expected, abs=1e-6)
     assert all(row["mineclip_reward"] != "" for row in rows)
 
+    # the overlay animation, exported as a GIF by the page itself
+    page.mouse.move(0, 0)  # no tooltip over the frames read below
+    check_gif_export(page)
+
     # a screenshot of the whole page on the shipped frames: not blank, and the README's picture
     scrub_to(page, 2)  # auto scale: the untrained tiny model's maps are faint
+    page.mouse.move(box["x"] + box["width"] * 0.5 + 4, box["y"] + box["height"] * 0.5 + 4)
+    check_tooltip(page, server, 2, 5, 8)  # the picture shows the hover's words
     shot = page.screenshot(full_page=True)
     image = cv2.imdecode(np.frombuffer(shot, np.uint8), cv2.IMREAD_COLOR)
     assert image is not None and image.shape[0] > 400 and image.std() > 20
@@ -254,8 +339,7 @@ def test_inspector_reads_gif_video_and_npz_episodes(
     for path, count in ((gif, 4), (webm, 8), *((array, 4) for array in arrays)):
         page.set_input_files("#frames-input", str(path))
         page.wait_for_function(  # this file's frames, not the last file's (also 4)
-            "([prefix]) => document.getElementById('frame-label').textContent"
-            ".startsWith(prefix)",
+            "([prefix]) => document.getElementById('frame-label').textContent.startsWith(prefix)",
             arg=[f"1 / {count}: {path.name}"],
         )
         page.click("#score-button")

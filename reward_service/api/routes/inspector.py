@@ -20,8 +20,9 @@ INSPECTOR_DIR = Path(__file__).resolve().parents[2] / "static" / "inspector"
 SWAGGER_DIR = Path(fastapi_offline.__file__).resolve().parent / "static"
 MEDIA_TYPES = {".js": "text/javascript", ".css": "text/css", ".png": "image/png"}
 INSPECTOR_ASSETS = frozenset(
-    {"inspector.js", "inspector.css", "colormap.js", "charts.js", "npz.js"}
+    {"inspector.js", "inspector.css", "colormap.js", "charts.js", "npz.js", "export.js"}
 )
+VENDOR_ASSETS = frozenset({"gifenc.esm.js"})  # third-party, as published (vendor/README.md)
 SWAGGER_ASSETS = frozenset({"swagger-ui-bundle.js", "swagger-ui.css", "favicon.png"})
 
 router = APIRouter(include_in_schema=False)
@@ -42,6 +43,11 @@ async def inspector_page() -> FileResponse:
 @router.get("/inspector/{name}")
 async def inspector_asset(name: str) -> FileResponse:
     return _asset(INSPECTOR_DIR, INSPECTOR_ASSETS, name)
+
+
+@router.get("/inspector/vendor/{name}")
+async def inspector_vendor_asset(name: str) -> FileResponse:
+    return _asset(INSPECTOR_DIR / "vendor", VENDOR_ASSETS, name)
 
 
 @router.get("/docs")

@@ -3,6 +3,7 @@
 
 import { drawCurve } from "/inspector/charts.js";
 import { INFERNO } from "/inspector/colormap.js";
+import { overlayGif } from "/inspector/export.js";
 import { npzImages } from "/inspector/npz.js";
 
 const CELL_PX = 32; // one patch on the canvas
@@ -17,7 +18,7 @@ const state = {
   apiKey: sessionStorage.getItem("reward-service-api-key"),
   model: null,
   frames: [], // {name, key: "png"|"jpeg", base64, bitmap}
-  results: [], // {reward, target, map, embedding}
+  results: [], // {reward, target, map, embedding, top_words: {words, indices, probs}}
   mineclip: [], // number|null per frame
   request: null, // what the results were computed for (exported with them)
   current: 0,
@@ -243,6 +244,7 @@ function task() {
       extra_words: extra,
       return_maps: true,
       return_embeddings: true,
+      top_words: Number($("top-words").value) || 0,
     },
   };
 }
@@ -373,19 +375,18 @@ function drawColorbar(low, high) {
   $("colorbar-low").textContent = (auto ? "auto " : "") + tick(low);
 }
 
-function render() {
+function viewSize() {
   const [rows, cols] = state.model ? state.model.grid : [10, 16];
-  const view = $("view");
-  view.width = cols * CELL_PX;
-  view.height = rows * CELL_PX;
-  $("colorbar").height = view.height;
-  const context = view.getContext("2d");
-  context.fillStyle = "#000";
-  context.fillRect(0, 0, view.width, view.height);
-  const frame = state.frames[state.current];
-  const result = state.results[state.current];
-  view.dataset.frame = String(state.current);
-  if (frame) context.drawImage(frame.bitmap, 0, 0, view.width, view.height);
+  return [cols * CELL_PX, rows * CELL_PX];
+}
+
+// Frame `index` with its map overlaid (the chosen opacity and scale), at (0, 0) of `context`;
+// returns the colour range used. The viewer and the GIF export both draw with it.
+function drawOverlay(context, index) {
+  const [width, height] = viewSize();
+  const frame = state.frames[index];
+  const result = state.results[index];
+  if (frame) context.drawImage(frame.bitmap, 0, 0, width, height);
   let [low, high] = [0, 1];
   if (result && result.map) {
     [low, high] = mapRange(result.map);
@@ -399,6 +400,20 @@ function render() {
     );
     context.globalAlpha = 1;
   }
+  return [low, high];
+}
+
+function render() {
+  const view = $("view");
+  [view.width, view.height] = viewSize();
+  $("colorbar").height = view.height;
+  const context = view.getContext("2d");
+  context.fillStyle = "#000";
+  context.fillRect(0, 0, view.width, view.height);
+  const frame = state.frames[state.current];
+  const result = state.results[state.current];
+  view.dataset.frame = String(state.current);
+  const [low, high] = drawOverlay(context, state.current);
   drawColorbar(low, high);
   $("frame-label").textContent = frame
     ? `${state.current + 1} / ${state.frames.length}: ${frame.name}` +
@@ -410,6 +425,7 @@ function render() {
   const done = state.results.length > 0;
   $("export-csv").disabled = !done;
   $("export-json").disabled = !done;
+  $("export-gif").disabled = !done;
   document.body.dataset.scored = String(done);
   showHovered();
 }
@@ -423,12 +439,58 @@ for (const id of ["opacity", "scale"]) $(id).addEventListener("input", render);
 // The patch under the mouse, kept so scrubbing updates its reading for the new frame.
 let hovered = null;
 
+// The patch's most likely words (options.top_words), from the same softmax as the map.
+function patchWords(result, row, col) {
+  const top = result.top_words;
+  if (!top) return [];
+  return top.indices[row][col].map((i, k) => [top.words[i], top.probs[row][col][k]]);
+}
+
+function showTooltip(result, row, col) {
+  const tooltip = $("patch-tooltip");
+  const words = patchWords(result, row, col);
+  if (!words.length) {
+    tooltip.hidden = true;
+    return;
+  }
+  const title = document.createElement("div");
+  title.className = "title";
+  title.textContent = `patch (${row}, ${col}): top ${words.length} words`;
+  const list = document.createElement("ol");
+  for (const [word, p] of words) {
+    const item = document.createElement("li");
+    item.dataset.word = word;
+    item.dataset.prob = String(p);
+    item.classList.toggle("target", word === result.target);
+    const name = document.createElement("span");
+    name.textContent = word;
+    const value = document.createElement("span");
+    value.textContent = p.toFixed(4);
+    item.append(name, value);
+    list.append(item);
+  }
+  tooltip.replaceChildren(title, list);
+  tooltip.dataset.frame = String(state.current);
+  tooltip.hidden = false;
+  // beside the patch, inside the viewer (CSS pixels of the canvas)
+  const view = $("view");
+  const cellX = view.clientWidth / result.map[0].length;
+  const cellY = view.clientHeight / result.map.length;
+  const left = (col + 1) * cellX + 8;
+  tooltip.style.left = `${left + tooltip.offsetWidth > view.clientWidth ? col * cellX - tooltip.offsetWidth - 8 : left}px`;
+  tooltip.style.top = `${Math.min(row * cellY, view.clientHeight - tooltip.offsetHeight)}px`;
+}
+
 function showHovered() {
   const result = state.results[state.current];
-  if (!hovered || !result || !result.map) return;
+  if (!hovered || !result || !result.map) {
+    $("patch-tooltip").hidden = true;
+    return;
+  }
   const [row, col] = hovered;
   const p = result.map[row][col];
   $("hover-info").textContent = `patch (${row}, ${col}): p(${result.target}) = ${p.toFixed(4)}`;
+  showTooltip(result, row, col);
 }
 
 $("view").addEventListener("mousemove", (event) => {
@@ -441,6 +503,7 @@ $("view").addEventListener("mousemove", (event) => {
   hovered = [row, col];
   showHovered();
 });
+$("view").addEventListener("mouseleave", () => ($("patch-tooltip").hidden = true));
 
 // ------------------------------------------------------------------------------ exports
 
@@ -455,9 +518,9 @@ function perFrame() {
   }));
 }
 
-function download(name, type, text) {
+function download(name, type, content) {
   const link = document.createElement("a");
-  link.href = URL.createObjectURL(new Blob([text], { type }));
+  link.href = URL.createObjectURL(new Blob([content], { type }));
   link.download = name;
   link.click();
   setTimeout(() => URL.revokeObjectURL(link.href), 1000);
@@ -480,6 +543,32 @@ $("export-json").addEventListener("click", () => {
     frames: perFrame(),
   };
   download("rewards.json", "application/json", JSON.stringify(report, null, 2));
+});
+
+$("export-gif").addEventListener("click", async () => {
+  const button = $("export-gif");
+  button.disabled = true;
+  const [width, height] = viewSize();
+  try {
+    const bytes = await overlayGif({
+      count: state.results.length,
+      width,
+      height,
+      drawFrame: drawOverlay,
+      caption: (i) => {
+        const r = state.results[i];
+        return `${i + 1}/${state.results.length} ${state.frames[i].name} · ${r.target} · focal reward ${r.reward.toFixed(4)}`;
+      },
+      synthetic: Boolean(state.model && state.model.synthetic),
+      onProgress: (done, total) => setStatus(`encoding the GIF: frame ${done} of ${total}…`),
+    });
+    download("overlay.gif", "image/gif", bytes);
+    setStatus(`exported overlay.gif (${state.results.length} frames)`);
+  } catch (error) {
+    setStatus(`GIF export failed: ${error.message}`, true);
+  } finally {
+    button.disabled = state.results.length === 0;
+  }
 });
 
 // ------------------------------------------------------------------------------ start
