@@ -254,6 +254,12 @@ paths:
       responses:
         '200':
           description: overlay image, 2x the model's view of the frame (320x512 for MineCLIP)
+          headers:
+            X-Reward-Warnings:
+              description: 'set when the frame''s aspect ratio differs from the model input''s (it was
+                stretched): the warning /v1/rewards puts in `warnings`'
+              schema:
+                type: string
           content:
             image/png: {}
         '408':

@@ -175,3 +175,18 @@ def test_frame_warnings_client_warns_when_its_own_downsizing_stretches(
     logged = [r.getMessage() for r in caplog.records if "stretched" in r.getMessage()]
     assert len(logged) == 1, logged
     assert "frames of 360×640 are stretched to the model's 160×256" in logged[0]
+
+
+def test_frame_warnings_visualize_header(asgi_api: AsgiApi) -> None:
+    """/v1/visualize answers a PNG: its warning travels in X-Reward-Warnings (ASCII)."""
+    wide = {"png": b64(png_bytes(noise(360, 640, seed=6)))}
+    response = asgi_api.post("/v1/visualize", json={"frame": wide, "target": "cow"})
+    assert response.status_code == 200, response.text
+    assert response.headers["content-type"] == "image/png"
+    assert response.headers["x-reward-warnings"].startswith(
+        "frame 0: 360x640 (aspect 1.78) stretched to the model's 160x256"
+    )
+    same = {"png": b64(png_bytes(noise(320, 512, seed=7)))}
+    response = asgi_api.post("/v1/visualize", json={"frame": same, "target": "cow"})
+    assert response.status_code == 200, response.text
+    assert "x-reward-warnings" not in response.headers

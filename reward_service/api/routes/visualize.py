@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 from fastapi import APIRouter, Request, Response
 
 from ...overlay import encode_png, render_overlay
@@ -14,6 +15,8 @@ from .common import json_request_body, rewards_json_values
 
 router = APIRouter(tags=["rewards"])
 
+WARNINGS_HEADER = "X-Reward-Warnings"
+
 
 @router.post(
     "/v1/visualize",
@@ -24,6 +27,13 @@ router = APIRouter(tags=["rewards"])
         200: {
             "content": {"image/png": {}},
             "description": "overlay image, 2x the model's view of the frame (320x512 for MineCLIP)",
+            "headers": {
+                WARNINGS_HEADER: {
+                    "description": "set when the frame's aspect ratio differs from the model "
+                    "input's (it was stretched): the warning /v1/rewards puts in `warnings`",
+                    "schema": {"type": "string"},
+                }
+            },
         },
         **ERROR_RESPONSES,
     },
@@ -38,14 +48,21 @@ async def visualize(request: Request, service: ServiceDep, settings: SettingsDep
     limits = settings.limits
     # The frame is resized to the model input as it is decoded, so the overlay is drawn on what
     # the model saw and its size is bounded whatever size the request declares.
+    sizes: list[tuple[int, int]] = []
+
+    def fit(frame: np.ndarray) -> np.ndarray:
+        sizes.append((frame.shape[0], frame.shape[1]))
+        return service.fit_frame(frame)
+
     frames = await service.in_decode_pool(
         decode_frames,
         [body.frame.model_dump()],
         limits.max_image_pixels,
         1,
         max_request_pixels=limits.max_request_pixels,
-        fit=service.fit_frame,
+        fit=fit,
     )
+    warnings = service.stretch_warnings(sizes)
     outcome = await service.rewards(
         frames,
         targets=body.target,
@@ -62,4 +79,7 @@ async def visualize(request: Request, service: ServiceDep, settings: SettingsDep
         synthetic=result.synthetic,
         map_scale=body.scale,
     )
-    return Response(encode_png(image), media_type="image/png", headers=model_headers(service.model))
+    headers = model_headers(service.model)
+    if warnings:  # a PNG has no JSON body to carry them; header values are ASCII
+        headers[WARNINGS_HEADER] = "; ".join(warnings).replace("×", "x")
+    return Response(encode_png(image), media_type="image/png", headers=headers)
