@@ -28,6 +28,7 @@ import httpx
 import numpy as np
 import pytest
 
+from reward_service.options import MAX_TOP_WORDS
 from tests.servers import REPO, ServerProcess
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -223,6 +224,7 @@ def test_inspector_scores_an_episode_and_shows_it(browser, server: ServerProcess
         "document.getElementById('resolved').textContent.includes('not object-centric')"
     )
     page.fill("#instruction", "hunt a cow")
+    assert page.get_attribute("#top-words", "max") == str(MAX_TOP_WORDS)  # read from the contract
     page.fill("#top-words", str(TOP_WORDS))
 
     page.set_input_files("#frames-input", [str(path) for path in FRAMES])

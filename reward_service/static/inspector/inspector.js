@@ -583,8 +583,20 @@ async function start() {
   const m = state.model;
   $("model-info").textContent = `${m.name} · weights ${m.weights} · ${m.device}/${m.dtype} · grid ${m.grid.join("×")}`;
   $("synthetic-banner").hidden = !m.synthetic;
+  await readOptionBounds();
   document.body.dataset.ready = "true";
   render();
+}
+
+// The top-words bound is the contract's (openapi.json), not a second copy of it in this page.
+async function readOptionBounds() {
+  try {
+    const spec = await api("/openapi.json");
+    const bound = spec.components.schemas.RewardOptionsModel.properties.top_words.maximum;
+    if (Number.isInteger(bound)) $("top-words").max = String(bound);
+  } catch (error) {
+    console.warn("no option bounds from /openapi.json:", error.message); // the server still checks
+  }
 }
 
 render();
