@@ -95,6 +95,7 @@ FIELD_NAMES = (
     "frames", "frame", "target", "targets", "instruction", "instructions", "options", "data",
     "shape", "raw", "png", "jpeg", "embeddings", "prompt", "negative_prompts", "kernel",
     "vocabulary", "extra_words", "binarize", "denoise", "return_maps", "return_embeddings",
+    "top_words",
 )  # fmt: skip
 scalars = (
     st.none()
@@ -219,6 +220,7 @@ options = st.fixed_dictionaries(
         "extra_words": st.lists(words, max_size=4),
         "return_maps": st.booleans(),
         "return_embeddings": st.booleans(),
+        "top_words": st.none() | st.integers(-2, 12),
     },
 )
 instructions = st.text(max_size=30) | st.sampled_from(["hunt a cow", "obtain wool", "chop a tree"])
