@@ -76,8 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     if synthetic:
         print("SYNTHETIC weights: these rewards are meaningless (untrained model)")
     grid = "x".join(str(n) for n in obs[MAP_KEY].shape)
+    space = "x".join(str(n) for n in env.observation_space[MAP_KEY].shape)
     print(f"model: {model['name']}, screen {obs['screen'].shape[0]}x{obs['screen'].shape[1]}")
-    print(f"target map: {grid} per step, target from {args.instruction!r}")
+    print(f"target map: {grid} per step (observation space {space}), from {args.instruction!r}")
     print(f"mean focal reward: {np.mean(rewards):.6f} over {len(rewards)} steps")
     return 0
 
