@@ -41,6 +41,7 @@ from ._wire import (
     EmbeddingsResult,
     ModelSummary,
     RewardResult,
+    TopWords,
     joined_embeddings,
     joined_rewards,
 )
@@ -233,6 +234,7 @@ class RayRewardClient(ClientCore):
             embeddings=_optional(answer.get("embeddings")),
             model=_summary(answer["model"]),
             timings_ms=dict(answer.get("timings_ms", {})),
+            top_words=_top_words(answer.get("top_words")),
         )
         self._warn_synthetic(result.model)
         return result
@@ -263,3 +265,17 @@ def _summary(stamp: dict[str, Any]) -> ModelSummary:
 
 def _optional(value: Any) -> np.ndarray | None:
     return None if value is None else np.asarray(value, dtype=np.float32)
+
+
+def _top_words(value: Any) -> list[TopWords] | None:
+    """The replica's per-frame top words (``top_words=k``): words, indices and probs arrays."""
+    if value is None:
+        return None
+    return [
+        TopWords(
+            words=tuple(t["words"]),
+            indices=np.asarray(t["indices"], dtype=np.uint16),
+            probs=np.asarray(t["probs"], dtype=np.float32),
+        )
+        for t in value
+    ]

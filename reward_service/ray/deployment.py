@@ -149,6 +149,7 @@ class RewardDeployment:
                 ),
                 options=reward_options(parsed.options),
                 return_embeddings=parsed.options.return_embeddings,
+                top_words=parsed.options.top_words,
             )
         except RewardServiceError as exc:
             return error_answer(exc)
@@ -162,6 +163,14 @@ class RewardDeployment:
             "embeddings": (
                 np.asarray(result.embeddings, dtype=np.float32)
                 if result.embeddings is not None
+                else None
+            ),
+            "top_words": (
+                [
+                    {"words": list(t.words), "indices": t.indices, "probs": t.probs}
+                    for t in result.top_words
+                ]
+                if result.top_words is not None
                 else None
             ),
             "model": model_stamp(service.model),

@@ -87,6 +87,21 @@ def test_ray_client_downsizes_large_frames_exactly_like_the_http_client(http: Re
         as_they_are.rewards(big[:1], target="cow")
 
 
+def test_ray_client_top_words_equal_the_http_clients(http: RewardClient):
+    """``top_words=k`` through the handle: the same words, indices and probabilities per frame
+    as over HTTP, joined across a split call (6 frames, 4 per request)."""
+    batch = frames(6, seed=4)
+    by_handle = RayRewardClient(APP).rewards(batch, target="cow", top_words=3)
+    over_http = http.rewards(batch, target="cow", top_words=3)
+    assert by_handle.top_words is not None and over_http.top_words is not None
+    assert len(by_handle.top_words) == len(over_http.top_words) == 6
+    for mine, theirs in zip(by_handle.top_words, over_http.top_words, strict=True):
+        assert mine.words == theirs.words
+        np.testing.assert_array_equal(mine.indices, theirs.indices)
+        np.testing.assert_array_equal(mine.probs, theirs.probs)
+    assert RayRewardClient(APP).rewards(batch[:1], target="cow").top_words is None
+
+
 def test_ray_client_splits_a_call_within_the_frame_limit(http: RewardClient, app: str):
     """10 frames with one target each, 4 per request: 3 handle calls (4 + 4 + 2), counted by
     the client and by the replica, and the HTTP client's results in frame order."""
