@@ -73,10 +73,13 @@ def test_golden_bf16_close_to_fp32_on_all_shared_minecraft_frames(bf16_engine, f
 
     names = sorted(p.relative_to(FRAMES_DIR).as_posix() for p in FRAMES_DIR.rglob("*.png"))
     frames = np.stack([read_frame(name) for name in names])
+    # each engine encodes the frames once (as ``rewards`` does) and scores every target on them
+    exact_features = full_engine.encode_frames(frames)
+    reduced_features = bf16_engine.encode_frames(frames)
     worst_probability = worst_reward = 0.0
     for target in ("cow", "pig", "sheep"):
-        exact = full_engine.rewards(frames, targets=target)
-        reduced = bf16_engine.rewards(frames, targets=target)
+        exact = full_engine.score(exact_features, [target] * len(names))
+        reduced = bf16_engine.score(reduced_features, [target] * len(names))
         worst_probability = max(worst_probability, float(np.abs(exact.maps - reduced.maps).max()))
         worst_reward = max(worst_reward, float(np.abs(exact.rewards - reduced.rewards).max()))
     print(
