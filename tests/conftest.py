@@ -46,6 +46,8 @@ SLOW_TESTS = (
     # tests that start a process without a fixture saying so (fnmatch patterns on node ids)
     # `reward-service serve` in a subprocess (ServerProcess, _serve_exits)
     "tests/test_cli.py::test_cli_serve_*checkpoint*",
+    # a fuzz test: 600 loads of byte-flipped checkpoints, the longest unit test left
+    "tests/test_checkpoint.py::test_load_model_corrupted_files_always_raise_checkpoint_error*",
 )
 
 
