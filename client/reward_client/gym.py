@@ -233,8 +233,11 @@ class VectorFocalRewardWrapper(VectorWrapper, FocalWrapperMixin):
             )
             self.observation_space = batch_space(self.single_observation_space, env.num_envs)
 
+    # ``seed`` and ``step``'s result are typed loosely on purpose: gymnasium 1.2 (the version
+    # RLlib pins) and 1.4 declare VectorWrapper's signatures differently, and only ``Any`` is a
+    # valid override of both.
     def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+        self, *, seed: Any = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
         mask = None if options is None else options.get("reset_mask")
         indices = None if mask is None else np.flatnonzero(mask).tolist()
@@ -249,7 +252,7 @@ class VectorFocalRewardWrapper(VectorWrapper, FocalWrapperMixin):
             self._resetting[np.asarray(mask, bool)] = False
         return (with_map(obs, score.maps) if self.add_map_to_obs else obs), info
 
-    def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict]:
+    def step(self, actions: Any) -> Any:
         started = time.perf_counter()
         obs, reward, terminated, truncated, info = self.env.step(actions)
         env_ms = (time.perf_counter() - started) * 1000.0
