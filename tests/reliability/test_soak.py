@@ -147,7 +147,10 @@ def test_soak_eight_clients_get_their_own_results_with_flat_memory(
         server.stop()
 
     early = [mb for t, mb in rss if t >= min(30.0, SOAK_S / 3)]
-    at_half_minute, at_end = early[0], statistics.median([mb for _, mb in rss[-5:]])
+    # both ends are the median of five 1 s samples: RSS swings by tens of MB within seconds as
+    # the allocator takes and returns pages, so one sample at the start can sit in a trough
+    at_half_minute = statistics.median(early[:5])
+    at_end = statistics.median([mb for _, mb in rss[-5:]])
     growth = at_end - at_half_minute
     requests = len(latencies)
     print(
