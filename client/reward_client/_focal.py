@@ -79,7 +79,8 @@ class FocalScorer:
     Args:
         client: a :class:`RewardClient`.
         tasks: each sub-env's target.
-        grid: (rows, columns) of the maps (degraded steps return zero maps of this shape).
+        grid: (rows, columns) of the maps (degraded steps return zero maps of this shape); an
+            answer of another shape raises ``ValueError`` instead of reaching the policy.
         options: reward options passed through (kernel, argmax_mask, binarize, ...).
         degrade: on :class:`UnavailableError` (retries exhausted) return zeros and mark the
             step missing instead of raising. Off by default: a silent zero reward is worse than
@@ -142,6 +143,12 @@ class FocalScorer:
             )
         self.synthetic = result.synthetic
         maps = result.maps if result.maps is not None else np.zeros((count, *self.grid), np.float32)
+        if maps.shape[1:] != self.grid:
+            raise ValueError(
+                f"the service's maps are {maps.shape[1]}x{maps.shape[2]} but this wrapper was "
+                f"given grid={self.grid}: leave grid unset to read it from /v1/model (a "
+                "wrong observation space would otherwise reach the policy)"
+            )
         return FocalScore(result.rewards, maps, False, 0.0, self.synthetic, timings)
 
     def _rewards(

@@ -48,6 +48,9 @@ class ServerInfo:
         embed_dim: width of CLS embeddings.
         limits: request bounds.
         synthetic: untrained weights (the rewards are meaningless).
+        backend: the server's ``--backend`` kind (``"mineclip"``, ``"openclip"``); ``None``
+            when an older server does not say (those serve MineCLIP only).
+        architecture: the model architecture (``"ViT-B-16"`` for ``openclip:ViT-B-16``).
     """
 
     grid: tuple[int, int]
@@ -55,6 +58,8 @@ class ServerInfo:
     embed_dim: int | None
     limits: RequestLimits
     synthetic: bool
+    backend: str | None = None
+    architecture: str | None = None
 
     @classmethod
     def from_json(cls, model: dict[str, Any]) -> ServerInfo:
@@ -67,4 +72,10 @@ class ServerInfo:
             embed_dim=int(embed_dim) if embed_dim else None,
             limits=RequestLimits.from_json(model.get("limits")),
             synthetic=bool(model.get("synthetic", False)),
+            backend=text(model.get("backend")),
+            architecture=text(model.get("architecture")),
         )
+
+
+def text(value: Any) -> str | None:
+    return value if isinstance(value, str) and value else None

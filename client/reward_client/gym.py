@@ -66,7 +66,8 @@ class FocalRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs, FocalWrap
             :class:`~reward_client._frames.FrameFormat`. Anything else non-RGB-uint8 is refused.
         degrade: return 0 (``info["reward_missing"]``) when the service stays unavailable,
             failing fast for ``breaker_cooldown_s`` between single-attempt probes.
-        grid: the map's (rows, columns); read from ``/v1/model`` when not given.
+        grid: the map's (rows, columns); read from ``/v1/model`` when not given (give it only
+            to build the wrapper while the service is down; an answer of another grid raises).
         timings_in_info: add this step's ``timings_ms`` to ``info``.
         close_client: close the client when the wrapper closes (always, for one it built).
         **options: reward options (kernel, argmax_mask, binarize, denoise, ...).

@@ -14,10 +14,14 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
+import gymnasium as gym
 import msgpack
 import numpy as np
 import pytest
+from gymnasium import spaces
 
+from reward_client import RewardClient
+from reward_client.gym import FocalRewardWrapper
 from reward_service.backends.openclip import TINY_ARCH, OpenCLIPBackend, load_openclip
 from reward_service.engine import RewardEngine
 from reward_service.targets import TargetResolver
@@ -143,3 +147,46 @@ def test_openclip_msgpack_rewards_and_embeddings_match_the_engine(
 def test_openclip_bad_input_is_the_same_envelope(openclip_api: ServerApi, name: str) -> None:
     request, status, code, needles = REWARDS_ERRORS[name]
     assert_error(openclip_api.post("/v1/rewards", **request), status, code, *needles)
+
+
+class ScreenEnv(gym.Env):
+    """A first-person env stand-in: every observation is one of the real frames at 240×320."""
+
+    metadata = {"render_modes": []}  # noqa: RUF012 (gymnasium's convention)
+
+    def __init__(self, screens: list[np.ndarray]) -> None:
+        self.screens, self.t = screens, 0
+        self.observation_space = spaces.Box(0, 255, (*INPUT_SIZE, 3), np.uint8)
+        self.action_space = spaces.Discrete(2)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self.screens[0], {}
+
+    def step(self, action):
+        self.t += 1
+        return self.screens[self.t % len(self.screens)], 0.0, False, False, {}
+
+
+def test_openclip_client_and_wrapper_take_the_backend_and_grid_from_the_server(
+    openclip_api: ServerApi, openclip_engine: RewardEngine, batch
+) -> None:
+    """The client reports the backend; a wrapper's map space is the server's 15×20, and one
+    built with an explicit grid that disagrees fails on the first answer, naming both."""
+    with RewardClient(openclip_api.base_url) as client:
+        info = client.server_info()
+        assert (info.backend, info.architecture) == ("openclip", TINY_ARCH)
+        assert (info.grid, info.input_size, info.embed_dim) == (GRID, INPUT_SIZE, EMBED_DIM)
+        wrapped = FocalRewardWrapper(
+            ScreenEnv(batch), client, target="door", add_map_to_obs=True, close_client=False
+        )
+        assert wrapped.observation_space["confidence_map"].shape == GRID
+        obs, _ = wrapped.reset(seed=0)
+        expected = openclip_engine.rewards(np.stack(batch[:1]), targets="door")
+        np.testing.assert_allclose(obs["confidence_map"], expected.maps[0], rtol=0, atol=ATOL)
+        wrong = FocalRewardWrapper(
+            ScreenEnv(batch), client, target="door", grid=(10, 16), close_client=False
+        )
+        with pytest.raises(ValueError, match=r"maps are 15x20 but this wrapper was given grid"):
+            wrong.reset(seed=0)
