@@ -85,7 +85,8 @@ def test_openclip_pretrained_offline_is_a_clear_error(monkeypatch, tmp_path: Pat
     monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
     monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)
     monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_CACHE", str(tmp_path / "hf" / "hub"))
-    with pytest.raises(CheckpointError, match="could not fetch open_clip weights ViT-B-16/openai"):
+    fails = r"could not fetch open_clip weights ViT-B-16/openai.*HF_HUB_OFFLINE=1 makes this fail"
+    with pytest.raises(CheckpointError, match=fails):
         load_openclip("ViT-B-16", "pretrained:openai")
 
 

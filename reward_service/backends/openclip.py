@@ -128,7 +128,9 @@ def load_openclip(arch: str, checkpoint: str | Path) -> LoadedOpenCLIP:
         except Exception as exc:  # hub/network errors come in many types
             raise CheckpointError(
                 f"could not fetch open_clip weights {arch}/{tag}: {exc.__class__.__name__}: {exc}. "
-                "Fetch them where the hub is reachable, then pass the local file as --checkpoint"
+                "Fetch them where the hub is reachable, then pass the local file as --checkpoint "
+                "(offline, HF_HUB_OFFLINE=1 makes this fail at once instead of after the hub's "
+                "retries)"
             ) from exc
         return LoadedOpenCLIP(model.eval(), arch, "official", f"openclip:{arch}:{tag}", spec)
     path = Path(spec)
