@@ -1,7 +1,10 @@
-"""Render a bench run (``bench/results/bench.json``) as the README's performance section.
+"""Render bench runs as the README's generated performance sections.
 
 python -m bench.report                      # print the Markdown
 python -m bench.report --readme README.md   # replace the text between the perf markers
+
+``bench/results/bench.json`` (``python -m bench.run``) fills the MineCLIP section,
+``openclip_backends.json`` beside it (``python -m bench.openclip_backends``) the backends'.
 """
 
 # ruff: noqa: E501  (the Markdown table rows of the template are long lines by nature)
@@ -14,6 +17,7 @@ from pathlib import Path
 from bench.run import DENSE_GFLOP_PER_FRAME, RESULTS
 
 START, END = "<!-- perf:start -->", "<!-- perf:end -->"
+OPENCLIP_START, OPENCLIP_END = "<!-- perf-openclip:start -->", "<!-- perf-openclip:end -->"
 
 
 def fps(value: float) -> str:
@@ -128,20 +132,91 @@ been available to this project).
 """
 
 
+def render_openclip(report: dict, source: str) -> str:
+    """The backends' section from ``bench.openclip_backends``'s report."""
+    peak, batch = report["peak_gflops"], report["batch"]
+    fast_bf16 = report["machine"]["fast_bf16"]
+    image = [
+        f"| {name} | {row['frames_per_s']:.2f} | {row['gflop_per_frame']:.3g} "
+        f"| {row['roofline_fraction_float32']:.0%} |"
+        for name, row in report["image_side_float32"].items()
+    ]
+    inproc = report["vit_b16_240x320_in_process"]
+    engine = [
+        f"| {b} | {inproc[f'float32/{b}']['frames_per_s']:.2f} "
+        f"| {inproc[f'bfloat16/{b}']['frames_per_s']:.2f} | {inproc[f'bf16_vs_fp32/{b}']:.2f}× |"
+        for b in (1, batch)
+    ]
+    http = [
+        f"| {key.split('/')[0]} | {row['http']['frames_per_s']:.2f} "
+        f"({row['share_of_in_process']:.0%}) | {row['in_process']['frames_per_s']:.2f} "
+        f"| {row['http']['p50_ms']:.0f} / {row['http']['p95_ms']:.0f} |"
+        for key, row in report["vit_b16_240x320_http"].items()
+    ]
+    roof = report["vit_b16_240x320_roofline_fraction"]
+    deviation = inproc["bf16_deviation_from_fp32"]
+    bf16_note = (
+        "with AMX/AVX-512-BF16"
+        if fast_bf16
+        else "**without** AMX/AVX-512-BF16: bf16 is emulated\nhere and slower than fp32, so "
+        "`--dtype auto` picks fp32 on it; MineCLIP's bf16 figures above\nare from an AMX machine"
+    )
+    return f"""{OPENCLIP_START}
+One run of `python -m bench.openclip_backends` (rendered by `python -m bench.report --readme
+README.md`; raw numbers: [`{source}/openclip_backends.json`]({source}/openclip_backends.json))
+on a 2-core CPU {bf16_note}; synthetic weights. FLOPs per frame are counted by torch's
+`FlopCounterMode` on a real call (`bench/flops.py`: matrix products, convolutions and attention);
+the ceiling is that count against the matmul peak measured in the same run
+({peak["float32"]:.0f} GFLOP/s fp32, {peak["bfloat16"]:.0f} GFLOP/s bf16).
+
+Image side (`encode_frames`, fp32, batch {batch}, median of alternating rounds):
+
+| backend, input (grid) | frames/s | GFLOP / frame | share of the fp32 ceiling |
+| --- | --- | --- | --- |
+{chr(10).join(image)}
+
+OpenCLIP ViT-B-16 at 240×320 (15×20), the whole `RewardEngine.rewards` in process, fp32 and bf16
+in alternating rounds (the ceiling shares at batch {batch}: fp32 {roof["float32"]:.0%}, bf16
+{roof["bfloat16"]:.0%}); bf16 against fp32 on {deviation["frames"]} real frames: maps differ by at most
+{deviation["max_abs_map"]:.1e}, rewards by {deviation["max_abs_reward"]:.1e} (the tested bound: 1e-2 and 5e-4):
+
+| batch | fp32 frames/s | bf16 frames/s | bf16 / fp32 |
+| --- | --- | --- | --- |
+{chr(10).join(engine)}
+
+The same model served (`--backend openclip:ViT-B-16 --input-size 240x320`), one msgpack client
+sending {batch} frames per request (% = share of the in-process engine measured in the same rounds):
+
+| dtype | HTTP frames/s | in-process frames/s | HTTP ms p50 / p95 |
+| --- | --- | --- | --- |
+{chr(10).join(http)}
+"""
+
+
+def replace_between(text: str, start: str, end: str, section: str) -> str:
+    before, rest = text.split(start, 1)
+    return before + section + end + rest.split(end, 1)[1]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--results", type=Path, default=RESULTS / "bench.json")
     parser.add_argument("--source", default="docs/bench", help="where the README links to")
     parser.add_argument("--readme", type=Path, default=None)
     args = parser.parse_args()
-    section = render(json.loads(args.results.read_text()), args.source)
+    sections = {(START, END): render(json.loads(args.results.read_text()), args.source)}
+    openclip = args.results.with_name("openclip_backends.json")
+    if openclip.exists():
+        report = json.loads(openclip.read_text())
+        sections[OPENCLIP_START, OPENCLIP_END] = render_openclip(report, args.source)
     if args.readme is None:
-        print(section + END)
+        for (_, end), section in sections.items():
+            print(section + end)
         return
     readme = args.readme.read_text()
-    before, rest = readme.split(START, 1)
-    after = rest.split(END, 1)[1]
-    args.readme.write_text(before + section + END + after)
+    for (start, end), section in sections.items():
+        readme = replace_between(readme, start, end, section)
+    args.readme.write_text(readme)
     print(f"updated {args.readme}")
 
 

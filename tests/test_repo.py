@@ -138,6 +138,20 @@ def test_repo_readme_performance_section_is_rendered_from_the_committed_bench_ru
     )
 
 
+def test_repo_readme_backends_performance_section_is_rendered_from_the_committed_bench_run():
+    import json
+
+    from bench.report import OPENCLIP_END, OPENCLIP_START, render_openclip
+
+    report = json.loads((REPO / "docs/bench/openclip_backends.json").read_text())
+    section = README.split(OPENCLIP_START, 1)[1].split(OPENCLIP_END, 1)[0]
+    assert OPENCLIP_START + section == render_openclip(report, "docs/bench"), (
+        "run `python -m bench.openclip_backends`, copy bench/results/openclip_backends.json to "
+        "docs/bench/ and `python -m bench.report --results docs/bench/bench.json "
+        "--readme README.md`"
+    )
+
+
 class FakeItem:
     """What ``tests.conftest.is_slow`` reads of a collected pytest item."""
 
