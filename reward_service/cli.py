@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import functools
 import logging
 import math
 import re
@@ -441,7 +442,9 @@ def cmd_inspect(args: argparse.Namespace, settings: Settings) -> int:
     return 0
 
 
+@functools.cache
 def openapi_yaml() -> str:
+    """The contract as YAML (built from the app once per process: it depends only on the code)."""
     import yaml
 
     from .app import create_app

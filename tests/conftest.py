@@ -14,6 +14,7 @@ Markers are given here by what a test uses, not by decorating tests one by one:
 from __future__ import annotations
 
 import fnmatch
+import functools
 import inspect
 import json
 import shutil
@@ -63,13 +64,17 @@ def own_sources(item: pytest.Item) -> list[str]:
     if fixtureinfo is not None:
         for definitions in fixtureinfo.name2fixturedefs.values():
             functions += [definition.func for definition in definitions]
-    sources = []
-    for function in functions:
-        try:
-            sources.append(inspect.getsource(function))
-        except (OSError, TypeError):
-            continue
-    return sources
+    return [source for function in functions if (source := source_of(function)) is not None]
+
+
+@functools.cache
+def source_of(function: object) -> str | None:
+    """``inspect.getsource``, once per function: parametrised tests and shared fixtures would
+    otherwise re-read the same source for every collected item (seconds of the fast loop)."""
+    try:
+        return inspect.getsource(function)  # type: ignore[arg-type]
+    except (OSError, TypeError):
+        return None
 
 
 def is_slow(item: pytest.Item) -> bool:

@@ -24,6 +24,7 @@ pretrained=None)``: untrained, for tests and goldens), a local open_clip checkpo
 from __future__ import annotations
 
 import copy
+import functools
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -171,6 +172,14 @@ def openclip_backend(
     return OpenCLIPBackend(load_openclip(arch, checkpoint), placed, precision, size)
 
 
+@functools.cache
+def tokenizer_for(arch: str) -> Any:
+    """open_clip's tokenizer of ``arch``, built once per process: building it reads and merges
+    the BPE vocabulary (a quarter of a second), and it keeps no state between calls but its
+    own word cache."""
+    return import_open_clip().get_tokenizer(arch)
+
+
 def parse_input_size(text: str) -> tuple[int, int]:
     """``"160x256"`` → ``(160, 256)``."""
     match = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", text)
@@ -306,7 +315,7 @@ class OpenCLIPBackend:
             t("{}") for t in open_clip.OPENAI_IMAGENET_TEMPLATES
         )
         self.default_vocabulary: tuple[str, ...] = DEFAULT_VOCABULARY
-        self.tokenizer = open_clip.get_tokenizer(loaded.arch)
+        self.tokenizer = tokenizer_for(loaded.arch)
         mean = torch.tensor(open_clip.OPENAI_DATASET_MEAN, device=self.device)
         std = torch.tensor(open_clip.OPENAI_DATASET_STD, device=self.device)
         self._mean, self._std = mean[:, None, None], std[:, None, None]  # [3, 1, 1]
