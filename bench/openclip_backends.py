@@ -158,7 +158,7 @@ def over_http(args: argparse.Namespace, engines: dict[str, RewardEngine], cache:
                         "http": lambda c=client, f=frames: c.rewards(f, target=TARGET),
                     },
                     args.seconds * 3,
-                    min_rounds=6,  # a noisy VM: a share resting on three rounds swings ±20 %
+                    min_rounds=6,  # a noisy VM: a share resting on three rounds swings widely
                 )
         finally:
             server.stop()

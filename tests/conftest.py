@@ -70,7 +70,7 @@ def own_sources(item: pytest.Item) -> list[str]:
 @functools.cache
 def source_of(function: object) -> str | None:
     """``inspect.getsource``, once per function: parametrised tests and shared fixtures would
-    otherwise re-read the same source for every collected item (seconds of the fast loop)."""
+    otherwise re-read the same source for every collected item."""
     try:
         return inspect.getsource(function)  # type: ignore[arg-type]
     except (OSError, TypeError):

@@ -175,8 +175,7 @@ def openclip_backend(
 @functools.cache
 def tokenizer_for(arch: str) -> Any:
     """open_clip's tokenizer of ``arch``, built once per process: building it reads and merges
-    the BPE vocabulary (a quarter of a second), and it keeps no state between calls but its
-    own word cache."""
+    the whole BPE vocabulary, and it keeps no state between calls but its own word cache."""
     return import_open_clip().get_tokenizer(arch)
 
 
