@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 from bench.run import DENSE_GFLOP_PER_FRAME, RESULTS
 
@@ -193,6 +195,28 @@ sending {batch} frames per request (% = share of the in-process engine measured 
 """
 
 
+class Section(NamedTuple):
+    """A generated README section: its markers, the bench run it renders and how to make one."""
+
+    results: str  # the run's file name, beside --results
+    start: str
+    end: str
+    render: Callable[[dict, str], str]
+    command: str
+
+
+SECTIONS = (
+    Section("bench.json", START, END, render, "python -m bench.run"),
+    Section(
+        "openclip_backends.json",
+        OPENCLIP_START,
+        OPENCLIP_END,
+        render_openclip,
+        "python -m bench.openclip_backends",
+    ),
+)
+
+
 def replace_between(text: str, start: str, end: str, section: str) -> str:
     before, rest = text.split(start, 1)
     return before + section + end + rest.split(end, 1)[1]
@@ -204,18 +228,18 @@ def main() -> None:
     parser.add_argument("--source", default="docs/bench", help="where the README links to")
     parser.add_argument("--readme", type=Path, default=None)
     args = parser.parse_args()
-    sections = {(START, END): render(json.loads(args.results.read_text()), args.source)}
-    openclip = args.results.with_name("openclip_backends.json")
-    if openclip.exists():
-        report = json.loads(openclip.read_text())
-        sections[OPENCLIP_START, OPENCLIP_END] = render_openclip(report, args.source)
+    rendered = {
+        section: section.render(json.loads(path.read_text()), args.source)
+        for section in SECTIONS
+        if (path := args.results.with_name(section.results)).exists()
+    }
     if args.readme is None:
-        for (_, end), section in sections.items():
-            print(section + end)
+        for section, text in rendered.items():
+            print(text + section.end)
         return
     readme = args.readme.read_text()
-    for (start, end), section in sections.items():
-        readme = replace_between(readme, start, end, section)
+    for section, text in rendered.items():
+        readme = replace_between(readme, section.start, section.end, text)
     args.readme.write_text(readme)
     print(f"updated {args.readme}")
 

@@ -125,30 +125,18 @@ def test_repo_lint_format_and_types_are_clean(command):
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
 
 
-def test_repo_readme_performance_section_is_rendered_from_the_committed_bench_run():
+@pytest.mark.parametrize("results", ["bench.json", "openclip_backends.json"])
+def test_repo_readme_performance_sections_are_rendered_from_the_committed_bench_runs(results):
     import json
 
-    from bench.report import END, START, render
+    from bench.report import SECTIONS
 
-    report = json.loads((REPO / "docs/bench/bench.json").read_text())
-    section = README.split(START, 1)[1].split(END, 1)[0]
-    assert START + section == render(report, "docs/bench"), (
-        "run `python -m bench.run`, copy bench/results/bench.{json,png} to docs/bench/ and "
-        "`python -m bench.report --results docs/bench/bench.json --readme README.md`"
-    )
-
-
-def test_repo_readme_backends_performance_section_is_rendered_from_the_committed_bench_run():
-    import json
-
-    from bench.report import OPENCLIP_END, OPENCLIP_START, render_openclip
-
-    report = json.loads((REPO / "docs/bench/openclip_backends.json").read_text())
-    section = README.split(OPENCLIP_START, 1)[1].split(OPENCLIP_END, 1)[0]
-    assert OPENCLIP_START + section == render_openclip(report, "docs/bench"), (
-        "run `python -m bench.openclip_backends`, copy bench/results/openclip_backends.json to "
-        "docs/bench/ and `python -m bench.report --results docs/bench/bench.json "
-        "--readme README.md`"
+    (section,) = [s for s in SECTIONS if s.results == results]
+    report = json.loads((REPO / "docs/bench" / results).read_text())
+    text = README.split(section.start, 1)[1].split(section.end, 1)[0]
+    assert section.start + text == section.render(report, "docs/bench"), (
+        f"run `{section.command}`, copy bench/results/{results} (and any plot) to docs/bench/ "
+        "and `python -m bench.report --results docs/bench/bench.json --readme README.md`"
     )
 
 
