@@ -198,7 +198,8 @@ def configure_logging(level: str) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="reward-service",
-        description="COPL focal-reward service on MineCLIP (confidence maps + focal rewards).",
+        description="COPL focal-reward service on MineCLIP or an OpenCLIP ViT "
+        "(confidence maps + focal rewards).",
     )
     commands = parser.add_subparsers(dest="command", required=True)
 
