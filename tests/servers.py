@@ -9,8 +9,11 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import sys
 import time
+from http.server import ThreadingHTTPServer
 from pathlib import Path
+from typing import Any
 
 import httpx
 
@@ -19,6 +22,7 @@ from reward_service.testing import ServerProcess, free_port, unix_socket_accepts
 __all__ = [
     "REPO",
     "NginxProcess",
+    "QuietHTTPServer",
     "ServerProcess",
     "free_port",
     "nginx_binary",
@@ -27,6 +31,22 @@ __all__ = [
 ]
 
 REPO = Path(__file__).resolve().parent.parent
+
+
+class QuietHTTPServer(ThreadingHTTPServer):
+    """A stand-in HTTP server (an LLM, a weights mirror) whose clients may hang up on purpose.
+
+    A test that times out or aborts a download leaves the handler writing to a closed socket;
+    ``socketserver`` would print that expected ``ConnectionError`` as a traceback into the test
+    log. Any other handler error is still printed.
+    """
+
+    daemon_threads = True
+
+    def handle_error(self, request: Any, client_address: Any) -> None:
+        if isinstance(sys.exc_info()[1], ConnectionError):
+            return
+        super().handle_error(request, client_address)
 
 
 NGINX_MAIN = """

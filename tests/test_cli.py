@@ -9,7 +9,7 @@ import subprocess
 import sys
 import threading
 from collections.abc import Iterator
-from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
+from http.server import SimpleHTTPRequestHandler
 from pathlib import Path
 
 import cv2
@@ -22,7 +22,7 @@ from pydantic import BaseModel
 from reward_service.cli import build_parser, env_name, main, settings_flags, settings_from_args
 from reward_service.config import Settings
 from tests.conftest import FRAMES_DIR
-from tests.servers import ServerProcess, free_port
+from tests.servers import QuietHTTPServer, ServerProcess, free_port
 
 REPO = Path(__file__).resolve().parent.parent
 OPENAPI = REPO / "openapi.yaml"
@@ -262,7 +262,7 @@ def served_weights(tmp_path) -> Iterator[tuple[str, bytes]]:
     payload = os.urandom(200_000)
     (root / "attn.pth").write_bytes(payload)
     handler = functools.partial(QuietHandler, directory=str(root))
-    with ThreadingHTTPServer(("127.0.0.1", 0), handler) as server:
+    with QuietHTTPServer(("127.0.0.1", 0), handler) as server:
         thread = threading.Thread(target=server.serve_forever, args=(0.05,), daemon=True)
         thread.start()
         try:

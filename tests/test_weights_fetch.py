@@ -15,7 +15,7 @@ import os
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from http.server import BaseHTTPRequestHandler
 from pathlib import Path
 from urllib.parse import parse_qsl, urlsplit
 
@@ -28,6 +28,7 @@ from reward_service.weights_fetch import (
     fetch_weights,
     file_md5,
 )
+from tests.servers import QuietHTTPServer
 
 DRIVE_ID = "1uaZM1ZLBz2dZWcn85rZmjP7LV6Sg5PZW"
 DRIVE_UUID = "4f1c2e9a-0b7d-4c5e-9a31-5d8e6f7a2b10"
@@ -172,7 +173,7 @@ def server(tmp_path: Path) -> Iterator[FileServer]:
     served.parent.mkdir()
     served.write_bytes(payload)
     state = FileServer(payload=served.read_bytes())
-    httpd = ThreadingHTTPServer(("127.0.0.1", 0), _handler(state))
+    httpd = QuietHTTPServer(("127.0.0.1", 0), _handler(state))
     httpd.daemon_threads = True
     state.url = f"http://127.0.0.1:{httpd.server_address[1]}/attn.pth"
     thread = threading.Thread(target=httpd.serve_forever, args=(0.05,), daemon=True)
