@@ -105,7 +105,7 @@ def image_side(args: argparse.Namespace, vit, peak: dict[str, float]) -> dict:
 
 
 def in_process(args: argparse.Namespace, engines: dict[str, RewardEngine]) -> dict:
-    """ViT-B-16 at 240×320: float32 against bfloat16, alternating rounds, batches 1 and 4."""
+    """ViT-B-16 at 240×320: float32 against bfloat16, alternating rounds, batch 1 and --batch."""
     out: dict = {}
     for batch in (1, args.batch):
         frames = screens(batch)
@@ -202,7 +202,7 @@ def main() -> None:
             "processor": platform.processor() or platform.machine(),
             "threads": torch.get_num_threads(),
             "torch": torch.__version__,
-            "fast_bf16": cpu_has_fast_bf16(),  # False: bfloat16 is emulated here
+            "fast_bf16": cpu_has_fast_bf16(),  # False: bfloat16 is emulated on this CPU
         },
         "batch": args.batch,
         "peak_gflops": peak,

@@ -179,7 +179,9 @@ Image side (`encode_frames`, fp32, batch {batch}, median of alternating rounds):
 
 OpenCLIP ViT-B-16 at 240×320 (15×20), the whole `RewardEngine.rewards` in process, fp32 and bf16
 in alternating rounds (the ceiling shares at batch {batch}: fp32 {roof["float32"]:.0%}, bf16
-{roof["bfloat16"]:.0%}); bf16 against fp32 on {deviation["frames"]} real frames: maps differ by at most
+{roof["bfloat16"]:.0%}; the peak is one 2048² matmul timed minutes earlier on a VM whose speed drifts
+by tens of percent, so a share near or above 100% means this ceiling is approximate, not that the
+model beats the matmul); bf16 against fp32 on {deviation["frames"]} real frames: maps differ by at most
 {deviation["max_abs_map"]:.1e}, rewards by {deviation["max_abs_reward"]:.1e} (the tested bound: 1e-2 and 5e-4):
 
 | batch | fp32 frames/s | bf16 frames/s | bf16 / fp32 |

@@ -125,12 +125,16 @@ def test_repo_lint_format_and_types_are_clean(command):
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
 
 
-@pytest.mark.parametrize("results", ["bench.json", "openclip_backends.json"])
+README_SECTIONS = ("bench.json", "openclip_backends.json")
+
+
+@pytest.mark.parametrize("results", README_SECTIONS)
 def test_repo_readme_performance_sections_are_rendered_from_the_committed_bench_runs(results):
     import json
 
     from bench.report import SECTIONS
 
+    assert sorted(s.results for s in SECTIONS) == sorted(README_SECTIONS)  # none left untested
     (section,) = [s for s in SECTIONS if s.results == results]
     report = json.loads((REPO / "docs/bench" / results).read_text())
     text = README.split(section.start, 1)[1].split(section.end, 1)[0]
