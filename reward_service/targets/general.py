@@ -1,25 +1,36 @@
 """Domain-independent instruction → target rules, for backends that are not MineCLIP.
 
 A general CLIP (OpenCLIP on ViZDoom, MiniWorld, Habitat ...) knows no game's items, so these
-rules know no game either: only how English instructions are phrased. The Minecraft rules
-(:mod:`.rules`) stay as they are for MineCLIP; nothing here reads their world knowledge.
+rules know no game either: only how English instructions are phrased, and which English words
+can be nouns (:mod:`.pos`, a lexicon with parts of speech). The Minecraft rules (:mod:`.rules`)
+stay as they are for MineCLIP; nothing here reads their world knowledge.
 
 1. Tokenise as the Minecraft rules do (case, ``_``/``-`` and punctuation folded).
 2. Cut the text into clauses at punctuation, conjunctions and subordinators, and where "to",
    "by" or "without" open a verb phrase ("find the key *to unlock* the door", "defend the
    centre *by shooting* the monsters").
-3. In each clause find the negation ("don't", "never", "avoid" ...) and the verb: the first
-   known verb after openers ("please", "you must", "try to"), or an unknown first word followed
-   by a determiner ("water the plant"; imperatives open with their verb). Verbs that name no
-   object to approach (build, survive, explore, move, turn, jump, score ...) give no target;
-   verbs of motion only do with "to"/"towards"/"through"/"into" ("go to the door", not "move
-   forward three steps"); every other verb acts on its object (kill, pick up, open, touch).
-4. The object is the noun phrase after the verb's particles, determiners and quantifiers, up to
-   a preposition. Its head is singularised; abstract heads (inventory, score, health, steps)
-   are no object. Modifiers that do not identify the object are dropped ("shiny", "nearest",
-   "potted"); noun modifiers stay ("health pack", "coffee mug"). A colour stays only before a
-   shape noun ("red box", "blue ball"): there the colour is what tells the objects apart,
-   while a "red door" is a door.
+3. In each clause find the negation ("don't", "never", "avoid" ...) and the verb: a subject
+   before an auxiliary is skipped ("the robot should ..."), so are openers, fillers and adverbs
+   ("please", "um", "maybe"); then the first known verb, or a first word the lexicon calls a
+   verb, or any first word followed by a determiner ("water the plant").
+   * Verbs that name no object to approach (build, survive, explore, type, describe ...) give
+     no target.
+   * Verbs of motion and of position name an object only through a preposition of place
+     ("go over to the sofa", "head for the armor", "sit on the couch", "stop at the sign",
+     "stand close to the door"; not "move forward three steps" or "stay in your lane").
+   * "turn" does only as "turn on/off"; "put"/"place" name what they move only when a
+     destination follows ("put the ball next to the box", not "place a block").
+   * Every other verb acts on its object (kill, pick up, open, touch, follow).
+4. The object is the noun phrase after the verb's particles, determiners, quantifiers and
+   "close to"/"next to"/"in front of", up to a preposition, pronoun or a word the lexicon says
+   is no noun or adjective ("the zombie *you see*", "the car *ahead*"). Its head must be able to
+   be a noun (or be unknown to the lexicon, as game objects are); a head that is also an
+   adverb ("close", "fast", "up") or a bare adjective is no object, and neither are abstract
+   heads (inventory, score, steps) and the scene itself (room, maze, floor). The head is
+   singularised; "the green one" takes its head from another clause. Modifiers that do not
+   identify the object are dropped ("shiny", "nearest"); noun modifiers stay ("health pack").
+   A colour stays only before a shape noun ("red box", "blue ball"): there the colour is what
+   tells the objects apart, while a "red door" is a door.
 5. The target is the object of the first non-negated main clause, else of the first
    subordinate one, else a verb-less noun phrase (when no verb said the task is not about an
    object). No object at all means the task is not object-centric.
@@ -30,6 +41,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from . import lexicon as lx
+from . import pos
 from .rules import tokenize
 
 
@@ -39,14 +51,18 @@ def _words(text: str) -> frozenset[str]:
 
 # Verbs whose clause is about doing something, not about reaching a visible object.
 NON_OBJECT_VERBS = _words(
-    "build construct make create craft dig place put survive explore wander roam move turn "
-    "rotate jump hop wait stay count maximise maximize minimise minimize score keep stand sit "
-    "crouch duck strafe do spin sleep save earn win finish complete play learn rest escape hide "
-    "dodge live last remain stop idle reload cook bake write draw paint sing dance think"
+    "build construct make create craft dig survive explore wander roam move turn rotate jump "
+    "hop count maximise maximize minimise minimize score keep crouch duck strafe do spin sleep "
+    "save earn win finish complete play learn rest escape dodge live last idle reload cook bake "
+    "write draw paint sing dance think type say tell speak talk describe explain answer ask "
+    "report shout greet memorize memorise remember imagine plan listen"
 )
+# Verbs of motion and of position: an object only through a preposition of place.
 MOTION_VERBS = _words(
     "go walk run move head navigate travel proceed return come drive fly swim climb hurry rush"
 )
+POSITION_VERBS = _words("stand sit stop park wait stay remain hide lie kneel")
+PLACING_VERBS = _words("put place set drop throw")  # act on what they move, given a destination
 # Verbs that act on (or seek) their object; unknown imperatives are treated the same way.
 ACTION_VERBS = _words(
     "hunt kill slay attack fight shoot hit punch strike kick smash destroy defeat eliminate blow "
@@ -54,18 +70,22 @@ ACTION_VERBS = _words(
     "acquire grab pick take bring fetch carry loot steal mine chop cut break find locate search "
     "seek look spot discover visit approach reach enter face watch observe stare track centre "
     "center focus touch push pull press flip toggle open close unlock lock use activate hold "
-    "lift eat consume water clean wash retrieve deliver defend protect guard knock ring"
+    "lift eat consume water clean wash retrieve deliver defend protect guard knock ring follow"
 )
-_KNOWN_VERBS = NON_OBJECT_VERBS | MOTION_VERBS | ACTION_VERBS
-_TOWARDS = _words("to towards toward into through onto inside")
+_KNOWN_VERBS = NON_OBJECT_VERBS | MOTION_VERBS | POSITION_VERBS | PLACING_VERBS | ACTION_VERBS
+_TOWARDS = _words("to towards toward into onto through for at near beside by behind")
+_AT = _words("at on onto near beside by behind under next close closer in")  # position verbs
 _PARTICLES = _words("up down on off at for to towards toward into onto through over around out")
+# Leading words of "close to", "next to", "right up to", "all the way to": the object follows.
+_APPROACH = _words("close closer next near nearer right up over back all the way across along")
 _NEGATORS = _words(
     "dont doesnt didnt shouldnt wont cant cannot mustnt not never no avoid avoiding ignore "
     "ignoring without except instead rather nor"
 )
 _OPENERS = _words(
     "please now first then next finally quickly just carefully also you we i must should need "
-    "needs have has to try tries lets let us can could will would is are be am always"
+    "needs have has to try tries lets let us can could will would is are be am always "
+    "um uh erm hmm ok okay hey so well alright"
 )
 _SUBORDINATORS = _words("after before once when whenever while until till if unless as")
 _CONJUNCTIONS = _words("and then but or so plus nor")
@@ -76,13 +96,18 @@ _DETERMINERS = _words(
     "either few several many much more most other another lots lot of bunch pair couple me us "
     "him them it yourself myself one two three four five six seven eight nine ten twice"
 )
+_PRONOUNS = _words(
+    "it them you me us him her he she they we i this that these those what which who whom where "
+    "whatever whichever something anything everything nothing someone anyone everyone yourself "
+    "myself itself themselves here there"
+)
 _PREPOSITIONS = _words(
     "in on at by near from into inside under over above below behind beside around through "
     "across along to for of with without using than like next toward towards until onto off "
-    "while before after"
+    "while before after as"
 )
 _ADVERBS = _words("instead again now first then too also here there once twice please")
-_PHRASE_ENDS = _PREPOSITIONS | _NEGATORS | _ADVERBS
+_PHRASE_ENDS = _PREPOSITIONS | _NEGATORS | _ADVERBS | _PRONOUNS
 _NON_IDENTIFYING = _words(
     "big small large little tiny huge giant tall short long nearest closest nearby near far "
     "farthest furthest next first second third last other same new old shiny bright dark "
@@ -97,13 +122,16 @@ SHAPE_NOUNS = _words(
     "ball box cube block sphere cylinder cone pyramid key object shape square circle triangle "
     "star disc disk token"
 )
-# Heads that are no visible object: interface, quantities, directions, the task itself.
+# Heads that are no visible object: interface, quantities, directions, the task itself, and
+# the scene the agent is in (a room is where the objects are, not one of them).
 ABSTRACT_NOUNS = _words(
     "inventory menu score point health hp life live level stage game step time second minute "
     "turn way distance direction left right forward backward center centre middle nothing "
-    "something anything everything goal task objective mission job aim it them yourself myself "
-    "setting option screen camera view place spot area"
+    "something anything everything task objective mission job aim it them yourself myself "
+    "setting option screen camera view place spot area room maze world environment arena "
+    "surroundings layout floor ground ceiling sky screenshot photo picture video note break"
 )
+_PLURAL_HEADS = _words("one ones")  # "the green one": a head from another clause
 _IE_NOUNS = _words("zombie cookie movie pie tie hoodie rookie goalie brownie genie pixie")
 _MAX_PHRASE = 3
 
@@ -130,11 +158,14 @@ def _verb(word: str) -> str | None:
 
 
 def singular(word: str) -> str:
-    """A plural head noun's singular ("gems" → "gem", "boxes" → "box"); others unchanged."""
+    """A plural head noun's singular ("gems" → "gem", "knives" → "knife"); others unchanged."""
     if word in lx.IRREGULAR_NOUNS:
         return lx.IRREGULAR_NOUNS[word]
     if len(word) <= 3 or not word.endswith("s") or word.endswith(("ss", "us", "is")):
         return word
+    known = pos.noun_lemma(word)
+    if known is not None:
+        return known
     if word.endswith("ies") and len(word) > 4 and word[:-1] not in _IE_NOUNS:
         return word[:-3] + "y"
     if word.endswith(("ches", "shes", "xes", "zes", "sses")):
@@ -178,32 +209,71 @@ def _opens_verb_phrase(nxt: str, after: str) -> bool:
     return _verb(nxt) is not None or nxt.endswith("ing") or after in _DETERMINERS
 
 
-def _object(words: list[str]) -> str | None:
-    """The object noun phrase at the start of ``words`` (after particles and determiners)."""
+def _skip_to_object(words: list[str]) -> int:
+    """Index of the first word after particles, determiners and "close to"-like openers."""
     j = 0
-    while j < len(words) and (
-        words[j] in _PARTICLES or words[j] in _DETERMINERS or words[j].isdigit()
-    ):
-        j += 1
+    while j < len(words):
+        word = words[j]
+        if word in _PARTICLES or word in _DETERMINERS or word.isdigit():
+            j += 1
+        elif word in _APPROACH and any(w in _PARTICLES for w in words[j + 1 : j + 4]):
+            j += 1  # "close to", "right next to", "all the way to"
+        elif words[j : j + 3] == ["in", "front", "of"]:
+            j += 3
+        else:
+            break
+    return j
+
+
+def _noun_phrase(words: list[str]) -> list[str]:
+    """The words of the noun phrase opening ``words``, trailing non-nouns trimmed."""
     phrase: list[str] = []
-    for word in words[j:]:
+    for k, word in enumerate(words):
         if word in _PHRASE_ENDS or word.endswith("ly") or _verb(word) in NON_OBJECT_VERBS:
             break
+        tags = pos.parts_of_speech(word)
+        if pos.is_auxiliary(word) or (tags and not tags & {pos.NOUN, pos.ADJ}):
+            participle = word.endswith(("ing", "ed")) and k + 1 < len(words)  # "punching bag"
+            if not (participle and words[k + 1] not in _PHRASE_ENDS):
+                break
         phrase.append(word)
-    phrase = phrase[-_MAX_PHRASE:]
+    while phrase and not pos.can_be_noun(phrase[-1]):
+        phrase.pop()  # "the chair closest", "the car ahead"
+    return phrase[-_MAX_PHRASE:]
+
+
+def _object(words: list[str]) -> str | None:
+    """The object noun phrase at the start of ``words``, or ``None`` if it names none."""
+    j = _skip_to_object(words)
+    determined = j > 0 and words[j - 1] in _DETERMINERS
+    phrase = _noun_phrase(words[j:])
     if not phrase:
         return None
     head = singular(phrase[-1])
-    if head in ABSTRACT_NOUNS or head.isdigit():
+    if head in ABSTRACT_NOUNS or head.isdigit() or not _is_object_head(head, phrase, determined):
         return None
     modifiers = [w for w in phrase[:-1] if _identifies(w, head)]
     return " ".join([*modifiers, head])
 
 
+def _is_object_head(head: str, phrase: list[str], determined: bool) -> bool:
+    """Whether ``head`` reads as a noun here: never an adverb ("close", "fast", "up"); an
+    adjective only after a determiner or modifier ("the green", not "go green")."""
+    if head in _PLURAL_HEADS:
+        return len(phrase) > 1
+    tags = pos.parts_of_speech(head)
+    if pos.ADV in tags:
+        return False
+    return not (pos.ADJ in tags and len(phrase) == 1 and not determined)
+
+
 def _identifies(modifier: str, head: str) -> bool:
     """Whether ``modifier`` belongs in the target name (see the module docstring, step 4)."""
     if modifier in COLOURS:
-        return head in SHAPE_NOUNS
+        return head in SHAPE_NOUNS or head in _PLURAL_HEADS
+    tags = pos.parts_of_speech(modifier)
+    if tags and not tags & {pos.NOUN, pos.ADJ} and not modifier.endswith("ing"):
+        return False
     return modifier not in _NON_IDENTIFYING and not modifier.endswith(_ADJECTIVE_ENDINGS)
 
 
@@ -215,35 +285,98 @@ class _Reading:
     non_object_verb: bool
 
 
+def _after_subject(clause: list[str]) -> int:
+    """Where the predicate starts: after "the robot should", "the agent must" (else 0)."""
+    for k, tok in enumerate(clause[:5]):
+        if tok in _NEGATORS or _verb(tok) is not None:
+            return 0
+        if k > 0 and pos.is_auxiliary(tok) and tok not in _DETERMINERS:
+            return k + 1
+    return 0
+
+
+def _through_place(words: list[str], preps: frozenset[str]) -> str | None:
+    """The object of a place preposition after a motion or position verb ("over to the X")."""
+    j = 0
+    while j < len(words) and words[j] not in preps:
+        if not (words[j] in _APPROACH or words[j] in _PARTICLES or pos.is_adverb_only(words[j])):
+            break
+        j += 1
+    if j >= len(words) or words[j] not in preps:
+        return None
+    if words[j] == "for" and (j + 1 >= len(words) or words[j + 1] not in ("the", "a", "an")):
+        return None  # "for two blocks" is how long, "head for the door" is where
+    return _object(words[j:])
+
+
+def _placed(words: list[str]) -> str | None:
+    """What "put"/"place" moves, when a destination follows ("put the ball in the box")."""
+    if not any(w in _PREPOSITIONS or w in _APPROACH for w in words[1:]):
+        return None
+    return _object(words)
+
+
 def _read(clause: list[str]) -> _Reading:
     """The clause's negation, verb class and object."""
     negated = False
-    i = 0
+    i = _after_subject(clause)
+    opening = True
     while i < len(clause):
         tok = clause[i]
+        nxt = clause[i + 1] if i + 1 < len(clause) else ""
+        rest = clause[i + 1 :]
         if tok in _NEGATORS:
             negated = True
-        elif tok in _VERB_OPENING and i == 0:
+        elif tok in _VERB_OPENING and opening:
             pass
-        elif tok == "do" and i + 1 < len(clause) and clause[i + 1] in _NEGATORS:
+        elif tok == "do" and nxt in _NEGATORS:
             pass  # "do not ..."
-        elif (base := _verb(tok)) is not None:
-            nxt = clause[i + 1] if i + 1 < len(clause) else ""
-            if base in MOTION_VERBS and _verb(nxt) is not None:
-                i += 1  # "go find the bed": the second verb governs
+        elif (base := _verb(tok)) is not None or (opening and _lexicon_verb(tok, nxt)):
+            base = base or tok
+            if base in MOTION_VERBS and (_verb(nxt) is not None or _lexicon_verb(nxt, "")):
+                i += 1  # "go find the bed", "go sit on the couch": the second verb governs
+                opening = True
                 continue
-            if base in MOTION_VERBS and nxt not in _TOWARDS:
-                return _Reading(None, negated, True, True)  # "move forward three steps"
-            if base in NON_OBJECT_VERBS and base not in MOTION_VERBS:
+            if base in MOTION_VERBS or base in POSITION_VERBS:
+                preps = _TOWARDS if base in MOTION_VERBS else _AT
+                found = _through_place(rest, preps)
+                return _Reading(found, negated, True, found is None)
+            if base == "turn" and nxt in ("on", "off"):
+                return _Reading(_object(rest[1:]), negated, True, False)
+            if base in PLACING_VERBS:
+                found = _placed(rest)
+                return _Reading(found, negated, True, found is None)
+            if base in NON_OBJECT_VERBS:
                 return _Reading(None, negated, True, True)
-            return _Reading(_object(clause[i + 1 :]), negated, True, False)
-        elif tok not in _OPENERS:
-            nxt = clause[i + 1] if i + 1 < len(clause) else ""
+            return _Reading(_object(rest), negated, True, False)
+        elif tok not in _OPENERS and not pos.is_adverb_only(tok) and not pos.is_auxiliary(tok):
             if nxt in _DETERMINERS or nxt in _PARTICLES:  # "water the plant"
-                return _Reading(_object(clause[i + 1 :]), negated, True, False)
+                return _Reading(_object(rest), negated, True, False)
             return _Reading(_object(clause[i:]), negated, False, False)
+        else:
+            opening = True
         i += 1
     return _Reading(None, negated, False, False)
+
+
+def _lexicon_verb(word: str, nxt: str) -> bool:
+    """An imperative the rules do not list but the lexicon knows as a verb ("park next to")."""
+    closed = _DETERMINERS | _PRONOUNS | _PREPOSITIONS | _PARTICLES | _APPROACH | _OPENERS
+    if not word or word in closed or not pos.can_be_verb(word):
+        return False
+    return not nxt or nxt in _DETERMINERS or nxt in _PREPOSITIONS or nxt in _APPROACH
+
+
+def _with_head(target: str, readings: list[_Reading]) -> str | None:
+    """ "the green one" → "green ball", the head of another clause's object."""
+    *modifiers, head = target.split()
+    if head not in _PLURAL_HEADS:
+        return target
+    other = next((r.target for r in readings if r.target and r.target.split()[-1] != head), None)
+    if other is None:
+        return None
+    noun = other.split()[-1]
+    return " ".join([*(m for m in modifiers if _identifies(m, noun)), noun])
 
 
 def resolve_general(instruction: str) -> tuple[str | None, bool]:
@@ -262,14 +395,17 @@ def resolve_general(instruction: str) -> tuple[str | None, bool]:
     >>> resolve_general("survive as long as you can")
     (None, False)
     """
-    readings = [(c, _read(c.tokens)) for c in _clauses(tokenize(instruction))]
+    clauses = _clauses(tokenize(instruction))
+    readings = [(c, _read(c.tokens)) for c in clauses]
+    everything = [r for _, r in readings]
     live = [(c, r) for c, r in readings if not r.negated and r.target is not None]
     for wanted in (
         lambda c, r: r.has_verb and not c.subordinate,
         lambda c, r: r.has_verb,
-        lambda c, r: not any(x.non_object_verb for _, x in readings),
+        lambda c, r: not any(x.non_object_verb for x in everything),
     ):
-        found = next((r.target for c, r in live if wanted(c, r)), None)
-        if found is not None:
-            return found, True
+        for c, r in live:
+            found = _with_head(r.target, everything) if r.target and wanted(c, r) else None
+            if found is not None:
+                return found, True
     return None, False
