@@ -78,6 +78,7 @@ _AT = _words("at on onto near beside by behind under next close closer in")  # p
 _PARTICLES = _words("up down on off at for to towards toward into onto through over around out")
 # Leading words of "close to", "next to", "right up to", "all the way to": the object follows.
 _APPROACH = _words("close closer next near nearer right up over back all the way across along")
+_NEAR = _words("near nearer beside behind")
 _NEGATORS = _words(
     "dont doesnt didnt shouldnt wont cant cannot mustnt not never no avoid avoiding ignore "
     "ignoring without except instead rather nor"
@@ -129,7 +130,9 @@ ABSTRACT_NOUNS = _words(
     "turn way distance direction left right forward backward center centre middle nothing "
     "something anything everything task objective mission job aim it them yourself myself "
     "setting option screen camera view place spot area room maze world environment arena "
-    "surroundings layout floor ground ceiling sky screenshot photo picture video note break"
+    "surroundings layout floor ground ceiling sky screenshot photo picture video note break "
+    "kitchen hallway hall corridor basement attic road street highway freeway lane bathroom "
+    "bedroom restroom washroom classroom storeroom"
 )
 _PLURAL_HEADS = _words("one ones")  # "the green one": a head from another clause
 _IE_NOUNS = _words("zombie cookie movie pie tie hoodie rookie goalie brownie genie pixie")
@@ -218,6 +221,8 @@ def _skip_to_object(words: list[str]) -> int:
             j += 1
         elif word in _APPROACH and any(w in _PARTICLES for w in words[j + 1 : j + 4]):
             j += 1  # "close to", "right next to", "all the way to"
+        elif word in _NEAR and j + 1 < len(words) and words[j + 1] in _DETERMINERS:
+            j += 1  # "pull over near the hydrant"
         elif words[j : j + 3] == ["in", "front", "of"]:
             j += 3
         else:
@@ -233,8 +238,9 @@ def _noun_phrase(words: list[str]) -> list[str]:
             break
         tags = pos.parts_of_speech(word)
         if pos.is_auxiliary(word) or (tags and not tags & {pos.NOUN, pos.ADJ}):
-            participle = word.endswith(("ing", "ed")) and k + 1 < len(words)  # "punching bag"
-            if not (participle and words[k + 1] not in _PHRASE_ENDS):
+            nxt = words[k + 1] if k + 1 < len(words) else ""
+            participle = pos.can_be_verb(word) and nxt not in _PHRASE_ENDS  # "hidden chest"
+            if not (participle and nxt and pos.can_be_noun(nxt)):
                 break
         phrase.append(word)
     while phrase and not pos.can_be_noun(phrase[-1]):
@@ -250,21 +256,23 @@ def _object(words: list[str]) -> str | None:
     if not phrase:
         return None
     head = singular(phrase[-1])
-    if head in ABSTRACT_NOUNS or head.isdigit() or not _is_object_head(head, phrase, determined):
+    if head in ABSTRACT_NOUNS or head.isdigit():
+        return None
+    if not _is_object_head(head, phrase, determined):
         return None
     modifiers = [w for w in phrase[:-1] if _identifies(w, head)]
     return " ".join([*modifiers, head])
 
 
 def _is_object_head(head: str, phrase: list[str], determined: bool) -> bool:
-    """Whether ``head`` reads as a noun here: never an adverb ("close", "fast", "up"); an
-    adjective only after a determiner or modifier ("the green", not "go green")."""
+    """Whether ``head`` reads as a noun here. Alone, without a determiner, it must be nothing
+    but a noun (or verb): "close", "fast", "up" are adverbs there. A determiner or a modifier
+    says it is a noun phrase ("the square", "traffic light")."""
     if head in _PLURAL_HEADS:
         return len(phrase) > 1
-    tags = pos.parts_of_speech(head)
-    if pos.ADV in tags:
-        return False
-    return not (pos.ADJ in tags and len(phrase) == 1 and not determined)
+    if len(phrase) > 1 or determined:
+        return True
+    return not pos.parts_of_speech(head) & {pos.ADV, pos.ADJ}
 
 
 def _identifies(modifier: str, head: str) -> bool:
@@ -272,8 +280,8 @@ def _identifies(modifier: str, head: str) -> bool:
     if modifier in COLOURS:
         return head in SHAPE_NOUNS or head in _PLURAL_HEADS
     tags = pos.parts_of_speech(modifier)
-    if tags and not tags & {pos.NOUN, pos.ADJ} and not modifier.endswith("ing"):
-        return False
+    if tags and not tags & {pos.NOUN, pos.ADJ}:
+        return False  # a participle describes ("falling fruit"), the noun names
     return modifier not in _NON_IDENTIFYING and not modifier.endswith(_ADJECTIVE_ENDINGS)
 
 
@@ -306,7 +314,7 @@ def _through_place(words: list[str], preps: frozenset[str]) -> str | None:
         return None
     if words[j] == "for" and (j + 1 >= len(words) or words[j + 1] not in ("the", "a", "an")):
         return None  # "for two blocks" is how long, "head for the door" is where
-    return _object(words[j:])
+    return _object(words[j + 1 :])
 
 
 def _placed(words: list[str]) -> str | None:
