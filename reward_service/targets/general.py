@@ -63,6 +63,7 @@ MOTION_VERBS = _words(
 )
 POSITION_VERBS = _words("stand sit stop park wait stay remain hide lie kneel")
 PLACING_VERBS = _words("put place set drop throw")  # act on what they move, given a destination
+AIMING_VERBS = _words("aim point")  # "aim your pistol at the baron": the object is where
 # Verbs that act on (or seek) their object; unknown imperatives are treated the same way.
 ACTION_VERBS = _words(
     "hunt kill slay attack fight shoot hit punch strike kick smash destroy defeat eliminate blow "
@@ -72,7 +73,9 @@ ACTION_VERBS = _words(
     "center focus touch push pull press flip toggle open close unlock lock use activate hold "
     "lift eat consume water clean wash retrieve deliver defend protect guard knock ring follow"
 )
-_KNOWN_VERBS = NON_OBJECT_VERBS | MOTION_VERBS | POSITION_VERBS | PLACING_VERBS | ACTION_VERBS
+_KNOWN_VERBS = (
+    NON_OBJECT_VERBS | MOTION_VERBS | POSITION_VERBS | PLACING_VERBS | AIMING_VERBS | ACTION_VERBS
+)
 _TOWARDS = _words("to towards toward into onto through for at near beside by behind")
 _AT = _words("at on onto near beside by behind under next close closer in")  # position verbs
 _PARTICLES = _words("up down on off at for to towards toward into onto through over around out")
@@ -108,7 +111,7 @@ _PREPOSITIONS = _words(
     "while before after as"
 )
 _ADVERBS = _words("instead again now first then too also here there once twice please")
-_PHRASE_ENDS = _PREPOSITIONS | _NEGATORS | _ADVERBS | _PRONOUNS
+_PHRASE_ENDS = _PREPOSITIONS | _NEGATORS | _ADVERBS | _PRONOUNS | _words("up down out away")
 _NON_IDENTIFYING = _words(
     "big small large little tiny huge giant tall short long nearest closest nearby near far "
     "farthest furthest next first second third last other same new old shiny bright dark "
@@ -132,7 +135,7 @@ ABSTRACT_NOUNS = _words(
     "setting option screen camera view place spot area room maze world environment arena "
     "surroundings layout floor ground ceiling sky screenshot photo picture video note break "
     "kitchen hallway hall corridor basement attic road street highway freeway lane bathroom "
-    "bedroom restroom washroom classroom storeroom"
+    "bedroom restroom washroom classroom storeroom corner edge side end top bottom"
 )
 _PLURAL_HEADS = _words("one ones")  # "the green one": a head from another clause
 _IE_NOUNS = _words("zombie cookie movie pie tie hoodie rookie goalie brownie genie pixie")
@@ -225,6 +228,8 @@ def _skip_to_object(words: list[str]) -> int:
             j += 1  # "pull over near the hydrant"
         elif words[j : j + 3] == ["in", "front", "of"]:
             j += 3
+        elif word == "as" and j + 1 < len(words) and words[j + 1] in ("many", "much", "few"):
+            j += 2  # "kill as many monsters as you can"
         else:
             break
     return j
@@ -233,16 +238,24 @@ def _skip_to_object(words: list[str]) -> int:
 def _noun_phrase(words: list[str]) -> list[str]:
     """The words of the noun phrase opening ``words``, trailing non-nouns trimmed."""
     phrase: list[str] = []
+    end = ""
     for k, word in enumerate(words):
-        if word in _PHRASE_ENDS or word.endswith("ly") or _verb(word) in NON_OBJECT_VERBS:
+        nxt = words[k + 1] if k + 1 < len(words) else ""
+        if word in _PHRASE_ENDS or word.endswith("ly"):
+            end = word
             break
+        if _verb(word) in NON_OBJECT_VERBS and not (phrase and pos.can_be_noun(word)):
+            break  # "press jump twice", but "a high score"
         tags = pos.parts_of_speech(word)
-        if pos.is_auxiliary(word) or (tags and not tags & {pos.NOUN, pos.ADJ}):
-            nxt = words[k + 1] if k + 1 < len(words) else ""
+        if pos.is_auxiliary(word) and phrase and (not nxt or nxt in _PHRASE_ENDS):
+            pass  # "the trash can": a noun after a noun, where no verb can follow
+        elif pos.is_auxiliary(word) or (tags and not tags & {pos.NOUN, pos.ADJ}):
             participle = pos.can_be_verb(word) and nxt not in _PHRASE_ENDS  # "hidden chest"
             if not (participle and nxt and pos.can_be_noun(nxt)):
                 break
         phrase.append(word)
+    if end == "of" and len(phrase) > 1 and pos.ADJ in pos.parts_of_speech(phrase[-1]):
+        phrase.pop()  # "a backpack full of ammo"
     while phrase and not pos.can_be_noun(phrase[-1]):
         phrase.pop()  # "the chair closest", "the car ahead"
     return phrase[-_MAX_PHRASE:]
@@ -341,6 +354,9 @@ def _read(clause: list[str]) -> _Reading:
             pass  # "do not ..."
         elif (base := _verb(tok)) is not None or (opening and _lexicon_verb(tok, nxt)):
             base = base or tok
+            if rest[1:2] == ["way"] and rest[0] in _DETERMINERS:
+                base = "go"  # "make your way to the key", "find your way to the exit"
+                rest = rest[2:]
             if base in MOTION_VERBS and (_verb(nxt) is not None or _lexicon_verb(nxt, "")):
                 i += 1  # "go find the bed", "go sit on the couch": the second verb governs
                 opening = True
@@ -351,6 +367,8 @@ def _read(clause: list[str]) -> _Reading:
                 return _Reading(found, negated, True, found is None)
             if base == "turn" and nxt in ("on", "off"):
                 return _Reading(_object(rest[1:]), negated, True, False)
+            if base in AIMING_VERBS and "at" in rest:
+                return _Reading(_object(rest[rest.index("at") + 1 :]), negated, True, False)
             if base in PLACING_VERBS:
                 found = _placed(rest)
                 return _Reading(found, negated, True, found is None)
