@@ -10,7 +10,8 @@ Usage::
     python bench/eval_targets.py                       # rules only, public split
     python bench/eval_targets.py --json out.json --failures
     python bench/eval_targets.py --domain general      # rules for non-MineCLIP backends on
-                                                       # fpv_public.jsonl: development, held-out
+                                                       # fpv_public.jsonl: development, held-out,
+                                                       # and the blind heldout_r*.jsonl sets
     python bench/eval_targets.py --llm-base-url http://127.0.0.1:8000/v1 --llm-model m \\
         --llm-api-key-env OPENAI_API_KEY
 """
@@ -31,6 +32,8 @@ from reward_service.targets import DOMAINS, LLMResolver, TargetResolver
 DATA = Path(__file__).resolve().parents[1] / "tests/data/target_resolution"
 DEFAULT_CASES = DATA / "public.jsonl"
 FPV_CASES = DATA / "fpv_public.jsonl"
+BLIND_CASES = tuple(sorted(DATA.glob("heldout_r*.jsonl")))
+"""First-person sets written without reading the public lines (issue 27; their README says how)."""
 HELD_OUT_EVERY = 3
 """Every third line of ``fpv_public.jsonl`` (index % 3 == 2) is held out from rule writing."""
 ARTICLES = {"a", "an", "the"}
@@ -141,6 +144,10 @@ def main(argv: list[str] | None = None) -> int:
             report[name] = evaluate(part, resolver)
             print(f"\n{name} lines ({report[name]['cases']} cases):")
             print(format_table(report[name]))
+        for path in BLIND_CASES:
+            report[path.stem] = evaluate(load_cases(path), resolver)
+            print(f"\n{path.name}, written blind ({report[path.stem]['cases']} cases):")
+            print(format_table(report[path.stem]))
     if args.failures:
         for f in report["failures"]:
             print(

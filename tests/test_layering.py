@@ -134,9 +134,11 @@ def test_repo_layering_the_package_root_still_exports_the_engine():
 )
 def test_repo_layering_light_entry_points_do_not_load_torch(code):
     """Settings, errors, the batcher and ``reward-service --help`` answer in a fraction of a
-    second: torch (and the downloader's httpx) load only when a model or a server is needed."""
+    second: torch (and the downloader's httpx) load only when a model or a server is needed;
+    the general target rules' lexicon (lemminflect) only when they first resolve."""
     loaded = loaded_after(code)
     assert "torch" not in loaded, f"`{code}` loads torch"
+    assert "lemminflect" not in loaded, f"`{code}` loads lemminflect"
 
 
 def test_repo_layering_the_client_loads_without_torch_or_the_server():

@@ -11,7 +11,10 @@ import doctest
 import importlib.util
 import json
 import logging
+import random
 import re
+import subprocess
+import sys
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -31,6 +34,7 @@ from reward_service.targets import (
     TargetResolver,
     general,
     llm,
+    pos,
     rules,
 )
 from reward_service.targets.llm import parse_answer
@@ -211,6 +215,108 @@ def test_targets_general_fpv_pass_rates(general_resolver: TargetResolver, part: 
     failed = [c["instruction"] for k, c in zip(ok, chosen, strict=True) if not k]
     assert _rate(ok) >= 0.9, failed
     assert _rate(oc) >= 0.85, failed
+
+
+BLIND_SETS = ("heldout_r3.jsonl", "heldout_r4.jsonl", "heldout_r5.jsonl")
+
+
+@pytest.mark.parametrize("name", BLIND_SETS)
+def test_targets_general_blind_held_out_sets(general_resolver: TargetResolver, name: str) -> None:
+    """Issue 27 item 8: >= 90 % on first-person phrasings written without reading the public
+    lines, each committed before the rule change it was first scored on (the data README says
+    which later fixes each one saw; the commit messages give every score before and after)."""
+    chosen = _load(FPV_CASES.parent / name)
+    ok = [passes(c, *_pred(general_resolver, c["instruction"])) for c in chosen]
+    failed = [c["instruction"] for k, c in zip(ok, chosen, strict=True) if not k]
+    assert len(chosen) >= 44
+    assert _rate(ok) >= 0.9, failed
+
+
+@pytest.mark.parametrize(
+    ("text", "target"),
+    [
+        ("go sit on the couch", "couch"),  # the issue's missed objects
+        ("put the ball next to the green box", "ball"),
+        ("reach the goal", "goal"),
+        ("shoot the zombie you see", "zombie"),  # and its non-noun tails
+        ("the robot should walk up to the washing machine", "washing machine"),
+        ("get close to the zombie", "zombie"),
+        ("shoot the cacodemon", "cacodemon"),  # ViZDoom's words (reward_service/data word table)
+        ("pick up the medkit", "medkit"),
+        ("kill the zombieman", "zombieman"),
+        ("grab the armor", "armor"),
+    ],
+)
+def test_targets_general_issue_27_examples(
+    general_resolver: TargetResolver, text: str, target: str
+) -> None:
+    assert general_resolver.resolve(text) == Resolution(target, True, "rules", "general")
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "type hello",
+        "look around the room",
+        "map the whole maze",
+        "move fast as possible",
+        "get close",
+        "you should walk up",
+        "go up",
+        "describe what you see",
+    ],
+)
+def test_targets_general_no_object_no_target(general_resolver: TargetResolver, text: str) -> None:
+    assert general_resolver.resolve(text) == Resolution(None, False, "rules", "general")
+
+
+_WORDS = (
+    "go walk run get pick shoot kill find reach sit stand put type look move turn should must "
+    "can you it what the a my to at up over close next near fast as possible quickly ahead here "
+    "around back left right green red big closest door couch zombie ball box room maze goal "
+    "hello one and not don't please um"
+)
+
+
+def test_targets_general_never_answers_a_non_noun(general_resolver: TargetResolver) -> None:
+    """The invariant behind item 8, on every labelled FPV line and 3000 random word strings:
+    a target's head can be a noun (the lexicon says so, or does not know the word), is no
+    pronoun or function word, and no auxiliary but the noun "can"; every word of a target is a
+    word of the text."""
+    rng = random.Random(27)
+    texts = [
+        c["instruction"] for n in (*BLIND_SETS, FPV_CASES.name) for c in _load(CASES.parent / n)
+    ]
+    texts += [" ".join(rng.choices(_WORDS.split(), k=rng.randint(1, 7))) for _ in range(3000)]
+    closed = general._PRONOUNS | general._DETERMINERS | general._PREPOSITIONS | general._PARTICLES
+    answered = 0
+    for text in texts:
+        found = general_resolver.resolve(text).target
+        if found is None:
+            continue
+        answered += 1
+        head = found.split()[-1]
+        assert pos.can_be_noun(head), (text, found)
+        assert not pos.is_auxiliary(head) or head in general.AUX_NOUNS, (text, found)
+        assert head not in closed, (text, found)
+        words = {general.singular(w) for w in rules.tokenize(text)} | set(rules.tokenize(text))
+        assert set(found.split()) <= words, (text, found)
+    assert answered > 500  # the strings do name objects often enough to test something
+
+
+@pytest.mark.parametrize(("domain", "loads"), [("minecraft", False), ("general", True)])
+def test_targets_lexicon_loads_only_for_the_general_rules(domain: str, loads: bool) -> None:
+    """MineCLIP's rules never pay for the English lexicon; the general rules read it lazily."""
+    probe = (
+        "import sys\nfrom reward_service.targets import TargetResolver\n"
+        f"TargetResolver(domain={domain!r}).resolve('go to the red box')\n"
+        "print('lemminflect' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-1] == str(loads)
 
 
 def test_targets_minecraft_rules_fail_the_fpv_cases(resolver: TargetResolver) -> None:
