@@ -137,6 +137,7 @@ ABSTRACT_NOUNS = _words(
     "kitchen hallway hall corridor basement attic road street highway freeway lane bathroom "
     "bedroom restroom washroom classroom storeroom corner edge side end top bottom"
 )
+AUX_NOUNS = _words("can")  # the one auxiliary that is also a common object
 _PLURAL_HEADS = _words("one ones")  # "the green one": a head from another clause
 _IE_NOUNS = _words("zombie cookie movie pie tie hoodie rookie goalie brownie genie pixie")
 _MAX_PHRASE = 3
@@ -241,13 +242,13 @@ def _noun_phrase(words: list[str]) -> list[str]:
     end = ""
     for k, word in enumerate(words):
         nxt = words[k + 1] if k + 1 < len(words) else ""
-        if word in _PHRASE_ENDS or word.endswith("ly"):
+        if word in _PHRASE_ENDS or word.endswith("ly") or word in _DETERMINERS - _PLURAL_HEADS:
             end = word
             break
         if _verb(word) in NON_OBJECT_VERBS and not (phrase and pos.can_be_noun(word)):
             break  # "press jump twice", but "a high score"
         tags = pos.parts_of_speech(word)
-        if pos.is_auxiliary(word) and phrase and (not nxt or nxt in _PHRASE_ENDS):
+        if word in AUX_NOUNS and phrase and (not nxt or nxt in _PHRASE_ENDS):
             pass  # "the trash can": a noun after a noun, where no verb can follow
         elif pos.is_auxiliary(word) or (tags and not tags & {pos.NOUN, pos.ADJ}):
             participle = pos.can_be_verb(word) and nxt not in _PHRASE_ENDS  # "hidden chest"
@@ -295,6 +296,8 @@ def _identifies(modifier: str, head: str) -> bool:
     tags = pos.parts_of_speech(modifier)
     if tags and not tags & {pos.NOUN, pos.ADJ}:
         return False  # a participle describes ("falling fruit"), the noun names
+    if pos.NOUN in tags and pos.ADJ not in tags:
+        return True  # a noun modifier: "traffic light", "coffee mug"
     return modifier not in _NON_IDENTIFYING and not modifier.endswith(_ADJECTIVE_ENDINGS)
 
 
