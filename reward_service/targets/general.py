@@ -55,7 +55,7 @@ NON_OBJECT_VERBS = _words(
     "hop count maximise maximize minimise minimize score keep crouch duck strafe do spin sleep "
     "save earn win finish complete play learn rest escape dodge live last idle reload cook bake "
     "write draw paint sing dance think type say tell speak talk describe explain answer ask "
-    "report shout greet memorize memorise remember imagine plan listen"
+    "report shout greet memorize memorise remember imagine plan listen read change switch swap"
 )
 # Verbs of motion and of position: an object only through a preposition of place.
 MOTION_VERBS = _words(
@@ -63,7 +63,11 @@ MOTION_VERBS = _words(
 )
 POSITION_VERBS = _words("stand sit stop park wait stay remain hide lie kneel")
 PLACING_VERBS = _words("put place set drop throw")  # act on what they move, given a destination
-AIMING_VERBS = _words("aim point")  # "aim your pistol at the baron": the object is where
+# "aim your pistol at the baron", "use the rifle on the spider": the object is where, not what
+AIMED_THROUGH = {"aim": "at", "point": "at", "use": "on"}
+AIMING_VERBS = frozenset(AIMED_THROUGH)
+# Verb + noun idioms that are one verb: "open fire on the imp", "take cover behind the crate".
+IDIOMS = {("open", "fire"): "shoot", ("take", "cover"): "hide"}
 # Verbs that act on (or seek) their object; unknown imperatives are treated the same way.
 ACTION_VERBS = _words(
     "hunt kill slay attack fight shoot hit punch strike kick smash destroy defeat eliminate blow "
@@ -76,6 +80,7 @@ ACTION_VERBS = _words(
 _KNOWN_VERBS = (
     NON_OBJECT_VERBS | MOTION_VERBS | POSITION_VERBS | PLACING_VERBS | AIMING_VERBS | ACTION_VERBS
 )
+_INTO = _words("into inside through")
 _TOWARDS = _words("to towards toward into onto through for at near beside by behind")
 _AT = _words("at on onto near beside by behind under next close closer in")  # position verbs
 _PARTICLES = _words("up down on off at for to towards toward into onto through over around out")
@@ -84,7 +89,7 @@ _APPROACH = _words("close closer next near nearer right up over back all the way
 _NEAR = _words("near nearer beside behind")
 _NEGATORS = _words(
     "dont doesnt didnt shouldnt wont cant cannot mustnt not never no avoid avoiding ignore "
-    "ignoring without except instead rather nor"
+    "ignoring without except instead rather nor forget"
 )
 _OPENERS = _words(
     "please now first then next finally quickly just carefully also you we i must should need "
@@ -92,6 +97,7 @@ _OPENERS = _words(
     "um uh erm hmm ok okay hey so well alright"
 )
 _SUBORDINATORS = _words("after before once when whenever while until till if unless as")
+_CLAUSE_SUBORDINATORS = _words("when whenever while until till if unless")  # cut mid-clause too
 _CONJUNCTIONS = _words("and then but or so plus nor")
 _VERB_OPENING = _words("to by without")  # open a verb phrase: "to unlock", "by shooting"
 _BOUNDARY = frozenset(",;.!?:()")
@@ -135,7 +141,8 @@ ABSTRACT_NOUNS = _words(
     "setting option screen camera view place spot area room maze world environment arena "
     "surroundings layout floor ground ceiling sky screenshot photo picture video note break "
     "kitchen hallway hall corridor basement attic road street highway freeway lane bathroom "
-    "bedroom restroom washroom classroom storeroom corner edge side end top bottom"
+    "bedroom restroom washroom classroom storeroom corner edge side end top bottom position "
+    "breath"
 )
 AUX_NOUNS = _words("can")  # the one auxiliary that is also a common object
 _PLURAL_HEADS = _words("one ones")  # "the green one": a head from another clause
@@ -199,6 +206,9 @@ def _clauses(tokens: list[str]) -> list[_Clause]:
             subordinate = False
         elif tok in _SUBORDINATORS and not current:
             subordinate = True
+        elif tok in _CLAUSE_SUBORDINATORS:  # "walk until you see the pillar"
+            close()
+            subordinate = True
         elif tok in _VERB_OPENING and current and _opens_verb_phrase(nxt, after):
             close()
             subordinate = True
@@ -236,7 +246,7 @@ def _skip_to_object(words: list[str]) -> int:
     return j
 
 
-def _noun_phrase(words: list[str]) -> list[str]:
+def _noun_phrase(words: list[str], determined: bool) -> list[str]:
     """The words of the noun phrase opening ``words``, trailing non-nouns trimmed."""
     phrase: list[str] = []
     end = ""
@@ -245,8 +255,10 @@ def _noun_phrase(words: list[str]) -> list[str]:
         if word in _PHRASE_ENDS or word.endswith("ly") or word in _DETERMINERS - _PLURAL_HEADS:
             end = word
             break
-        if _verb(word) in NON_OBJECT_VERBS and not (phrase and pos.can_be_noun(word)):
-            break  # "press jump twice", but "a high score"
+        if _verb(word) in NON_OBJECT_VERBS and not (
+            (phrase or determined) and pos.can_be_noun(word)
+        ):
+            break  # "press jump twice", but "a high score", "the switch"
         tags = pos.parts_of_speech(word)
         if word in AUX_NOUNS and phrase and (not nxt or nxt in _PHRASE_ENDS):
             pass  # "the trash can": a noun after a noun, where no verb can follow
@@ -266,10 +278,13 @@ def _object(words: list[str]) -> str | None:
     """The object noun phrase at the start of ``words``, or ``None`` if it names none."""
     j = _skip_to_object(words)
     determined = j > 0 and words[j - 1] in _DETERMINERS
-    phrase = _noun_phrase(words[j:])
+    phrase = _noun_phrase(words[j:], determined)
     if not phrase:
         return None
     head = singular(phrase[-1])
+    after = j + len(phrase)
+    if head in ABSTRACT_NOUNS and words[after : after + 1] == ["of"]:
+        return _object(words[after + 1 :])  # "the edge of the bed": the bed
     if head in ABSTRACT_NOUNS or head.isdigit():
         return None
     if not _is_object_head(head, phrase, determined):
@@ -307,6 +322,7 @@ class _Reading:
     negated: bool
     has_verb: bool
     non_object_verb: bool
+    place: bool = False  # reached "into"/"through": a place entered, the object may be inside
 
 
 def _after_subject(clause: list[str]) -> int:
@@ -319,7 +335,7 @@ def _after_subject(clause: list[str]) -> int:
     return 0
 
 
-def _through_place(words: list[str], preps: frozenset[str]) -> str | None:
+def _through_place(words: list[str], preps: frozenset[str]) -> tuple[str | None, str]:
     """The object of a place preposition after a motion or position verb ("over to the X")."""
     j = 0
     while j < len(words) and words[j] not in preps:
@@ -327,10 +343,10 @@ def _through_place(words: list[str], preps: frozenset[str]) -> str | None:
             break
         j += 1
     if j >= len(words) or words[j] not in preps:
-        return None
+        return None, ""
     if words[j] == "for" and (j + 1 >= len(words) or words[j + 1] not in ("the", "a", "an")):
-        return None  # "for two blocks" is how long, "head for the door" is where
-    return _object(words[j + 1 :])
+        return None, ""  # "for two blocks" is how long, "head for the door" is where
+    return _object(words[j + 1 :]), words[j]
 
 
 def _placed(words: list[str]) -> str | None:
@@ -357,6 +373,8 @@ def _read(clause: list[str]) -> _Reading:
             pass  # "do not ..."
         elif (base := _verb(tok)) is not None or (opening and _lexicon_verb(tok, nxt)):
             base = base or tok
+            if (base, nxt) in IDIOMS:
+                base, rest = IDIOMS[base, nxt], rest[1:]
             if rest[1:2] == ["way"] and rest[0] in _DETERMINERS:
                 base = "go"  # "make your way to the key", "find your way to the exit"
                 rest = rest[2:]
@@ -366,12 +384,13 @@ def _read(clause: list[str]) -> _Reading:
                 continue
             if base in MOTION_VERBS or base in POSITION_VERBS:
                 preps = _TOWARDS if base in MOTION_VERBS else _AT
-                found = _through_place(rest, preps)
-                return _Reading(found, negated, True, found is None)
-            if base == "turn" and nxt in ("on", "off"):
+                found, prep = _through_place(rest, preps)
+                return _Reading(found, negated, True, found is None, prep in _INTO)
+            if base in ("turn", "switch") and nxt in ("on", "off"):
                 return _Reading(_object(rest[1:]), negated, True, False)
-            if base in AIMING_VERBS and "at" in rest:
-                return _Reading(_object(rest[rest.index("at") + 1 :]), negated, True, False)
+            if base in AIMING_VERBS and AIMED_THROUGH[base] in rest:
+                where = rest[rest.index(AIMED_THROUGH[base]) + 1 :]
+                return _Reading(_object(where), negated, True, False)
             if base in PLACING_VERBS:
                 found = _placed(rest)
                 return _Reading(found, negated, True, found is None)
@@ -393,7 +412,9 @@ def _lexicon_verb(word: str, nxt: str) -> bool:
     closed = _DETERMINERS | _PRONOUNS | _PREPOSITIONS | _PARTICLES | _APPROACH | _OPENERS
     if not word or word in closed or not pos.can_be_verb(word):
         return False
-    return not nxt or nxt in _DETERMINERS or nxt in _PREPOSITIONS or nxt in _APPROACH
+    if not nxt or nxt in _DETERMINERS or nxt in _PREPOSITIONS or nxt in _APPROACH:
+        return True
+    return not pos.can_be_noun(nxt) and pos.ADV in pos.parts_of_speech(nxt)  # "brake hard"
 
 
 def _with_head(target: str, readings: list[_Reading]) -> str | None:
@@ -429,6 +450,7 @@ def resolve_general(instruction: str) -> tuple[str | None, bool]:
     everything = [r for _, r in readings]
     live = [(c, r) for c, r in readings if not r.negated and r.target is not None]
     for wanted in (
+        lambda c, r: r.has_verb and not c.subordinate and not r.place,
         lambda c, r: r.has_verb and not c.subordinate,
         lambda c, r: r.has_verb,
         lambda c, r: not any(x.non_object_verb for x in everything),
