@@ -37,6 +37,7 @@ from reward_service.targets import (
     pos,
     rules,
 )
+from reward_service.targets import general_words as gw
 from reward_service.targets.llm import parse_answer
 from tests.servers import QuietHTTPServer
 
@@ -288,7 +289,7 @@ def test_targets_general_never_answers_a_non_noun(general_resolver: TargetResolv
         c["instruction"] for n in (*BLIND_SETS, FPV_CASES.name) for c in _load(CASES.parent / n)
     ]
     texts += [" ".join(rng.choices(_WORDS.split(), k=rng.randint(1, 7))) for _ in range(3000)]
-    closed = general._PRONOUNS | general._DETERMINERS | general._PREPOSITIONS | general._PARTICLES
+    closed = gw.PRONOUNS | gw.DETERMINERS | gw.PREPOSITIONS | gw.PARTICLES
     answered = 0
     for text in texts:
         found = general_resolver.resolve(text).target
@@ -297,7 +298,7 @@ def test_targets_general_never_answers_a_non_noun(general_resolver: TargetResolv
         answered += 1
         head = found.split()[-1]
         assert pos.can_be_noun(head), (text, found)
-        assert not pos.is_auxiliary(head) or head in general.AUX_NOUNS, (text, found)
+        assert not pos.is_auxiliary(head) or head in gw.AUX_NOUNS, (text, found)
         assert head not in closed, (text, found)
         words = {general.singular(w) for w in rules.tokenize(text)} | set(rules.tokenize(text))
         assert set(found.split()) <= words, (text, found)

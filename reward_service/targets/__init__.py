@@ -8,7 +8,8 @@ bridges the two:
   available and the fallback for everything else, for MineCLIP.
 * :mod:`.general`: the same job with no game's lexicon, for other backends (a general CLIP on
   any first-person environment): verbs of approach, pick-up, attack and open, attributes kept
-  with their noun, negation, non-object tasks.
+  with their noun, negation, non-object tasks. Its word classes are in :mod:`.general_words`;
+  which words can be nouns comes from an English lexicon (:mod:`.pos`, loaded on first use).
 * :mod:`.llm`: an optional OpenAI-compatible model for free-form text; any failure falls back
   to the rules, so the service never depends on it.
 * :class:`TargetResolver`: the entry point, with explicit-target override, input validation

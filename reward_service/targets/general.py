@@ -40,114 +40,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from . import general_words as gw
 from . import lexicon as lx
 from . import pos
 from .rules import tokenize
-
-
-def _words(text: str) -> frozenset[str]:
-    return frozenset(text.split())
-
-
-# Verbs whose clause is about doing something, not about reaching a visible object.
-NON_OBJECT_VERBS = _words(
-    "build construct make create craft dig survive explore wander roam move turn rotate jump "
-    "hop count maximise maximize minimise minimize score keep crouch duck strafe do spin sleep "
-    "save earn win finish complete play learn rest escape dodge live last idle reload cook bake "
-    "write draw paint sing dance think type say tell speak talk describe explain answer ask "
-    "report shout greet memorize memorise remember imagine plan listen read change switch swap"
-)
-# Verbs of motion and of position: an object only through a preposition of place.
-MOTION_VERBS = _words(
-    "go walk run move head navigate travel proceed return come drive fly swim climb hurry rush"
-)
-POSITION_VERBS = _words("stand sit stop park wait stay remain hide lie kneel")
-PLACING_VERBS = _words("put place set drop throw")  # act on what they move, given a destination
-# "aim your pistol at the baron", "use the rifle on the spider": the object is where, not what
-AIMED_THROUGH = {"aim": "at", "point": "at", "use": "on"}
-AIMING_VERBS = frozenset(AIMED_THROUGH)
-# Verb + noun idioms that are one verb: "open fire on the imp", "take cover behind the crate".
-IDIOMS = {("open", "fire"): "shoot", ("take", "cover"): "hide"}
-# Verbs that act on (or seek) their object; unknown imperatives are treated the same way.
-ACTION_VERBS = _words(
-    "hunt kill slay attack fight shoot hit punch strike kick smash destroy defeat eliminate blow "
-    "burn stab chase catch tame pet feed milk shear capture obtain get collect gather harvest "
-    "acquire grab pick take bring fetch carry loot steal mine chop cut break find locate search "
-    "seek look spot discover visit approach reach enter face watch observe stare track centre "
-    "center focus touch push pull press flip toggle open close unlock lock use activate hold "
-    "lift eat consume water clean wash retrieve deliver defend protect guard knock ring follow"
-)
-_KNOWN_VERBS = (
-    NON_OBJECT_VERBS | MOTION_VERBS | POSITION_VERBS | PLACING_VERBS | AIMING_VERBS | ACTION_VERBS
-)
-_INTO = _words("into inside through")
-_TOWARDS = _words("to towards toward into onto through for at near beside by behind")
-_AT = _words("at on onto near beside by behind under next close closer in")  # position verbs
-_PARTICLES = _words("up down on off at for to towards toward into onto through over around out")
-# Leading words of "close to", "next to", "right up to", "all the way to": the object follows.
-_APPROACH = _words("close closer next near nearer right up over back all the way across along")
-_NEAR = _words("near nearer beside behind")
-_NEGATORS = _words(
-    "dont doesnt didnt shouldnt wont cant cannot mustnt not never no avoid avoiding ignore "
-    "ignoring without except instead rather nor forget"
-)
-_OPENERS = _words(
-    "please now first then next finally quickly just carefully also you we i must should need "
-    "needs have has to try tries lets let us can could will would is are be am always "
-    "um uh erm hmm ok okay hey so well alright"
-)
-_SUBORDINATORS = _words("after before once when whenever while until till if unless as")
-_CLAUSE_SUBORDINATORS = _words("when whenever while until till if unless")  # cut mid-clause too
-_CONJUNCTIONS = _words("and then but or so plus nor")
-_VERB_OPENING = _words("to by without")  # open a verb phrase: "to unlock", "by shooting"
-_BOUNDARY = frozenset(",;.!?:()")
-_DETERMINERS = _words(
-    "a an the some any this that these those my your his her its our their every each all both "
-    "either few several many much more most other another lots lot of bunch pair couple me us "
-    "him them it yourself myself one two three four five six seven eight nine ten twice"
-)
-_PRONOUNS = _words(
-    "it them you me us him her he she they we i this that these those what which who whom where "
-    "whatever whichever something anything everything nothing someone anyone everyone yourself "
-    "myself itself themselves here there"
-)
-_PREPOSITIONS = _words(
-    "in on at by near from into inside under over above below behind beside around through "
-    "across along to for of with without using than like next toward towards until onto off "
-    "while before after as"
-)
-_ADVERBS = _words("instead again now first then too also here there once twice please")
-_PHRASE_ENDS = _PREPOSITIONS | _NEGATORS | _ADVERBS | _PRONOUNS | _words("up down out away")
-_NON_IDENTIFYING = _words(
-    "big small large little tiny huge giant tall short long nearest closest nearby near far "
-    "farthest furthest next first second third last other same new old shiny bright dark "
-    "only single lone whole entire remaining hidden"
-)
-_ADJECTIVE_ENDINGS = ("y", "ive", "ous", "ful", "less", "ed", "est", "ish", "ic", "able", "ible")
-COLOURS = _words(
-    "red green blue yellow purple orange pink brown black white grey gray cyan magenta violet"
-)
-# Objects that are nothing but a shape: their colour identifies them (MiniWorld, BabyAI).
-SHAPE_NOUNS = _words(
-    "ball box cube block sphere cylinder cone pyramid key object shape square circle triangle "
-    "star disc disk token"
-)
-# Heads that are no visible object: interface, quantities, directions, the task itself, and
-# the scene the agent is in (a room is where the objects are, not one of them).
-ABSTRACT_NOUNS = _words(
-    "inventory menu score point health hp life live level stage game step time second minute "
-    "turn way distance direction left right forward backward center centre middle nothing "
-    "something anything everything task objective mission job aim it them yourself myself "
-    "setting option screen camera view place spot area room maze world environment arena "
-    "surroundings layout floor ground ceiling sky screenshot photo picture video note break "
-    "kitchen hallway hall corridor basement attic road street highway freeway lane bathroom "
-    "bedroom restroom washroom classroom storeroom corner edge side end top bottom position "
-    "breath"
-)
-AUX_NOUNS = _words("can")  # the one auxiliary that is also a common object
-_PLURAL_HEADS = _words("one ones")  # "the green one": a head from another clause
-_IE_NOUNS = _words("zombie cookie movie pie tie hoodie rookie goalie brownie genie pixie")
-_MAX_PHRASE = 3
 
 
 @dataclass
@@ -160,13 +56,13 @@ def _verb(word: str) -> str | None:
     """The base form of ``word`` if it is a verb these rules know (any inflection)."""
     if word in lx.IRREGULAR_VERBS:
         return lx.IRREGULAR_VERBS[word]
-    if word in _KNOWN_VERBS:
+    if word in gw.KNOWN_VERBS:
         return word
     for suffix in ("ing", "ed", "es", "s", "d"):
         stem = word[: -len(suffix)]
         if word.endswith(suffix) and len(stem) >= 2:
             for cand in (stem, stem + "e", stem[:-1] if stem[-1:] == stem[-2:-1] else ""):
-                if cand in _KNOWN_VERBS:
+                if cand in gw.KNOWN_VERBS:
                     return cand
     return None
 
@@ -180,7 +76,7 @@ def singular(word: str) -> str:
     known = pos.noun_lemma(word)
     if known is not None:
         return known
-    if word.endswith("ies") and len(word) > 4 and word[:-1] not in _IE_NOUNS:
+    if word.endswith("ies") and len(word) > 4 and word[:-1] not in gw.IE_NOUNS:
         return word[:-3] + "y"
     if word.endswith(("ches", "shes", "xes", "zes", "sses")):
         return word[:-2]
@@ -201,15 +97,15 @@ def _clauses(tokens: list[str]) -> list[_Clause]:
     for i, tok in enumerate(tokens):
         nxt = tokens[i + 1] if i + 1 < len(tokens) else ""
         after = tokens[i + 2] if i + 2 < len(tokens) else ""
-        if tok in _BOUNDARY or tok in _CONJUNCTIONS:
+        if tok in gw.BOUNDARY or tok in gw.CONJUNCTIONS:
             close()
             subordinate = False
-        elif tok in _SUBORDINATORS and not current:
+        elif tok in gw.SUBORDINATORS and not current:
             subordinate = True
-        elif tok in _CLAUSE_SUBORDINATORS:  # "walk until you see the pillar"
+        elif tok in gw.CLAUSE_SUBORDINATORS:  # "walk until you see the pillar"
             close()
             subordinate = True
-        elif tok in _VERB_OPENING and current and _opens_verb_phrase(nxt, after):
+        elif tok in gw.VERB_OPENING and current and _opens_verb_phrase(nxt, after):
             close()
             subordinate = True
             current.append(tok)
@@ -221,9 +117,9 @@ def _clauses(tokens: list[str]) -> list[_Clause]:
 
 def _opens_verb_phrase(nxt: str, after: str) -> bool:
     """Whether the word after "to"/"by"/"without" is a verb: known, or followed by "the"."""
-    if not nxt or nxt in _DETERMINERS:
+    if not nxt or nxt in gw.DETERMINERS:
         return False
-    return _verb(nxt) is not None or nxt.endswith("ing") or after in _DETERMINERS
+    return _verb(nxt) is not None or nxt.endswith("ing") or after in gw.DETERMINERS
 
 
 def _skip_to_object(words: list[str]) -> int:
@@ -231,11 +127,11 @@ def _skip_to_object(words: list[str]) -> int:
     j = 0
     while j < len(words):
         word = words[j]
-        if word in _PARTICLES or word in _DETERMINERS or word.isdigit():
+        if word in gw.PARTICLES or word in gw.DETERMINERS or word.isdigit():
             j += 1
-        elif word in _APPROACH and any(w in _PARTICLES for w in words[j + 1 : j + 4]):
+        elif word in gw.APPROACH and any(w in gw.PARTICLES for w in words[j + 1 : j + 4]):
             j += 1  # "close to", "right next to", "all the way to"
-        elif word in _NEAR and j + 1 < len(words) and words[j + 1] in _DETERMINERS:
+        elif word in gw.NEAR and j + 1 < len(words) and words[j + 1] in gw.DETERMINERS:
             j += 1  # "pull over near the hydrant"
         elif words[j : j + 3] == ["in", "front", "of"]:
             j += 3
@@ -252,18 +148,22 @@ def _noun_phrase(words: list[str], determined: bool) -> list[str]:
     end = ""
     for k, word in enumerate(words):
         nxt = words[k + 1] if k + 1 < len(words) else ""
-        if word in _PHRASE_ENDS or word.endswith("ly") or word in _DETERMINERS - _PLURAL_HEADS:
+        if (
+            word in gw.PHRASE_ENDS
+            or word.endswith("ly")
+            or word in gw.DETERMINERS - gw.PLURAL_HEADS
+        ):
             end = word
             break
-        if _verb(word) in NON_OBJECT_VERBS and not (
+        if _verb(word) in gw.NON_OBJECT_VERBS and not (
             (phrase or determined) and pos.can_be_noun(word)
         ):
             break  # "press jump twice", but "a high score", "the switch"
         tags = pos.parts_of_speech(word)
-        if word in AUX_NOUNS and phrase and (not nxt or nxt in _PHRASE_ENDS):
+        if word in gw.AUX_NOUNS and phrase and (not nxt or nxt in gw.PHRASE_ENDS):
             pass  # "the trash can": a noun after a noun, where no verb can follow
         elif pos.is_auxiliary(word) or (tags and not tags & {pos.NOUN, pos.ADJ}):
-            participle = pos.can_be_verb(word) and nxt not in _PHRASE_ENDS  # "hidden chest"
+            participle = pos.can_be_verb(word) and nxt not in gw.PHRASE_ENDS  # "hidden chest"
             if not (participle and nxt and pos.can_be_noun(nxt)):
                 break
         phrase.append(word)
@@ -271,21 +171,21 @@ def _noun_phrase(words: list[str], determined: bool) -> list[str]:
         phrase.pop()  # "a backpack full of ammo"
     while phrase and not pos.can_be_noun(phrase[-1]):
         phrase.pop()  # "the chair closest", "the car ahead"
-    return phrase[-_MAX_PHRASE:]
+    return phrase[-gw.MAX_PHRASE :]
 
 
 def _object(words: list[str]) -> str | None:
     """The object noun phrase at the start of ``words``, or ``None`` if it names none."""
     j = _skip_to_object(words)
-    determined = j > 0 and words[j - 1] in _DETERMINERS
+    determined = j > 0 and words[j - 1] in gw.DETERMINERS
     phrase = _noun_phrase(words[j:], determined)
     if not phrase:
         return None
     head = singular(phrase[-1])
     after = j + len(phrase)
-    if head in ABSTRACT_NOUNS and words[after : after + 1] == ["of"]:
+    if head in gw.ABSTRACT_NOUNS and words[after : after + 1] == ["of"]:
         return _object(words[after + 1 :])  # "the edge of the bed": the bed
-    if head in ABSTRACT_NOUNS or head.isdigit():
+    if head in gw.ABSTRACT_NOUNS or head.isdigit():
         return None
     if not _is_object_head(head, phrase, determined):
         return None
@@ -297,7 +197,7 @@ def _is_object_head(head: str, phrase: list[str], determined: bool) -> bool:
     """Whether ``head`` reads as a noun here. Alone, without a determiner, it must be nothing
     but a noun (or verb): "close", "fast", "up" are adverbs there. A determiner or a modifier
     says it is a noun phrase ("the square", "traffic light")."""
-    if head in _PLURAL_HEADS:
+    if head in gw.PLURAL_HEADS:
         return len(phrase) > 1
     if len(phrase) > 1 or determined:
         return True
@@ -306,14 +206,14 @@ def _is_object_head(head: str, phrase: list[str], determined: bool) -> bool:
 
 def _identifies(modifier: str, head: str) -> bool:
     """Whether ``modifier`` belongs in the target name (see the module docstring, step 4)."""
-    if modifier in COLOURS:
-        return head in SHAPE_NOUNS or head in _PLURAL_HEADS
+    if modifier in gw.COLOURS:
+        return head in gw.SHAPE_NOUNS or head in gw.PLURAL_HEADS
     tags = pos.parts_of_speech(modifier)
     if tags and not tags & {pos.NOUN, pos.ADJ}:
         return False  # a participle describes ("falling fruit"), the noun names
     if pos.NOUN in tags and pos.ADJ not in tags:
         return True  # a noun modifier: "traffic light", "coffee mug"
-    return modifier not in _NON_IDENTIFYING and not modifier.endswith(_ADJECTIVE_ENDINGS)
+    return modifier not in gw.NON_IDENTIFYING and not modifier.endswith(gw.ADJECTIVE_ENDINGS)
 
 
 @dataclass(frozen=True)
@@ -328,9 +228,9 @@ class _Reading:
 def _after_subject(clause: list[str]) -> int:
     """Where the predicate starts: after "the robot should", "the agent must" (else 0)."""
     for k, tok in enumerate(clause[:5]):
-        if tok in _NEGATORS or _verb(tok) is not None:
+        if tok in gw.NEGATORS or _verb(tok) is not None:
             return 0
-        if k > 0 and pos.is_auxiliary(tok) and tok not in _DETERMINERS:
+        if k > 0 and pos.is_auxiliary(tok) and tok not in gw.DETERMINERS:
             return k + 1
     return 0
 
@@ -339,7 +239,9 @@ def _through_place(words: list[str], preps: frozenset[str]) -> tuple[str | None,
     """The object of a place preposition after a motion or position verb ("over to the X")."""
     j = 0
     while j < len(words) and words[j] not in preps:
-        if not (words[j] in _APPROACH or words[j] in _PARTICLES or pos.is_adverb_only(words[j])):
+        if not (
+            words[j] in gw.APPROACH or words[j] in gw.PARTICLES or pos.is_adverb_only(words[j])
+        ):
             break
         j += 1
     if j >= len(words) or words[j] not in preps:
@@ -351,7 +253,7 @@ def _through_place(words: list[str], preps: frozenset[str]) -> tuple[str | None,
 
 def _placed(words: list[str]) -> str | None:
     """What "put"/"place" moves, when a destination follows ("put the ball in the box")."""
-    if not any(w in _PREPOSITIONS or w in _APPROACH for w in words[1:]):
+    if not any(w in gw.PREPOSITIONS or w in gw.APPROACH for w in words[1:]):
         return None
     return _object(words)
 
@@ -365,40 +267,40 @@ def _read(clause: list[str]) -> _Reading:
         tok = clause[i]
         nxt = clause[i + 1] if i + 1 < len(clause) else ""
         rest = clause[i + 1 :]
-        if tok in _NEGATORS:
+        if tok in gw.NEGATORS:
             negated = True
-        elif tok in _VERB_OPENING and opening:
+        elif tok in gw.VERB_OPENING and opening:
             pass
-        elif tok == "do" and nxt in _NEGATORS:
+        elif tok == "do" and nxt in gw.NEGATORS:
             pass  # "do not ..."
         elif (base := _verb(tok)) is not None or (opening and _lexicon_verb(tok, nxt)):
             base = base or tok
-            if (base, nxt) in IDIOMS:
-                base, rest = IDIOMS[base, nxt], rest[1:]
-            if rest[1:2] == ["way"] and rest[0] in _DETERMINERS:
+            if (base, nxt) in gw.IDIOMS:
+                base, rest = gw.IDIOMS[base, nxt], rest[1:]
+            if rest[1:2] == ["way"] and rest[0] in gw.DETERMINERS:
                 base = "go"  # "make your way to the key", "find your way to the exit"
                 rest = rest[2:]
-            if base in MOTION_VERBS and (_verb(nxt) is not None or _lexicon_verb(nxt, "")):
+            if base in gw.MOTION_VERBS and (_verb(nxt) is not None or _lexicon_verb(nxt, "")):
                 i += 1  # "go find the bed", "go sit on the couch": the second verb governs
                 opening = True
                 continue
-            if base in MOTION_VERBS or base in POSITION_VERBS:
-                preps = _TOWARDS if base in MOTION_VERBS else _AT
+            if base in gw.MOTION_VERBS or base in gw.POSITION_VERBS:
+                preps = gw.TOWARDS if base in gw.MOTION_VERBS else gw.AT
                 found, prep = _through_place(rest, preps)
-                return _Reading(found, negated, True, found is None, prep in _INTO)
+                return _Reading(found, negated, True, found is None, prep in gw.INTO)
             if base in ("turn", "switch") and nxt in ("on", "off"):
                 return _Reading(_object(rest[1:]), negated, True, False)
-            if base in AIMING_VERBS and AIMED_THROUGH[base] in rest:
-                where = rest[rest.index(AIMED_THROUGH[base]) + 1 :]
+            if base in gw.AIMING_VERBS and gw.AIMED_THROUGH[base] in rest:
+                where = rest[rest.index(gw.AIMED_THROUGH[base]) + 1 :]
                 return _Reading(_object(where), negated, True, False)
-            if base in PLACING_VERBS:
+            if base in gw.PLACING_VERBS:
                 found = _placed(rest)
                 return _Reading(found, negated, True, found is None)
-            if base in NON_OBJECT_VERBS:
+            if base in gw.NON_OBJECT_VERBS:
                 return _Reading(None, negated, True, True)
             return _Reading(_object(rest), negated, True, False)
-        elif tok not in _OPENERS and not pos.is_adverb_only(tok) and not pos.is_auxiliary(tok):
-            if nxt in _DETERMINERS or nxt in _PARTICLES:  # "water the plant"
+        elif tok not in gw.OPENERS and not pos.is_adverb_only(tok) and not pos.is_auxiliary(tok):
+            if nxt in gw.DETERMINERS or nxt in gw.PARTICLES:  # "water the plant"
                 return _Reading(_object(rest), negated, True, False)
             return _Reading(_object(clause[i:]), negated, False, False)
         else:
@@ -409,10 +311,12 @@ def _read(clause: list[str]) -> _Reading:
 
 def _lexicon_verb(word: str, nxt: str) -> bool:
     """An imperative the rules do not list but the lexicon knows as a verb ("park next to")."""
-    closed = _DETERMINERS | _PRONOUNS | _PREPOSITIONS | _PARTICLES | _APPROACH | _OPENERS
+    closed = (
+        gw.DETERMINERS | gw.PRONOUNS | gw.PREPOSITIONS | gw.PARTICLES | gw.APPROACH | gw.OPENERS
+    )
     if not word or word in closed or not pos.can_be_verb(word):
         return False
-    if not nxt or nxt in _DETERMINERS or nxt in _PREPOSITIONS or nxt in _APPROACH:
+    if not nxt or nxt in gw.DETERMINERS or nxt in gw.PREPOSITIONS or nxt in gw.APPROACH:
         return True
     return not pos.can_be_noun(nxt) and pos.ADV in pos.parts_of_speech(nxt)  # "brake hard"
 
@@ -420,7 +324,7 @@ def _lexicon_verb(word: str, nxt: str) -> bool:
 def _with_head(target: str, readings: list[_Reading]) -> str | None:
     """ "the green one" → "green ball", the head of another clause's object."""
     *modifiers, head = target.split()
-    if head not in _PLURAL_HEADS:
+    if head not in gw.PLURAL_HEADS:
         return target
     other = next((r.target for r in readings if r.target and r.target.split()[-1] != head), None)
     if other is None:
