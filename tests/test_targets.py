@@ -218,7 +218,13 @@ def test_targets_general_fpv_pass_rates(general_resolver: TargetResolver, part: 
     assert _rate(oc) >= 0.85, failed
 
 
-BLIND_SETS = ("heldout_r3.jsonl", "heldout_r4.jsonl", "heldout_r5.jsonl", "heldout_r6.jsonl")
+BLIND_SETS = (
+    "heldout_r3.jsonl",
+    "heldout_r4.jsonl",
+    "heldout_r5.jsonl",
+    "heldout_r6.jsonl",
+    "heldout_r7.jsonl",
+)
 
 
 @pytest.mark.parametrize("name", BLIND_SETS)

@@ -155,10 +155,10 @@ def _noun_phrase(words: list[str], determined: bool) -> list[str]:
         ):
             end = word
             break
-        if _verb(word) in gw.NON_OBJECT_VERBS and not (
-            (phrase or determined) and pos.can_be_noun(word)
-        ):
-            break  # "press jump twice", but "a high score", "the switch"
+        base = _verb(word)
+        doing = base in gw.NON_OBJECT_VERBS or (base in gw.POSITION_VERBS and base == word)
+        if doing and not ((phrase or determined) and pos.can_be_noun(word)):
+            break  # "press jump twice", but "a high score", "the switch", "parking garage"
         tags = pos.parts_of_speech(word)
         if word in gw.AUX_NOUNS and phrase and (not nxt or nxt in gw.PHRASE_ENDS):
             pass  # "the trash can": a noun after a noun, where no verb can follow
@@ -239,9 +239,8 @@ def _through_place(words: list[str], preps: frozenset[str]) -> tuple[str | None,
     """The object of a place preposition after a motion or position verb ("over to the X")."""
     j = 0
     while j < len(words) and words[j] not in preps:
-        if not (
-            words[j] in gw.APPROACH or words[j] in gw.PARTICLES or pos.is_adverb_only(words[j])
-        ):
+        adverb = pos.ADV in pos.parts_of_speech(words[j])  # "head straight for the sign"
+        if not (words[j] in gw.APPROACH or words[j] in gw.PARTICLES or adverb):
             break
         j += 1
     if j >= len(words) or words[j] not in preps:
@@ -275,6 +274,8 @@ def _read(clause: list[str]) -> _Reading:
             pass  # "do not ..."
         elif (base := _verb(tok)) is not None or (opening and _lexicon_verb(tok, nxt)):
             base = base or tok
+            if base == "leave" and "alone" in rest:
+                negated = True  # "leave the barrels alone"
             if (base, nxt) in gw.IDIOMS:
                 base, rest = gw.IDIOMS[base, nxt], rest[1:]
             if rest[1:2] == ["way"] and rest[0] in gw.DETERMINERS:

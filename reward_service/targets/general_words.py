@@ -15,8 +15,8 @@ def words(text: str) -> frozenset[str]:
 
 # Verbs whose clause is about doing something, not about reaching a visible object.
 NON_OBJECT_VERBS = words(
-    "build construct make create craft dig survive explore wander roam move turn rotate jump "
-    "hop count maximise maximize minimise minimize score keep crouch duck strafe do spin sleep "
+    "build construct make create craft dig survive explore wander roam move turn rotate "
+    "count maximise maximize minimise minimize score keep crouch duck strafe do spin sleep "
     "save earn win finish complete play learn rest escape dodge live last idle reload cook bake "
     "write draw paint sing dance think type say tell speak talk describe explain answer ask "
     "report shout greet memorize memorise remember imagine plan listen read change switch swap"
@@ -25,7 +25,7 @@ NON_OBJECT_VERBS = words(
 MOTION_VERBS = words(
     "go walk run move head navigate travel proceed return come drive fly swim climb hurry rush"
 )
-POSITION_VERBS = words("stand sit stop park wait stay remain hide lie kneel")
+POSITION_VERBS = words("stand sit stop park wait stay remain hide lie kneel jump hop land step")
 PLACING_VERBS = words("put place set drop throw")  # act on what they move, given a destination
 # "aim your pistol at the baron", "use the rifle on the spider": the object is where, not what
 AIMED_THROUGH = {"aim": "at", "point": "at", "use": "on"}
@@ -50,7 +50,7 @@ AT = words("at on onto near beside by behind under next close closer in")  # pos
 PARTICLES = words("up down on off at for to towards toward into onto through over around out")
 # Leading words of "close to", "next to", "right up to", "all the way to": the object follows.
 APPROACH = words("close closer next near nearer right up over back all the way across along")
-NEAR = words("near nearer beside behind")
+NEAR = words("near nearer beside behind in inside under underneath")  # "look inside the box"
 NEGATORS = words(
     "dont doesnt didnt shouldnt wont cant cannot mustnt not never no avoid avoiding ignore "
     "ignoring without except instead rather nor forget"
@@ -106,7 +106,7 @@ ABSTRACT_NOUNS = words(
     "surroundings layout floor ground ceiling sky screenshot photo picture video note break "
     "kitchen hallway hall corridor basement attic road street highway freeway lane bathroom "
     "bedroom restroom washroom classroom storeroom corner edge side end top bottom position "
-    "breath"
+    "breath nap"
 )
 AUX_NOUNS = words("can")  # the one auxiliary that is also a common object
 PLURAL_HEADS = words("one ones")  # "the green one": a head from another clause
