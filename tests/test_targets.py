@@ -224,6 +224,7 @@ BLIND_SETS = (
     "heldout_r5.jsonl",
     "heldout_r6.jsonl",
     "heldout_r7.jsonl",
+    "heldout_r8.jsonl",
 )
 
 
@@ -252,6 +253,7 @@ def test_targets_general_blind_held_out_sets(general_resolver: TargetResolver, n
         ("pick up the medkit", "medkit"),
         ("kill the zombieman", "zombieman"),
         ("grab the armor", "armor"),
+        ("you'll find a lever over there, pull it", "lever"),  # r8's non-noun "youll find"
     ],
 )
 def test_targets_general_issue_27_examples(

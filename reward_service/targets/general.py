@@ -152,6 +152,7 @@ def _noun_phrase(words: list[str], determined: bool) -> list[str]:
             word in gw.PHRASE_ENDS
             or word.endswith("ly")
             or word in gw.DETERMINERS - gw.PLURAL_HEADS
+            or (word == "next" and nxt == "to")  # "the chair next to ...", but "the next exit"
         ):
             end = word
             break

@@ -58,7 +58,8 @@ NEGATORS = words(
 OPENERS = words(
     "please now first then next finally quickly just carefully also you we i must should need "
     "needs have has to try tries lets let us can could will would is are be am always "
-    "um uh erm hmm ok okay hey so well alright"
+    "um uh erm hmm ok okay hey so well alright like basically actually youll youre theyll theres "
+    "heres"
 )
 SUBORDINATORS = words("after before once when whenever while until till if unless as")
 CLAUSE_SUBORDINATORS = words("when whenever while until till if unless")  # cut mid-clause too
@@ -77,7 +78,7 @@ PRONOUNS = words(
 )
 PREPOSITIONS = words(
     "in on at by near from into inside under over above below behind beside around through "
-    "across along to for of with without using than like next toward towards until onto off "
+    "across along to for of with without using than like toward towards until onto off "
     "while before after as"
 )
 ADVERBS = words("instead again now first then too also here there once twice please")
@@ -106,7 +107,7 @@ ABSTRACT_NOUNS = words(
     "surroundings layout floor ground ceiling sky screenshot photo picture video note break "
     "kitchen hallway hall corridor basement attic road street highway freeway lane bathroom "
     "bedroom restroom washroom classroom storeroom corner edge side end top bottom position "
-    "breath nap"
+    "breath nap hello hi goodbye bye thanks"
 )
 AUX_NOUNS = words("can")  # the one auxiliary that is also a common object
 PLURAL_HEADS = words("one ones")  # "the green one": a head from another clause
