@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from ..errors import InvalidInputError
+from . import pos
 from .general import resolve_general
 from .llm import LLMAnswer, LLMResolver
 from .rules import resolve_rules
@@ -109,6 +110,8 @@ class TargetResolver:
         if llm is not None and llm.domain != domain:  # its prompt would speak of another world
             raise InvalidInputError(f"the LLM resolver's domain is {llm.domain}, not {domain}")
         self.domain: Domain = domain
+        if domain == "general":
+            pos.parts_of_speech("object")  # load the lexicon now, not inside the first request
         self.llm = llm
         self.cache_size = cache_size
         self._cache: OrderedDict[str, Resolution] = OrderedDict()
