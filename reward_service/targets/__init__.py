@@ -8,7 +8,8 @@ bridges the two:
   available and the fallback for everything else, for MineCLIP.
 * :mod:`.general`: the same job with no game's lexicon, for other backends (a general CLIP on
   any first-person environment): verbs of approach, pick-up, attack and open, attributes kept
-  with their noun, negation, non-object tasks.
+  with their noun, negation, non-object tasks. Its word classes are in :mod:`.general_words`;
+  which words can be nouns comes from an English lexicon (:mod:`.pos`, loaded on first use).
 * :mod:`.llm`: an optional OpenAI-compatible model for free-form text; any failure falls back
   to the rules, so the service never depends on it.
 * :class:`TargetResolver`: the entry point, with explicit-target override, input validation
@@ -23,6 +24,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from ..errors import InvalidInputError
+from . import pos
 from .general import resolve_general
 from .llm import LLMAnswer, LLMResolver
 from .rules import resolve_rules
@@ -108,6 +110,8 @@ class TargetResolver:
         if llm is not None and llm.domain != domain:  # its prompt would speak of another world
             raise InvalidInputError(f"the LLM resolver's domain is {llm.domain}, not {domain}")
         self.domain: Domain = domain
+        if domain == "general":
+            pos.parts_of_speech("object")  # load the lexicon now, not inside the first request
         self.llm = llm
         self.cache_size = cache_size
         self._cache: OrderedDict[str, Resolution] = OrderedDict()
