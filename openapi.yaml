@@ -696,8 +696,8 @@ components:
           - rules-general
           - llm
           title: Resolver
-          description: 'which resolver answered: rules-minecraft (MineCLIP backend), rules-general (any
-            other backend), llm, or explicit'
+          description: 'which resolver answered: rules-<domain> (the backend''s domain: minecraft for
+            mineclip, general for openclip), llm, or explicit'
       type: object
       required:
       - target

@@ -27,13 +27,11 @@ from .api.guard import BodyBudget, RequestGuard
 from .api.metrics import Metrics
 from .api.observe import RequestObserver
 from .api.routes import ROUTERS
-from .backends.openclip import openclip_backend
+from .backends.registry import backend_kind
 from .config import Settings
 from .engine import RewardEngine
-from .errors import CheckpointError
-from .models.config import PRESETS
 from .service import RewardService, model_thread
-from .targets import Domain, LLMResolver, TargetResolver
+from .targets import LLMResolver, TargetResolver
 from .vocabulary import read_vocabulary_file
 
 log = logging.getLogger("reward_service")
@@ -47,28 +45,13 @@ EXTRA_SCHEMAS = (
 )
 
 
-def resolve_checkpoint(settings: Settings) -> str:
-    """The checkpoint to load: the configured one, or the official file in the cache.
-
-    Raises:
-        CheckpointError: nothing configured and no official weights fetched — never a silent
-            fallback to untrained weights.
-    """
-    if settings.checkpoint:
-        return settings.checkpoint
-    path = settings.weights_path()
-    if path.is_file():
-        return str(path)
-    raise CheckpointError(
-        f"no checkpoint configured and the official MineCLIP weights are not in {path}. "
-        "Fetch them with `reward-service weights fetch` (or put attn.pth there), or pass "
-        "--checkpoint /path/to/attn.pth; to try the API without real weights use "
-        "--checkpoint synthetic:0 (untrained: rewards are meaningless)."
-    )
-
-
 def build_engine(settings: Settings) -> RewardEngine:
-    """Load the configured weights into a RewardEngine (slow: run it off the event loop)."""
+    """Load the configured backend into a RewardEngine (slow: run it off the event loop).
+
+    The backend's row in :data:`~reward_service.backends.registry.BACKENDS` builds it and names
+    the target resolver's domain (Minecraft knowledge for MineCLIP, general rules otherwise).
+    """
+    kind = backend_kind(settings.backend)
     llm = None
     if settings.llm.base_url:
         key = settings.llm.api_key.get_secret_value() if settings.llm.api_key else None
@@ -80,41 +63,19 @@ def build_engine(settings: Settings) -> RewardEngine:
             max_concurrent_calls=settings.llm.max_concurrent_calls,
             circuit_failures=settings.llm.circuit_failures,
             circuit_open_s=settings.llm.circuit_open_s,
-            domain=_resolver_domain(settings.backend),
+            domain=kind.domain,
         )
-    common: dict[str, Any] = {
-        "batch_invariant": settings.batch_invariant,
-        "progress": False,  # the server logs; in-process users get the bar
-        "cache_dir": Path(settings.cache_dir) / "text",
-        "text_cache_disk_bytes": settings.limits.max_text_cache_bytes,
-        # Minecraft knowledge only for MineCLIP; any other backend resolves by general rules
-        "resolver": TargetResolver(llm=llm, domain=_resolver_domain(settings.backend)),
-    }
-    if settings.backend == "mineclip":
-        engine = RewardEngine.from_checkpoint(
-            resolve_checkpoint(settings),
-            config=PRESETS[settings.model_preset],
-            allow_unknown_weights=settings.allow_unknown_weights,
-            device=settings.device,
-            dtype=settings.dtype,
-            **common,
-        )
-    else:
-        backend = openclip_backend(
-            settings.backend,
-            resolve_checkpoint(settings),
-            device=settings.device,
-            dtype=settings.dtype,
-            input_size=settings.input_size,
-        )
-        engine = RewardEngine(backend, **common)
+    engine = RewardEngine(
+        kind.build(settings),
+        batch_invariant=settings.batch_invariant,
+        progress=False,  # the server logs; in-process users get the bar
+        cache_dir=Path(settings.cache_dir) / "text",
+        text_cache_disk_bytes=settings.limits.max_text_cache_bytes,
+        resolver=TargetResolver(llm=llm, domain=kind.domain),
+    )
     if settings.vocabulary_file is not None:
         engine.backend.default_vocabulary = read_vocabulary_file(settings.vocabulary_file)
     return engine
-
-
-def _resolver_domain(backend: str) -> Domain:
-    return "minecraft" if backend == "mineclip" else "general"
 
 
 def _log_loaded(engine: RewardEngine, seconds: float) -> None:
@@ -135,7 +96,11 @@ def _log_loaded(engine: RewardEngine, seconds: float) -> None:
         log.warning("Maps and rewards are noise; every response says synthetic=true.")
         log.warning("=" * 72)
     elif info.weights == "unverified":
-        log.warning("weights of unknown md5 (%s): not the official MineCLIP file", info.fingerprint)
+        log.warning(
+            "unverified weights (%s, %s): their origin is the user's word, not a known digest",
+            info.source,
+            info.fingerprint,
+        )
 
 
 def _custom_openapi(app: FastAPI) -> Callable[[], dict[str, Any]]:

@@ -343,14 +343,14 @@ def cmd_serve(settings: Settings) -> int:
     import torch
     import uvicorn
 
-    from .app import create_app, resolve_checkpoint
+    from .app import create_app
+    from .backends.registry import backend_kind
     from .connections import ACCEPT_BACKLOG, bounded_protocol, install_repeated_log_filter
-    from .models.checkpoint import check_checkpoint
     from .startup_errors import StartupErrors
 
-    # Fail now, in one line that names the fix, rather than as a lifespan traceback in uvicorn.
-    checkpoint = resolve_checkpoint(settings)
-    check_checkpoint(checkpoint, allow_unknown_weights=settings.allow_unknown_weights)
+    # Fail now, in one line that names the fix, rather than as a lifespan traceback in uvicorn:
+    # each backend checks its own checkpoint spec.
+    backend_kind(settings.backend).check(settings)
     DrainingServer = draining_server_class()
     if settings.torch_threads:
         torch.set_num_threads(settings.torch_threads)

@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator, m
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from . import options as _options
+from .backends.registry import BACKENDS, backend_kind, backend_pattern, backend_spellings
 from .weights_fetch import OFFICIAL_ATTN_URL, default_weights_path
 
 DEFAULT_CACHE_DIR = Path("~/.cache/reward-service")
@@ -204,8 +205,8 @@ class Settings(BaseSettings):
 
     checkpoint: str | None = Field(
         None,
-        description="path to attn.pth or synthetic:<seed>; unset = the official weights in the "
-        "cache (reward-service weights fetch)",
+        description="the weights, per backend: "
+        + "; ".join(f"{kind.name} takes {kind.checkpoints}" for kind in BACKENDS),
     )
     model_preset: Literal["attn", "tiny"] = Field(
         "attn",
@@ -214,21 +215,25 @@ class Settings(BaseSettings):
     )
     allow_unknown_weights: bool = Field(False, description="load a checkpoint of unknown md5")
     backend: str = Field(
-        "mineclip",
-        pattern=r"^(mineclip|openclip:[A-Za-z0-9][A-Za-z0-9._-]*)$",
-        description="vision-language model: mineclip, or openclip:<arch> (e.g. openclip:ViT-B-16; "
-        "the openclip extra) with checkpoint synthetic:<seed>, pretrained:<tag> or a local file",
+        BACKENDS[0].name,
+        pattern=backend_pattern(),
+        description=f"vision-language model: {backend_spellings()} (e.g. openclip:ViT-B-16; "
+        "the openclip extra)",
     )
     input_size: str | None = Field(
         None,
         pattern=r"^[0-9]+x[0-9]+$",
-        description="HxW an openclip backend sees frames at (multiples of its patch size; the "
-        "map grid follows, 240x320 -> 15x20); unset = the model's native size",
+        description="HxW the model sees frames at, for "
+        + ", ".join(kind.name for kind in BACKENDS if kind.takes_input_size)
+        + " backends (multiples of its patch size; the map grid follows, 240x320 -> 15x20); "
+        "unset = the model's native size",
     )
     vocabulary_file: Path | None = Field(
         None,
         description="default vocabulary, one word per line, for any backend (requests can still "
-        "replace or extend it); unset = the backend's own",
+        "replace or extend it); unset = the backend's own ("
+        + "; ".join(f"{kind.name}: {kind.vocabulary}" for kind in BACKENDS)
+        + ")",
     )
     weights_urls: Annotated[list[str], NoDecode] = Field(
         default_factory=lambda: [OFFICIAL_ATTN_URL],
@@ -285,13 +290,17 @@ class Settings(BaseSettings):
             raise ValueError("dtype=float16 needs device=cuda; use bfloat16 on CPU")
         if self.model_preset == "tiny" and not (self.checkpoint or "").startswith("synthetic:"):
             raise ValueError("model_preset=tiny only works with checkpoint=synthetic:<seed>")
-        if self.backend != "mineclip" and (self.model_preset != "attn" or not self.checkpoint):
+        kind = backend_kind(self.backend)  # the pattern above admits only the registry's
+        if not kind.takes_model_preset and self.model_preset != "attn":
+            raise ValueError(f"the {kind.name} backend takes no model_preset")
+        if kind.needs_checkpoint and not self.checkpoint:
+            raise ValueError(f"the {kind.name} backend needs a checkpoint: {kind.checkpoints}")
+        if self.input_size is not None and not kind.takes_input_size:
+            takers = ", ".join(k.name for k in BACKENDS if k.takes_input_size)
             raise ValueError(
-                "an openclip backend takes no model_preset and needs a checkpoint: "
-                "synthetic:<seed>, pretrained:<tag> or a local open_clip file"
+                f"input_size applies to {takers} backends (the {kind.name} backend sees its "
+                "model's own input size)"
             )
-        if self.input_size is not None and self.backend == "mineclip":
-            raise ValueError("input_size applies to openclip backends (MineCLIP sees 160x256)")
         if self.vocabulary_file is not None and not self.vocabulary_file.expanduser().is_file():
             raise ValueError(f"vocabulary_file {self.vocabulary_file} does not exist")
         if self.batching.max_queue_frames < self.batching.max_batch_frames:

@@ -37,6 +37,7 @@ import torch
 from . import frames as frame_input
 from .backends import FrameFeatures, VideoRewardBackend, VisionLanguageBackend
 from .backends.mineclip import TORCH_DTYPES, MineCLIPBackend
+from .backends.registry import resolver_domain
 from .config import DEFAULT_CACHE_DIR
 from .errors import InvalidInputError, NotObjectCentricError, UnknownOptionError
 from .hardware import resolve_precision
@@ -122,7 +123,8 @@ class RewardEngine:
         device, dtype: where and in which precision MineCLIP weights run (ignored, and refused
             if not the defaults, when ``backend`` is already a backend).
         cache_dir: directory of the disk text cache, or ``None`` for memory only.
-        resolver: instruction → target; rules only by default.
+        resolver: instruction → target; by default the rules of the backend kind's domain
+            (:func:`~reward_service.backends.registry.resolver_domain`), no LLM.
         text_cache_size: memory LRU bound of each text cache (entries).
         text_cache_disk_bytes: disk bound of each text cache (``None`` = unbounded).
         max_frames_per_forward: frames one backend call gets at most (bounds peak memory).
@@ -169,7 +171,8 @@ class RewardEngine:
         if max_frames_per_forward < 1:
             raise InvalidInputError("max_frames_per_forward must be >= 1")
         self.backend: VisionLanguageBackend = backend
-        self.resolver = resolver or TargetResolver()
+        # the backend kind's own rules (registry) unless the caller brings a resolver
+        self.resolver = resolver or TargetResolver(domain=resolver_domain(backend.info.backend))
         self.max_frames_per_forward = 1 if batch_invariant else max_frames_per_forward
         self.batch_invariant = batch_invariant
         info = backend.info

@@ -30,6 +30,12 @@ WeightsKind = Literal["official", "unverified", "synthetic"]
 rewards are meaningless)."""
 WEIGHTS_KINDS: tuple[str, ...] = get_args(WeightsKind)
 
+# ------------------------------------------------------------------------------ targets
+
+Domain = Literal["minecraft", "general"]
+"""Which rules resolve instructions to targets: Minecraft knowledge or domain-independent ones
+(each backend kind names its own in :data:`reward_service.backends.registry.BACKENDS`)."""
+
 # ------------------------------------------------------------------------ precision, device
 
 DtypeName = Literal["auto", "float32", "bfloat16", "float16"]

@@ -60,7 +60,7 @@ def test_openclip_local_checkpoint_round_trip(tiny, tmp_path: Path) -> None:
 
 
 def test_openclip_bad_checkpoints_are_clear_errors(tmp_path: Path) -> None:
-    with pytest.raises(CheckpointError, match="neither a file nor synthetic"):
+    with pytest.raises(CheckpointError, match=r"checkpoint file not found: .*missing\.pt; --check"):
         load_openclip(TINY_ARCH, tmp_path / "missing.pt")
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")

@@ -12,6 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from ..backends.registry import BACKENDS
 from ..config import (
     MAX_EMBED_DIM,
     MAX_FRAMES_CEILING,
@@ -219,8 +220,9 @@ class TargetsResponse(BaseModel):
     source: ResolutionSource
     resolver: ResolverName = Field(
         ...,
-        description="which resolver answered: rules-minecraft (MineCLIP backend), rules-general "
-        "(any other backend), llm, or explicit",
+        description="which resolver answered: rules-<domain> (the backend's domain: "
+        + ", ".join(f"{kind.domain} for {kind.name}" for kind in BACKENDS)
+        + "), llm, or explicit",
     )
 
 
@@ -277,7 +279,9 @@ class RequestLimitsModel(BaseModel):
 class ModelInfoResponse(BaseModel):
     name: str
     backend: str = Field(
-        ..., examples=["openclip"], description="the --backend kind: mineclip or openclip"
+        ...,
+        examples=["openclip"],
+        description="the --backend kind: " + " or ".join(kind.name for kind in BACKENDS),
     )
     architecture: str = Field(
         ..., examples=["ViT-B-16"], description="the model within that kind (mineclip-attn...)"

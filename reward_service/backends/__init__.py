@@ -3,8 +3,8 @@
 A backend turns frames into per-patch features and texts into embeddings of one joint space;
 everything else (vocabularies, prompt ensembles, caches, scoring, batching, HTTP) is generic and
 lives outside it. MineCLIP (:mod:`.mineclip`) is the first implementation; a new model is a new
-module here implementing :class:`VisionLanguageBackend` (and nothing outside that module and its
-vocabulary files knows which model it is).
+module here implementing :class:`VisionLanguageBackend` plus one row of :data:`.registry.BACKENDS`
+(and nothing outside that module, its row and its vocabulary files knows which model it is).
 
 Conventions shared by every member:
 
@@ -36,11 +36,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
-
-import torch
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 from ..options import WeightsKind
+
+if TYPE_CHECKING:  # torch loads with a backend, not with the registry (config.py reads it)
+    import torch
 
 __all__ = [
     "BackendInfo",
@@ -70,6 +71,8 @@ class FrameFeatures:
         """The features of a subset of frames (a request's slice of a shared batch)."""
         if isinstance(index, slice):
             return FrameFeatures(self.patch_features[index], self.cls_embeddings[index])
+        import torch
+
         rows = torch.as_tensor(list(index), dtype=torch.long)
         return FrameFeatures(self.patch_features[rows], self.cls_embeddings[rows])
 

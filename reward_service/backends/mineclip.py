@@ -15,17 +15,24 @@ precision.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import torch
 
-from ..models.checkpoint import LoadedModel
+from ..errors import CheckpointError
+from ..hardware import resolve_precision
+from ..models.checkpoint import LoadedModel, check_checkpoint, load_model
+from ..models.config import PRESETS
 from ..models.mineclip import ImageTowers, MineCLIP
 from ..models.preprocess import preprocess
 from ..models.tokenizer import get_tokenizer
 from ..vocabulary import default_vocabulary, negative_prompts, prompt_templates
 from . import BackendInfo, FrameFeatures
 
-__all__ = ["TORCH_DTYPES", "MineCLIPBackend"]
+if TYPE_CHECKING:
+    from ..config import Settings
+
+__all__ = ["TORCH_DTYPES", "MineCLIPBackend", "build", "check", "resolve_checkpoint"]
 
 TORCH_DTYPES: dict[str, torch.dtype] = {
     "float32": torch.float32,
@@ -90,3 +97,45 @@ class MineCLIPBackend:
         """CLS windows [B, T, E] × raw prompt embeddings [P, E] → scaled logits [B, P]."""
         video = self.model.encode_video(windows.to(self.device))  # [B, E]
         return self.model.video_logits(video, texts.to(self.device)).float().cpu()
+
+
+# ------------------------------------------------------- the registry's row (backends/registry.py)
+
+
+def resolve_checkpoint(settings: Settings) -> str:
+    """The checkpoint to load: the configured one, or the official file in the cache.
+
+    Raises:
+        CheckpointError: nothing configured and no official weights fetched — never a silent
+            fallback to untrained weights.
+    """
+    if settings.checkpoint:
+        return settings.checkpoint
+    path = settings.weights_path()
+    if path.is_file():
+        return str(path)
+    raise CheckpointError(
+        f"no checkpoint configured and the official MineCLIP weights are not in {path}. "
+        "Fetch them with `reward-service weights fetch` (or put attn.pth there), or pass "
+        "--checkpoint /path/to/attn.pth; to try the API without real weights use "
+        "--checkpoint synthetic:0 (untrained: rewards are meaningless)."
+    )
+
+
+def check(settings: Settings) -> None:
+    """A missing, unreadable or unknown (md5) checkpoint, or a bad synthetic seed: one line
+    naming the fix (:func:`reward_service.models.checkpoint.check_checkpoint`)."""
+    check_checkpoint(
+        resolve_checkpoint(settings), allow_unknown_weights=settings.allow_unknown_weights
+    )
+
+
+def build(settings: Settings) -> MineCLIPBackend:
+    """The configured MineCLIP weights (preset, md5 rule) on the configured device and dtype."""
+    loaded = load_model(
+        resolve_checkpoint(settings),
+        config=PRESETS[settings.model_preset],
+        allow_unknown_weights=settings.allow_unknown_weights,
+    )
+    placed, dtype = resolve_precision(settings.device, settings.dtype)
+    return MineCLIPBackend(loaded, placed, dtype)

@@ -16,9 +16,10 @@ modules for every step (``conv1``, ``class_embedding``, ``ln_pre``, the residual
 * texts: the arch's tokenizer and ``encode_text``; the prompt ensemble is open_clip's 80
   OpenAI ImageNet templates.
 
-Weights: ``synthetic:<seed>`` (``torch.manual_seed(seed)`` then ``create_model(arch,
-pretrained=None)``: untrained, for tests and goldens), a local open_clip checkpoint file, or
-``pretrained:<tag>`` (open_clip downloads it; offline this fails with a clear error).
+Weights (:func:`check_openclip_checkpoint` reads every spec): ``synthetic:<seed>``
+(``torch.manual_seed(seed)`` then ``create_model(arch, pretrained=None)``: untrained, for tests
+and goldens), a local open_clip state-dict file (served as ``unverified``), or ``pretrained:<tag>``
+(open_clip downloads it; offline this fails with a clear error).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 import torch.nn.functional as F
@@ -42,11 +43,18 @@ from . import BackendInfo, FrameFeatures
 from .mineclip import TORCH_DTYPES
 from .openclip_import import import_open_clip
 
+if TYPE_CHECKING:
+    from ..config import Settings
+
 __all__ = [
     "DEFAULT_VOCABULARY",
     "TINY_ARCH",
     "LoadedOpenCLIP",
     "OpenCLIPBackend",
+    "OpenCLIPCheckpoint",
+    "build",
+    "check",
+    "check_openclip_checkpoint",
     "dense_features",
     "encode_text",
     "load_openclip",
@@ -66,6 +74,7 @@ TINY_ARCH = "reward-service-tiny-vit"
 """A two-layer 64-wide ViT/16 at 64×64 (a 4×4 grid), registered through open_clip's own model
 config mechanism: the fast twin of a real arch for tests that need no golden."""
 _TINY_CONFIG = Path(__file__).resolve().parents[1] / "data" / f"{TINY_ARCH}.json"
+_SYNTHETIC_PREFIX = "synthetic:"
 _SYNTHETIC = re.compile(r"synthetic:(\d+)")
 _PRETRAINED = "pretrained:"
 
@@ -90,21 +99,47 @@ class LoadedOpenCLIP:
     source: str
 
 
-def load_openclip(arch: str, checkpoint: str | Path) -> LoadedOpenCLIP:
-    """Build ``arch`` with open_clip and load ``checkpoint`` into it.
+@dataclass(frozen=True)
+class OpenCLIPCheckpoint:
+    """A ``--checkpoint`` spec resolved, before any model is built.
 
-    Args:
-        arch: an open_clip model name (``open_clip.list_models()``) or :data:`TINY_ARCH`.
-        checkpoint: ``synthetic:<seed>``, ``pretrained:<tag>`` or a local checkpoint path.
+    Attributes:
+        spec: the spec as given (``synthetic:0``, ``pretrained:openai``, a path).
+        kind: what is known about the weights (``synthetic``, ``official``, ``unverified``).
+        seed: the seed of ``synthetic:<seed>``; ``None`` = weights come from :attr:`file`.
+        file: the state-dict file to load (a local file, or the hub's cached copy of a tag).
+        fingerprint: a stable id of the weights; ``None`` = the file's md5 (hashed at load,
+            not by the check, so the check stays cheap).
+    """
+
+    spec: str
+    kind: WeightsKind
+    seed: int | None = None
+    file: Path | None = None
+    fingerprint: str | None = None
+
+
+def check_openclip_checkpoint(arch: str, checkpoint: str | Path) -> OpenCLIPCheckpoint:
+    """The one reading of an OpenCLIP ``--checkpoint`` spec: refuse it, or say what to load.
+
+    ``serve`` runs it before uvicorn starts (a refusal is one line on stderr, exit 2) and
+    :func:`load_openclip` runs it again, so both give the same message. A new spec kind is one
+    branch here.
+
+    * ``synthetic:<seed>``: untrained weights from the seed;
+    * ``pretrained:<tag>``: an open_clip tag of ``arch``, fetched into the hub's cache now
+      (the file is found once per process); offline with ``HF_HUB_OFFLINE=1`` an uncached tag
+      fails at once;
+    * anything else: a local open_clip state-dict file (``torch.save(model.state_dict())``,
+      or a ``{"state_dict": ...}`` checkpoint), served as ``unverified``.
 
     Raises:
-        CheckpointError: unknown arch, missing file, a download that cannot happen (offline),
-            or a file that does not fit the arch.
+        CheckpointError: unknown arch, a bad seed, an unknown tag, weights that cannot be
+            fetched, or a path that is missing, a directory or unreadable.
 
     Example:
-        >>> loaded = load_openclip(TINY_ARCH, "synthetic:0")
-        >>> loaded.kind, loaded.fingerprint
-        ('synthetic', 'synthetic:0')
+        >>> check_openclip_checkpoint(TINY_ARCH, "synthetic:3").seed
+        3
     """
     open_clip = import_open_clip()
     if arch == TINY_ARCH and arch not in open_clip.list_models():
@@ -112,38 +147,94 @@ def load_openclip(arch: str, checkpoint: str | Path) -> LoadedOpenCLIP:
     if arch not in open_clip.list_models():
         raise CheckpointError(f"unknown open_clip architecture {arch!r} (open_clip.list_models())")
     spec = str(checkpoint)
-    if match := _SYNTHETIC.fullmatch(spec):
-        with torch.random.fork_rng(devices=[]):  # the caller's RNG stream is left as it was
-            torch.manual_seed(int(match.group(1)))
-            model = open_clip.create_model(arch, pretrained=None)
-        return LoadedOpenCLIP(model.eval(), arch, "synthetic", spec, spec)
+    if spec.startswith(_SYNTHETIC_PREFIX):
+        if not (match := _SYNTHETIC.fullmatch(spec)):
+            raise CheckpointError(
+                f"need a non-negative integer seed, got {spec!r}; use e.g. --checkpoint synthetic:0"
+            )
+        return OpenCLIPCheckpoint(spec, "synthetic", seed=int(match.group(1)), fingerprint=spec)
     if spec.startswith(_PRETRAINED):
         tag = spec[len(_PRETRAINED) :]
-        if tag not in open_clip.list_pretrained_tags_by_model(arch):
-            known = ", ".join(open_clip.list_pretrained_tags_by_model(arch)) or "none"
-            raise CheckpointError(
-                f"open_clip has no pretrained {tag!r} for {arch} (known: {known})"
-            )
-        try:
-            model = open_clip.create_model(arch, pretrained=tag, require_pretrained=True)
-        except Exception as exc:  # hub/network errors come in many types
-            raise CheckpointError(
-                f"could not fetch open_clip weights {arch}/{tag}: {exc.__class__.__name__}: {exc}. "
-                "Fetch them where the hub is reachable, then pass the local file as --checkpoint "
-                "(offline, HF_HUB_OFFLINE=1 makes this fail at once instead of after the hub's "
-                "retries)"
-            ) from exc
-        return LoadedOpenCLIP(model.eval(), arch, "official", f"openclip:{arch}:{tag}", spec)
-    path = Path(spec)
-    if not path.is_file():
-        raise CheckpointError(
-            f"checkpoint {spec!r} is neither a file nor synthetic:<seed> / pretrained:<tag>"
-        )
+        file = _pretrained_file(arch, tag)
+        return OpenCLIPCheckpoint(spec, "official", file=file, fingerprint=f"openclip:{arch}:{tag}")
+    return OpenCLIPCheckpoint(spec, "unverified", file=_readable_file(Path(spec).expanduser()))
+
+
+@functools.cache
+def _pretrained_file(arch: str, tag: str) -> Path:
+    """The hub's local copy of open_clip's ``arch``/``tag`` weights, fetched if need be (once per
+    process: the check before uvicorn and the load after it ask the hub once)."""
+    open_clip = import_open_clip()
+    tags = open_clip.list_pretrained_tags_by_model(arch)
+    if tag not in tags:
+        known = ", ".join(tags) or "none"
+        raise CheckpointError(f"open_clip has no pretrained {tag!r} for {arch} (known: {known})")
     try:
-        model = open_clip.create_model(arch, pretrained=str(path), require_pretrained=True)
-    except Exception as exc:  # unpickling and shape errors come in many types
-        raise CheckpointError(f"{path} is not an open_clip {arch} checkpoint: {exc}") from exc
-    return LoadedOpenCLIP(model.eval(), arch, "unverified", f"md5:{file_md5(path)}", spec)
+        file = open_clip.download_pretrained(open_clip.get_pretrained_cfg(arch, tag))
+    except Exception as exc:  # hub/network errors come in many types
+        reason = " ".join(f"{exc.__class__.__name__}: {exc}".split())  # one line
+        raise CheckpointError(
+            f"could not fetch open_clip weights {arch}/{tag}: {reason}. Fetch them where the hub "
+            "is reachable, then pass the local file as --checkpoint (offline, HF_HUB_OFFLINE=1 "
+            "makes this fail at once instead of after the hub's retries)"
+        ) from exc
+    if not file:
+        raise CheckpointError(f"open_clip names no download for {arch}/{tag}")
+    return Path(file)
+
+
+def _readable_file(path: Path) -> Path:
+    """``path`` if it is a file this process can read, else a one-line error naming the fix."""
+    specs = "--checkpoint takes synthetic:<seed>, pretrained:<tag> or an open_clip state-dict file"
+    if path.is_dir():
+        raise CheckpointError(f"checkpoint {path} is a directory; {specs}")
+    try:
+        with path.open("rb") as file:
+            file.read(1)
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint file not found: {path}; {specs}") from None
+    except OSError as exc:
+        raise CheckpointError(f"cannot read checkpoint {path}: {exc.strerror or exc}") from None
+    return path
+
+
+def load_openclip(arch: str, checkpoint: str | Path) -> LoadedOpenCLIP:
+    """Build ``arch`` with open_clip and load ``checkpoint`` into it.
+
+    Args:
+        arch: an open_clip model name (``open_clip.list_models()``) or :data:`TINY_ARCH`.
+        checkpoint: a spec of :func:`check_openclip_checkpoint`.
+
+    Raises:
+        CheckpointError: what the check refuses, or a file that does not fit the arch.
+
+    Example:
+        >>> loaded = load_openclip(TINY_ARCH, "synthetic:0")
+        >>> loaded.kind, loaded.fingerprint
+        ('synthetic', 'synthetic:0')
+    """
+    resolved = check_openclip_checkpoint(arch, checkpoint)
+    open_clip = import_open_clip()
+    if resolved.seed is not None:
+        with torch.random.fork_rng(devices=[]):  # the caller's RNG stream is left as it was
+            torch.manual_seed(resolved.seed)
+            model = open_clip.create_model(arch, pretrained=None)
+    else:
+        assert resolved.file is not None
+        try:
+            model = open_clip.create_model(
+                arch, pretrained=str(resolved.file), require_pretrained=True
+            )
+        except Exception as exc:  # unpickling and shape errors come in many types
+            reason = " ".join(str(exc).split())  # one line
+            raise CheckpointError(
+                f"{resolved.file} is not an open_clip {arch} checkpoint: {reason}"
+            ) from exc
+    fingerprint = resolved.fingerprint
+    if fingerprint is None:
+        assert resolved.file is not None
+        fingerprint = f"md5:{file_md5(resolved.file)}"
+    return LoadedOpenCLIP(model.eval(), arch, resolved.kind, fingerprint, resolved.spec)
 
 
 def openclip_backend(
@@ -170,6 +261,24 @@ def openclip_backend(
     size = parse_input_size(input_size) if input_size is not None else None
     placed, precision = resolve_precision(device, dtype)
     return OpenCLIPBackend(load_openclip(arch, checkpoint), placed, precision, size)
+
+
+def check(settings: Settings) -> None:
+    """The registry's check of the arch and the spec (:func:`check_openclip_checkpoint`)."""
+    assert settings.checkpoint is not None  # the settings refuse an openclip backend without one
+    check_openclip_checkpoint(settings.backend.partition(":")[2], settings.checkpoint)
+
+
+def build(settings: Settings) -> OpenCLIPBackend:
+    """The registry's build: ``--backend openclip:<arch> --checkpoint ... --input-size HxW``."""
+    assert settings.checkpoint is not None
+    return openclip_backend(
+        settings.backend,
+        settings.checkpoint,
+        device=settings.device,
+        dtype=settings.dtype,
+        input_size=settings.input_size,
+    )
 
 
 @functools.cache

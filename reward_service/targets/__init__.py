@@ -20,9 +20,10 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 from ..errors import InvalidInputError
+from ..options import Domain
 from .general import resolve_general
 from .llm import LLMAnswer, LLMResolver
 from .rules import resolve_rules
@@ -42,9 +43,7 @@ MAX_INSTRUCTION_CHARS = 1000
 """Longer text is refused: prompts are one sentence, and a bound keeps rules and LLM cheap."""
 
 Source = Literal["explicit", "rules", "llm"]
-Domain = Literal["minecraft", "general"]
-"""Which rules answer: Minecraft knowledge (MineCLIP) or domain-independent (other backends)."""
-DOMAINS: tuple[Domain, ...] = ("minecraft", "general")
+DOMAINS: tuple[Domain, ...] = get_args(Domain)
 Resolver = Literal["explicit", "rules-minecraft", "rules-general", "llm"]
 """Who answered, as ``/v1/targets`` reports it: the caller, one of the rule sets, or the LLM."""
 _RULES = {"minecraft": resolve_rules, "general": resolve_general}
