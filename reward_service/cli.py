@@ -28,9 +28,8 @@ from pydantic.fields import FieldInfo
 
 from .config import Settings
 from .errors import RewardServiceError
-from .options import RewardOptions
+from .options import RewardOptions, default_weights_path
 from .overlay import MAP_SCALES
-from .weights_fetch import default_weights_path
 
 log = logging.getLogger("reward_service")
 

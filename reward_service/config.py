@@ -16,9 +16,7 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from . import options as _options
 from .backends.registry import BACKENDS, backend_kind, backend_pattern, backend_spellings
-from .weights_fetch import OFFICIAL_ATTN_URL, default_weights_path
-
-DEFAULT_CACHE_DIR = Path("~/.cache/reward-service")
+from .options import DEFAULT_CACHE_DIR, OFFICIAL_ATTN_URL, default_weights_path
 
 
 class BatchingSettings(BaseModel):

@@ -38,13 +38,12 @@ from . import frames as frame_input
 from .backends import FrameFeatures, VideoRewardBackend, VisionLanguageBackend
 from .backends.mineclip import TORCH_DTYPES, MineCLIPBackend
 from .backends.registry import resolver_domain
-from .config import DEFAULT_CACHE_DIR
 from .errors import InvalidInputError, NotObjectCentricError, UnknownOptionError
 from .hardware import resolve_precision
 from .models.checkpoint import LoadedModel, load_model
 from .models.config import MINECLIP_ATTN, MineCLIPConfig
 from .models.mineclip import ImageTowers, MineCLIP
-from .options import RewardOptions, WeightsKind, check_top_words
+from .options import DEFAULT_CACHE_DIR, RewardOptions, WeightsKind, check_top_words
 from .rewards.focal import focal_kernel
 from .rewards.video import video_reward
 from .scoring import TopWords, score_frames

@@ -11,6 +11,7 @@ prompt templates) are not here: they belong to its backend (:mod:`reward_service
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from pathlib import Path
 from typing import Literal, get_args
 
 from .errors import InvalidInputError, UnknownOptionError
@@ -35,6 +36,30 @@ WEIGHTS_KINDS: tuple[str, ...] = get_args(WeightsKind)
 Domain = Literal["minecraft", "general"]
 """Which rules resolve instructions to targets: Minecraft knowledge or domain-independent ones
 (each backend kind names its own in :data:`reward_service.backends.registry.BACKENDS`)."""
+
+# ----------------------------------------------------------------------- caches, weights
+
+DEFAULT_CACHE_DIR = Path("~/.cache/reward-service")
+"""Where the official weights (``weights/``) and the text-feature caches (``text/``) live."""
+
+# Google Drive's direct-download form of the link in the MineCLIP README (MineDojo/MineCLIP).
+# Drive links are not stable for scripted downloads (quota pages, virus-scan interstitials), so
+# this is only a default: pass ``url=`` (e.g. a mirror or an internal artifact store) to override.
+OFFICIAL_ATTN_URL = (
+    "https://drive.google.com/uc?export=download&id=1uaZM1ZLBz2dZWcn85rZmjP7LV6Sg5PZW"
+)
+OFFICIAL_ATTN_FILENAME = "attn.pth"
+
+
+def default_weights_path(cache_dir: Path) -> Path:
+    """Return where the official checkpoint lives inside ``cache_dir``.
+
+    One fixed layout lets the CLI, the server and the docs agree on where to look
+    without each carrying its own path logic (here, not in the downloader, so that the
+    settings know it without loading an HTTP client).
+    """
+    return Path(cache_dir) / "weights" / OFFICIAL_ATTN_FILENAME
+
 
 # ------------------------------------------------------------------------ precision, device
 

@@ -25,16 +25,10 @@ from tqdm import tqdm
 from .drive_page import HostPage, looks_like_html, read_host_page
 from .errors import WeightsFetchError
 from .models.digest import OFFICIAL_ATTN_MD5, file_md5, md5_of
+from .options import OFFICIAL_ATTN_FILENAME, OFFICIAL_ATTN_URL
 
 logger = logging.getLogger(__name__)
 
-# Google Drive's direct-download form of the link in the MineCLIP README (MineDojo/MineCLIP).
-# Drive links are not stable for scripted downloads (quota pages, virus-scan interstitials), so
-# this is only a default: pass ``url=`` (e.g. a mirror or an internal artifact store) to override.
-OFFICIAL_ATTN_URL = (
-    "https://drive.google.com/uc?export=download&id=1uaZM1ZLBz2dZWcn85rZmjP7LV6Sg5PZW"
-)
-OFFICIAL_ATTN_FILENAME = "attn.pth"
 MINECLIP_README = "https://github.com/MineDojo/MineCLIP"
 
 _CHUNK_BYTES = 1 << 16
@@ -47,15 +41,6 @@ _MAX_PAGE_BYTES = 1 << 20  # an interstitial is a few kB; never buffer a whole m
 
 class _TransientError(Exception):
     """A failure worth retrying (5xx, truncated body, inconsistent resume)."""
-
-
-def default_weights_path(cache_dir: Path) -> Path:
-    """Return where the official checkpoint lives inside ``cache_dir``.
-
-    One fixed layout lets the CLI, the server and the docs agree on where to look
-    without each carrying its own path logic.
-    """
-    return Path(cache_dir) / "weights" / OFFICIAL_ATTN_FILENAME
 
 
 def _error(what: str, dest: Path) -> WeightsFetchError:

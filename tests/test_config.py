@@ -9,8 +9,8 @@ import pytest
 import torch
 from pydantic import SecretStr, ValidationError
 
-from reward_service.config import DEFAULT_CACHE_DIR, Settings
-from reward_service.weights_fetch import OFFICIAL_ATTN_FILENAME
+from reward_service.config import Settings
+from reward_service.options import DEFAULT_CACHE_DIR, OFFICIAL_ATTN_FILENAME
 
 SECRET = "sk-do-not-log-me-4242"
 

@@ -134,9 +134,31 @@ def test_repo_layering_the_package_root_still_exports_the_engine():
 )
 def test_repo_layering_light_entry_points_do_not_load_torch(code):
     """Settings, errors, the batcher and ``reward-service --help`` answer in a fraction of a
-    second: torch (and the downloader's httpx) load only when a model or a server is needed."""
+    second: torch (and the downloader's httpx) load only when a model or a server is needed
+    (``reward_service.testing`` is the one that starts servers: httpx is its job)."""
     loaded = loaded_after(code)
     assert "torch" not in loaded, f"`{code}` loads torch"
+    if "testing" not in code:
+        assert "httpx" not in loaded, f"`{code}` loads httpx"
+
+
+def test_repo_layering_the_settings_do_not_import_the_downloader():
+    """``config.py`` knows where the official weights live and where they come from
+    (``options.py``), not how they are fetched."""
+    downloader = {"reward_service.weights_fetch", "reward_service.drive_page", "httpx", "tqdm"}
+    imported = {name for name, _, _ in imports(PACKAGE / "config.py")}
+    assert not imported & downloader, sorted(imported & downloader)
+    assert not loaded_after("import reward_service.config") & downloader
+
+
+def test_repo_layering_the_engine_loads_neither_httpx_nor_the_settings():
+    """The in-process API (RL code, ``relabel``) is below the server: it needs no HTTP client
+    (the LLM resolver's loads when one is configured) and no ``Settings``."""
+    loaded = loaded_after("import reward_service.engine")
+    assert "reward_service.engine" in loaded
+    assert not loaded & {"httpx", "reward_service.config"}, sorted(
+        loaded & {"httpx", "reward_service.config"}
+    )
 
 
 def test_repo_layering_the_client_loads_without_torch_or_the_server():

@@ -22,12 +22,8 @@ from urllib.parse import parse_qsl, urlsplit
 import pytest
 
 from reward_service.errors import WeightsFetchError
-from reward_service.weights_fetch import (
-    OFFICIAL_ATTN_FILENAME,
-    default_weights_path,
-    fetch_weights,
-    file_md5,
-)
+from reward_service.options import OFFICIAL_ATTN_FILENAME, default_weights_path
+from reward_service.weights_fetch import fetch_weights, file_md5
 from tests.servers import QuietHTTPServer
 
 DRIVE_ID = "1uaZM1ZLBz2dZWcn85rZmjP7LV6Sg5PZW"

@@ -20,12 +20,11 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import TYPE_CHECKING, Any, Literal, get_args
 
 from ..errors import InvalidInputError
 from ..options import Domain
 from .general import resolve_general
-from .llm import LLMAnswer, LLMResolver
 from .rules import resolve_rules
 
 __all__ = [
@@ -44,9 +43,23 @@ MAX_INSTRUCTION_CHARS = 1000
 
 Source = Literal["explicit", "rules", "llm"]
 DOMAINS: tuple[Domain, ...] = get_args(Domain)
+
 Resolver = Literal["explicit", "rules-minecraft", "rules-general", "llm"]
 """Who answered, as ``/v1/targets`` reports it: the caller, one of the rule sets, or the LLM."""
 _RULES = {"minecraft": resolve_rules, "general": resolve_general}
+
+if TYPE_CHECKING:
+    from .llm import LLMAnswer, LLMResolver
+
+
+def __getattr__(name: str) -> Any:
+    """``LLMResolver`` and ``LLMAnswer`` load with their HTTP client (httpx) on first use: the
+    engine and the rules need neither (``tests/test_layering.py``)."""
+    if name in ("LLMAnswer", "LLMResolver"):
+        from . import llm
+
+        return getattr(llm, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
