@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import platform
 import statistics
 import tempfile
 from collections.abc import Callable
@@ -37,12 +36,20 @@ import numpy as np
 import torch
 
 from bench.flops import dense_gflop_per_frame
-from bench.run import frames_batch, interleaved, matmul_peak, paired_ratio, summary
+from bench.machine import machine_facts
+from bench.run import (
+    PEAK_DTYPES,
+    frames_batch,
+    interleaved,
+    matmul_round,
+    paired_ratio,
+    peak_gflops,
+    summary,
+)
 from reward_client import RewardClient
 from reward_service.backends.mineclip import MineCLIPBackend
 from reward_service.backends.openclip import TINY_ARCH, OpenCLIPBackend, load_openclip
 from reward_service.engine import RewardEngine
-from reward_service.hardware import cpu_has_fast_bf16
 from reward_service.models.checkpoint import LoadedModel
 from reward_service.models.config import MINECLIP_ATTN
 from reward_service.models.synthetic import synthetic_model
@@ -70,15 +77,16 @@ def screens(count: int) -> np.ndarray:
 
 
 def image_side(args: argparse.Namespace, vit, peak: dict[str, float]) -> dict:
+    device = args.device
     mineclip = LoadedModel(
         synthetic_model(MINECLIP_ATTN), "synthetic", "synthetic:0", "synthetic:0"
     )
     backends = {
-        "mineclip 160x256 (10x16)": MineCLIPBackend(mineclip, torch.device("cpu"), "float32"),
-        "openclip ViT-B-16 224x224 (14x14)": OpenCLIPBackend(vit),
-        "openclip ViT-B-16 240x320 (15x20)": OpenCLIPBackend(vit, input_size=SCREEN),
+        "mineclip 160x256 (10x16)": MineCLIPBackend(mineclip, torch.device(device), "float32"),
+        "openclip ViT-B-16 224x224 (14x14)": OpenCLIPBackend(vit, device),
+        "openclip ViT-B-16 240x320 (15x20)": OpenCLIPBackend(vit, device, input_size=SCREEN),
         f"openclip {TINY_ARCH} 240x320 (15x20)": OpenCLIPBackend(
-            load_openclip(TINY_ARCH, "synthetic:0"), input_size=SCREEN
+            load_openclip(TINY_ARCH, "synthetic:0"), device, input_size=SCREEN
         ),
     }
     inputs = {name: random_frames(backend, args.batch) for name, backend in backends.items()}
@@ -86,7 +94,9 @@ def image_side(args: argparse.Namespace, vit, peak: dict[str, float]) -> dict:
         name: (lambda b=backend, f=inputs[name]: b.encode_frames(f))
         for name, backend in backends.items()
     }
+    calls["peak/float32"] = matmul_round(torch.float32, device)  # the ceiling, same rounds
     durations = interleaved(calls, args.seconds * 2)  # alternating rounds: comparable rows
+    peak["image_side_float32"] = peak_gflops(durations.pop("peak/float32"))
     rows = {}
     for name, backend in backends.items():
         fps = args.batch / statistics.median(durations[name])
@@ -94,7 +104,7 @@ def image_side(args: argparse.Namespace, vit, peak: dict[str, float]) -> dict:
         rows[name] = {
             "frames_per_s": round(fps, 2),
             "gflop_per_frame": round(gflop, 2),
-            "roofline_fraction_float32": round(fps * gflop / peak["float32"], 3),
+            "roofline_fraction_float32": round(fps * gflop / peak["image_side_float32"], 3),
         }
         print(
             f"{name:40s} {fps:8.2f} frames/s  {gflop:6.2f} GFLOP/frame  "
@@ -113,9 +123,14 @@ def in_process(args: argparse.Namespace, engines: dict[str, RewardEngine]) -> di
             dtype: (lambda e=engine, f=frames: e.rewards(f, targets=TARGET))
             for dtype, engine in engines.items()
         }
+        for dtype in engines:
+            fns[f"peak/{dtype}"] = matmul_round(PEAK_DTYPES[dtype], args.device)
         durations = interleaved(fns, args.seconds * 2)
         for dtype in engines:
             out[f"{dtype}/{batch}"] = summary(durations[dtype], batch)
+            out[f"{dtype}/{batch}"]["peak_gflops_in_rounds"] = peak_gflops(
+                durations[f"peak/{dtype}"]
+            )
         bf16, fp32 = out[f"bfloat16/{batch}"], out[f"float32/{batch}"]
         out[f"bf16_vs_fp32/{batch}"] = paired_ratio(bf16, fp32)
         print(
@@ -144,7 +159,14 @@ def over_http(args: argparse.Namespace, engines: dict[str, RewardEngine], cache:
             cache,
             preset="attn",
             dtype=dtype,
-            args=("--backend", "openclip:ViT-B-16", "--input-size", f"{SCREEN[0]}x{SCREEN[1]}"),
+            args=(
+                "--backend",
+                "openclip:ViT-B-16",
+                "--input-size",
+                f"{SCREEN[0]}x{SCREEN[1]}",
+                "--device",
+                args.device,
+            ),
         )
         server.start(timeout_s=600)
         try:
@@ -184,26 +206,19 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=None, help="timing per configuration")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--threads", type=int, default=min(2, torch.get_num_threads()))
+    parser.add_argument("--device", default="cpu", help="cpu or cuda (bench/gpu_check.sh)")
+    parser.add_argument("--output", type=Path, default=RESULTS)
     args = parser.parse_args()
     args.seconds = args.seconds or (3.0 if args.quick else 8.0)
     torch.set_num_threads(args.threads)
     logging.getLogger("open_clip").setLevel(logging.ERROR)
     logging.getLogger().setLevel(logging.ERROR)  # open_clip's "no pretrained weights" warning
 
-    print("matmul peak ...", flush=True)
-    peak = {
-        "float32": matmul_peak(torch.float32, args.seconds),
-        "bfloat16": matmul_peak(torch.bfloat16, args.seconds),
-    }
+    peak: dict[str, float] = {}  # each timed in the rounds of the figures it bounds
     vit = load_openclip("ViT-B-16", "synthetic:0")
     report: dict = {
         "what": "synthetic weights; frames/s, FLOPs counted on a real call, shares in same rounds",
-        "machine": {
-            "processor": platform.processor() or platform.machine(),
-            "threads": torch.get_num_threads(),
-            "torch": torch.__version__,
-            "fast_bf16": cpu_has_fast_bf16(),  # False: bfloat16 is emulated on this CPU
-        },
+        "machine": machine_facts(args.device, torch.get_num_threads()),
         "batch": args.batch,
         "peak_gflops": peak,
         "image_side_float32": image_side(args, vit, peak),
@@ -211,7 +226,7 @@ def main() -> None:
     cache = Path(tempfile.mkdtemp(prefix="bench-openclip-"))
     engines = {
         dtype: RewardEngine(
-            OpenCLIPBackend(vit, dtype=dtype, input_size=SCREEN),
+            OpenCLIPBackend(vit, args.device, dtype=dtype, input_size=SCREEN),
             cache_dir=cache / "text",
             resolver=TargetResolver(domain="general"),
         )
@@ -225,13 +240,16 @@ def main() -> None:
         dtype: report["vit_b16_240x320_in_process"][f"{dtype}/{args.batch}"]["frames_per_s"]
         for dtype in DTYPES
     }
+    rows = report["vit_b16_240x320_in_process"]
     report["vit_b16_240x320_roofline_fraction"] = {
-        dtype: fps[dtype] * gflop / peak[dtype] for dtype in DTYPES
+        dtype: fps[dtype] * gflop / rows[f"{dtype}/{args.batch}"]["peak_gflops_in_rounds"]
+        for dtype in DTYPES
     }
+    peak.update({dtype: rows[f"{dtype}/{args.batch}"]["peak_gflops_in_rounds"] for dtype in DTYPES})
     report["vit_b16_240x320_http"] = over_http(args, engines, cache)
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "openclip_backends.json").write_text(json.dumps(report, indent=2) + "\n")
-    print(f"wrote {RESULTS / 'openclip_backends.json'}")
+    args.output.mkdir(parents=True, exist_ok=True)
+    (args.output / "openclip_backends.json").write_text(json.dumps(report, indent=2) + "\n")
+    print(f"wrote {args.output / 'openclip_backends.json'}")
 
 
 if __name__ == "__main__":

@@ -16,7 +16,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
-from bench.run import DENSE_GFLOP_PER_FRAME, RESULTS
+from bench.machine import describe
+from bench.run import DENSE_GFLOP_PER_FRAME, RESULTS, peak_for
 
 START, END = "<!-- perf:start -->", "<!-- perf:end -->"
 OPENCLIP_START, OPENCLIP_END = "<!-- perf-openclip:start -->", "<!-- perf-openclip:end -->"
@@ -28,7 +29,18 @@ def fps(value: float) -> str:
 
 def render(report: dict, source: str) -> str:
     inproc, service, ratios = report["in_process"], report["service"], report["ratios"]
-    peak = report["peak_gflops"]
+    peak = {dtype: peak_for(report, f"{dtype}/4") for dtype in ("float32", "bfloat16")}
+    machine = report["machine"]
+    cpu = (
+        describe(machine)
+        if "cpu" in machine
+        else "a 2-core CPU with AMX/AVX-512-BF16 (the run predates reports naming their CPU)"
+    )
+    peak_timing = (
+        "timed in the same alternating rounds as the batch-4 figures"
+        if "peak_gflops_in_rounds" in report
+        else "timed once before the model's figures"
+    )
     rows = []
     for b in (1, 4, 16, 64):
         rows.append(
@@ -66,8 +78,8 @@ def render(report: dict, source: str) -> str:
     text = report["text_per_word_s"]
     startup = report["startup_s"]
     return f"""{START}
-One run of `python -m bench.run` (rendered by `python -m bench.report --readme README.md`) on this
-2-core CPU (AMX/AVX-512-BF16), full-size MineCLIP with `synthetic:0` weights (weights do not change
+One run of `python -m bench.run` (rendered by `python -m bench.report --readme README.md`) on
+{cpu}, full-size MineCLIP with `synthetic:0` weights (weights do not change
 speed). Throughput on this VM drifts by up to ~25 % over minutes, so every ratio
 compares configurations measured **in alternating rounds** (one call of each per round, for
 several seconds): fp32 against bf16 against the naive loop in-process, and each HTTP figure against
@@ -75,8 +87,8 @@ the in-process engine timed in the same rounds. The benchmark's clients run on t
 the server, so HTTP figures are conservative. Raw numbers:
 [`{source}/bench.json`]({source}/bench.json), plot: [`{source}/bench.png`]({source}/bench.png).
 
-Roofline: matmul peak measured in the same run {peak["float32"]:.0f} GFLOP/s fp32 and
-{peak["bfloat16"]:.0f} GFLOP/s bf16 (AMX); the dense path costs {DENSE_GFLOP_PER_FRAME:.1f} GFLOP per
+Roofline: matmul peak ({peak_timing}) {peak["float32"]:.0f} GFLOP/s fp32 and
+{peak["bfloat16"]:.0f} GFLOP/s bf16; the dense path costs {DENSE_GFLOP_PER_FRAME:.1f} GFLOP per
 frame, so the ceilings are {peak["float32"] / DENSE_GFLOP_PER_FRAME:.1f} and
 {peak["bfloat16"] / DENSE_GFLOP_PER_FRAME:.0f} frames/s. In-process fp32 reaches
 {ratios["roofline_fraction/float32/4"]:.0%} of its ceiling at batch 4, bf16
@@ -129,15 +141,27 @@ nothing; in bf16 (inductor, with or without freezing) it took 16–31 s per batc
 to compile and then ran about as fast as the packed eager path, which needs no compiling (and
 inductor cannot lower the packed weights). The bf16 precision bound is tested against the goldens.
 
-On a CUDA machine: `bash bench/gpu_check.sh` (< 5 min, one summary line; not run yet: no GPU has
-been available to this project).
+On a CUDA machine: `bash bench/gpu_check.sh --prepare` where PyPI is reachable (the wheels the GPU
+image lacks, into `bench/gpu_wheels/`), then `bash bench/gpu_check.sh` there with that folder
+carried: MineCLIP and the OpenCLIP backend on CUDA, < 10 min, one summary line each (not run yet:
+no GPU has been available to this project).
 """
 
 
 def render_openclip(report: dict, source: str) -> str:
     """The backends' section from ``bench.openclip_backends``'s report."""
     peak, batch = report["peak_gflops"], report["batch"]
-    fast_bf16 = report["machine"]["fast_bf16"]
+    machine = report["machine"]
+    fast_bf16 = machine["fast_bf16"]
+    in_rounds = "peak_gflops_in_rounds" in report["vit_b16_240x320_in_process"][f"float32/{batch}"]
+    cpu = describe(machine) if "cpu" in machine else "a 2-core CPU"
+    ceiling_note = (
+        "the peak is timed in the same alternating rounds as these figures"
+        if in_rounds
+        else "the peak is one 2048² matmul timed minutes earlier on a VM whose speed drifts\n"
+        "by tens of percent, so a share near or above 100% means this ceiling is approximate, "
+        "not that the\nmodel beats the matmul"
+    )
     image = [
         f"| {name} | {row['frames_per_s']:.2f} | {row['gflop_per_frame']:.3g} "
         f"| {row['roofline_fraction_float32']:.0%} |"
@@ -166,10 +190,10 @@ def render_openclip(report: dict, source: str) -> str:
     return f"""{OPENCLIP_START}
 One run of `python -m bench.openclip_backends` (rendered by `python -m bench.report --readme
 README.md`; raw numbers: [`{source}/openclip_backends.json`]({source}/openclip_backends.json))
-on a 2-core CPU {bf16_note}; synthetic weights. FLOPs per frame are counted by torch's
+on {cpu}, {bf16_note}; synthetic weights. FLOPs per frame are counted by torch's
 `FlopCounterMode` on a real call (`bench/flops.py`: matrix products, convolutions and attention);
 the ceiling is that count against the matmul peak measured in the same run
-({peak["float32"]:.0f} GFLOP/s fp32, {peak["bfloat16"]:.0f} GFLOP/s bf16).
+({peak["float32"]:.0f} GFLOP/s fp32, {peak["bfloat16"]:.0f} GFLOP/s bf16{"; each row's ceiling timed in its own rounds" if in_rounds else ""}).
 
 Image side (`encode_frames`, fp32, batch {batch}, median of alternating rounds):
 
@@ -179,9 +203,7 @@ Image side (`encode_frames`, fp32, batch {batch}, median of alternating rounds):
 
 OpenCLIP ViT-B-16 at 240×320 (15×20), the whole `RewardEngine.rewards` in process, fp32 and bf16
 in alternating rounds (the ceiling shares at batch {batch}: fp32 {roof["float32"]:.0%}, bf16
-{roof["bfloat16"]:.0%}; the peak is one 2048² matmul timed minutes earlier on a VM whose speed drifts
-by tens of percent, so a share near or above 100% means this ceiling is approximate, not that the
-model beats the matmul); bf16 against fp32 on {deviation["frames"]} real frames: maps differ by at most
+{roof["bfloat16"]:.0%}; {ceiling_note}); bf16 against fp32 on {deviation["frames"]} real frames: maps differ by at most
 {deviation["max_abs_map"]:.1e}, rewards by {deviation["max_abs_reward"]:.1e} (the tested bound: 1e-2 and 5e-4):
 
 | batch | fp32 frames/s | bf16 frames/s | bf16 / fp32 |

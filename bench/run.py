@@ -26,6 +26,7 @@ import httpx
 import numpy as np
 import torch
 
+from bench.machine import machine_facts
 from bench.naive_copl import NaiveCOPL
 from reward_client import RewardClient
 from reward_service.engine import RewardEngine
@@ -38,6 +39,7 @@ from reward_service.testing import ServerProcess
 from reward_service.vocabulary import default_vocabulary
 
 RESULTS = Path(__file__).parent / "results"
+PEAK_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 FRAMES_DIR = Path(__file__).resolve().parents[1] / "tests" / "data" / "frames"  # read as data
 # The roofline's denominator: COPL's dense path per frame (bench/naive_copl.py), counted by hand at
 # 2 FLOP per multiply-add, less the 1.1 GFLOP of its wasted passes that ours skips exactly.
@@ -111,17 +113,33 @@ def synchronize(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def matmul_peak(dtype: torch.dtype, seconds: float, device: str = "cpu") -> float:
-    a = torch.randn(2048, 2048, dtype=dtype, device=device)
-    b = torch.randn(2048, 2048, dtype=dtype, device=device)
+MATMUL_SIZE = 2048
+MATMUL_GFLOP = 10 * 2 * MATMUL_SIZE**3 / 1e9  # one call of :func:`matmul_round`
+
+
+def matmul_round(dtype: torch.dtype, device: str = "cpu") -> Callable[[], None]:
+    """Ten 2048² matrix products: the roofline's peak as one more configuration of an
+    :func:`interleaved` run, so that it is timed in the same rounds as the model it bounds
+    (timed minutes apart on a drifting VM, shares above 100 % appeared)."""
+    a = torch.randn(MATMUL_SIZE, MATMUL_SIZE, dtype=dtype, device=device)
+    b = torch.randn(MATMUL_SIZE, MATMUL_SIZE, dtype=dtype, device=device)
 
     def ten() -> None:
         for _ in range(10):
             torch.mm(a, b)
         synchronize(device)
 
-    durations = timed(ten, seconds)
-    return 10 * 2 * 2048**3 / statistics.median(durations) / 1e9
+    return ten
+
+
+def peak_gflops(durations: list[float]) -> float:
+    """GFLOP/s of :func:`matmul_round` calls (their median)."""
+    return MATMUL_GFLOP / statistics.median(durations)
+
+
+def matmul_peak(dtype: torch.dtype, seconds: float, device: str = "cpu") -> float:
+    """The matmul peak timed alone (a first look; rooflines use the in-round figure)."""
+    return peak_gflops(timed(matmul_round(dtype, device), seconds))
 
 
 def read_frame(relative: str) -> np.ndarray:
@@ -203,11 +221,7 @@ def run(args: argparse.Namespace) -> dict:
     seconds = args.seconds
     batches = [1, 4, 16] if args.quick else [1, 4, 16, 64]
     device = args.device
-    report: dict = {
-        "machine": {"threads": args.threads, "torch": torch.__version__, "device": device}
-    }
-    if device.startswith("cuda"):
-        report["machine"]["gpu"] = torch.cuda.get_device_name()
+    report: dict = {"machine": machine_facts(device, args.threads)}
     print("matmul peak ...", flush=True)
     report["peak_gflops"] = {
         "float32": matmul_peak(torch.float32, seconds, device),
@@ -248,7 +262,7 @@ def run(args: argparse.Namespace) -> dict:
     def naive_step() -> None:
         naive.encode_and_segment(preprocess(torch.from_numpy(envs), device=device), text).cpu()
 
-    report["in_process"] = {}
+    report["in_process"], report["peak_gflops_in_rounds"] = {}, {}
     for batch in batches:
         print(f"in-process float32 / bfloat16 batch {batch} ...", flush=True)
         frames = frames_batch(batch)
@@ -258,9 +272,14 @@ def run(args: argparse.Namespace) -> dict:
         }
         if batch == 4:
             fns["naive"] = naive_step
+        for dtype, torch_dtype in PEAK_DTYPES.items():
+            fns[f"peak/{dtype}"] = matmul_round(torch_dtype, device)
         durations = interleaved(fns, seconds * 2)
         for dtype in engines:
             report["in_process"][f"{dtype}/{batch}"] = summary(durations[dtype], batch)
+            report["peak_gflops_in_rounds"][f"{dtype}/{batch}"] = peak_gflops(
+                durations[f"peak/{dtype}"]
+            )
         if batch == 4:
             report["naive_copl_4_envs"] = summary(durations["naive"], 4)
 
@@ -343,11 +362,16 @@ def ratios(report: dict, batches: list[int]) -> dict[str, float]:
             out[f"service_{dtype}_{kind}_vs_inprocess/batch{size}"] = paired_ratio(
                 value, baseline[f"{dtype}/{size}"]
             )
-    peak = report["peak_gflops"]
     for key, value in fps.items():
-        dtype = key.split("/")[0]
-        out[f"roofline_fraction/{key}"] = value * DENSE_GFLOP_PER_FRAME / peak[dtype]
+        out[f"roofline_fraction/{key}"] = value * DENSE_GFLOP_PER_FRAME / peak_for(report, key)
     return out
+
+
+def peak_for(report: dict, key: str) -> float:
+    """The matmul peak a ``dtype/batch`` figure is held against: the one timed in its own
+    rounds where the run has it (since issue 28), else the run's up-front peak."""
+    in_rounds = report.get("peak_gflops_in_rounds", {})
+    return in_rounds[key] if key in in_rounds else report["peak_gflops"][key.split("/")[0]]
 
 
 def plot(report: dict, path: Path) -> None:
