@@ -19,10 +19,10 @@ WHEELS=bench/gpu_wheels
 # What the server, the client and the OpenCLIP backend import that the GPU image lacks (its
 # package list: the device tool's KINDS.md; it has torch, torchvision, numpy, opencv, httpx, timm,
 # huggingface_hub, safetensors, regex, tqdm, msgpack, pyyaml, prometheus-client), plus the build
-# backend for the editable installs. The offline install below fails loudly if one is missing.
+# backend for the editable installs (their isolated build sees only these). The offline install below fails loudly if one is missing.
 REQUIREMENTS=(
-    "setuptools>=77" wheel
-    fastapi starlette annotated-doc uvicorn
+    "setuptools>=77" wheel packaging
+    fastapi starlette annotated-doc opentelemetry-api uvicorn
     pydantic pydantic-core pydantic-settings annotated-types typing-inspection typing-extensions
     python-dotenv ftfy wcwidth fastapi-offline "open_clip_torch>=3.3,<4"
 )
@@ -44,16 +44,23 @@ if [ ! -d "$WHEELS" ]; then
     echo "no $WHEELS: run 'bash bench/gpu_check.sh --prepare' where PyPI is reachable, then carry it" >&2
     exit 2
 fi
+python3 -c "import torch" || { echo "no torch on this machine's python3" >&2; exit 2; }
+# The machine's python3 may itself be a venv (the GPU image's is), whose packages a
+# --system-site-packages venv would not see: a .pth file puts its site-packages behind ours.
+IMAGE_SITE=$(python3 -c 'import site; print(site.getsitepackages()[0])')
 VENV=${GPU_VENV:-/tmp/reward-gpu-venv}
-python3 -m venv --system-site-packages "$VENV"
+python3 -m venv "$VENV"
 # shellcheck disable=SC1091
 source "$VENV/bin/activate"
-python -c "import torch" || { echo "no torch on this machine's python3" >&2; exit 2; }
+echo "$IMAGE_SITE" >"$(python -c 'import site; print(site.getsitepackages()[0])')/gpu-image.pth"
+python -c "import torch" || { echo "the venv does not see the image's torch" >&2; exit 2; }
 pip install --quiet --no-index --find-links "$WHEELS" -e . -e ./client "open_clip_torch>=3.3,<4"
 python - <<'PY'
 import importlib, torch
-for name in ("reward_service.app", "reward_client", "open_clip"):
+from reward_service.backends.openclip_import import import_open_clip
+for name in ("reward_service.app", "reward_client"):
     importlib.import_module(name)  # the install is complete: nothing missing offline
+import_open_clip()  # as the backend imports it (a torchvision built for another torch is handled)
 print("installed offline; torch", torch.__version__, "cuda", torch.version.cuda)
 PY
 if [ "${1:-}" = "--install-only" ]; then
