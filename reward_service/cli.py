@@ -257,6 +257,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--check", action="store_true", help="exit 1 if the file differs from the app's schema"
     )
 
+    from .labelled.record import add_arguments as add_record_arguments
+
+    add_record_arguments(
+        commands.add_parser("record-vizdoom", help="record labelled ViZDoom episodes (masks)")
+    )
+
     commands.add_parser("settings", help="print every setting as a Markdown table (for the README)")
 
     weights = commands.add_parser("weights", help="manage the official MineCLIP checkpoint")
@@ -591,6 +597,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             assert settings is not None
             return cmd_relabel(args, settings, reward_option_values(args))
+        if args.command == "record-vizdoom":
+            from .labelled.record import run as cmd_record_vizdoom
+
+            return cmd_record_vizdoom(args)
         if args.command == "openapi":
             return cmd_openapi(args)
         if args.command == "settings":
