@@ -17,6 +17,7 @@ Everything loads with ``allow_pickle=False``.
 from __future__ import annotations
 
 import json
+import zipfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -123,7 +124,7 @@ def load_labelled(path: Path) -> LabelledEpisode:
                 )
             frames, labels = archive["frames"], archive["labels"]
             objects, meta = json.loads(str(archive["objects"])), json.loads(str(archive["meta"]))
-    except (OSError, ValueError) as exc:
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
         raise InvalidInputError(f"{path}: cannot read a labelled episode ({exc})") from exc
     if frames.dtype != np.uint8 or frames.ndim != 4 or labels.shape != frames.shape[:3]:
         raise InvalidInputError(

@@ -221,7 +221,9 @@ def record(job: RecordJob, progress: bool = True) -> dict[str, Any]:
                 arrays, meta = record_episode(job, scenario, n, words, on_frame=bar.update)
                 path = job.out / meta["split"] / f"{scenario}-{job.seed}-{n}.npz"
                 path.parent.mkdir(exist_ok=True)
-                np.savez_compressed(path, **arrays)
+                partial = path.with_name(path.stem + ".partial.npz")  # readers never see half
+                np.savez_compressed(partial, **arrays)
+                partial.replace(path)
                 for listed in json.loads(str(arrays["objects"])):
                     classes.update({o["name"] for o in listed})
                 episodes.append({"path": str(path.relative_to(job.out)), **meta})
