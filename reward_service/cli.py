@@ -263,6 +263,12 @@ def build_parser() -> argparse.ArgumentParser:
         commands.add_parser("record-vizdoom", help="record labelled ViZDoom episodes (masks)")
     )
 
+    from .evaluation.evaluate import add_arguments as add_evaluate_arguments
+
+    add_evaluate_arguments(
+        commands.add_parser("evaluate", help="score a service's maps on labelled episodes")
+    )
+
     commands.add_parser("settings", help="print every setting as a Markdown table (for the README)")
 
     weights = commands.add_parser("weights", help="manage the official MineCLIP checkpoint")
@@ -601,6 +607,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .labelled.record import run as cmd_record_vizdoom
 
             return cmd_record_vizdoom(args)
+        if args.command == "evaluate":
+            from .evaluation.evaluate import run as cmd_evaluate
+
+            return cmd_evaluate(args)
         if args.command == "openapi":
             return cmd_openapi(args)
         if args.command == "settings":

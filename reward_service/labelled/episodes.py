@@ -106,6 +106,10 @@ def patch_fractions(mask: np.ndarray, grid: tuple[int, int]) -> np.ndarray:
     if mask.ndim != 2:
         raise ValueError(f"mask must be [H, W], got shape {list(mask.shape)}")
     rows, cols = grid
+    height, width = mask.shape
+    if height % rows == 0 and width % cols == 0:  # whole pixels per patch: the same, faster
+        blocks = mask.reshape(rows, height // rows, cols, width // cols)
+        return blocks.mean(axis=(1, 3), dtype=np.float64).astype(np.float32)
     by_row = _overlaps(mask.shape[0], rows)  # [rows, H]
     by_col = _overlaps(mask.shape[1], cols)  # [cols, W]
     fractions = by_row @ mask.astype(np.float64) @ by_col.T  # [rows, cols]
