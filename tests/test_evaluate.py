@@ -63,7 +63,7 @@ def test_evaluate_end_to_end_against_a_real_openclip_server(tmp_path: Path, caps
         15,
         20,
     ]
-    assert report["frames"] == 12 and set(report["words"]) == {"cacodemon", "medkit"}
+    assert report["items"] == 12 and set(report["words"]) == {"cacodemon", "medkit"}
     assert report["words"]["cacodemon"]["scenarios"] == ["rocket_basic"]
     assert report["prior"]["source"] == str(FIXTURE / "train")
     # the synthetic baseline is a server evaluate started: the same architecture and input

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import base64
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import httpx
@@ -58,8 +58,14 @@ class MapsClient:
         result: dict[str, Any] = response.json()
         return result
 
-    def maps(self, frames: np.ndarray, targets: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
-        """float32 maps [N, rows, cols] and focal rewards [N] for frames uint8 [N, H, W, 3]."""
+    def maps(
+        self,
+        frames: np.ndarray,
+        targets: Sequence[str],
+        on_sent: Callable[[int], object] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """float32 maps [N, rows, cols] and focal rewards [N] for frames uint8 [N, H, W, 3];
+        ``on_sent(n)`` after each request of n frames (a progress bar)."""
         per_frame = frames[0].nbytes * 4 // 3 + 256  # base64 and the JSON around it
         step = max(1, min(self.max_frames, (self.max_body_bytes - 4096) // per_frame))
         maps, rewards = [], []
@@ -84,4 +90,6 @@ class MapsClient:
             results = self._json(response, "/v1/rewards")["results"]
             maps += [np.asarray(r["map"], dtype=np.float32) for r in results]
             rewards += [float(r["reward"]) for r in results]
+            if on_sent is not None:
+                on_sent(len(chunk))
         return np.stack(maps), np.asarray(rewards, dtype=np.float32)

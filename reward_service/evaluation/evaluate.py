@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..labelled.episodes import find_labelled, load_labelled, patch_fractions
+from ..labelled.episodes import find_labelled, load_labelled, patch_fractions, read_objects
 from ..labelled.words import WordTable, load_words
 from ..rewards.focal import focal_kernel
 from .metrics import METRICS, scores
@@ -136,47 +136,60 @@ def collect(
     clients: dict[str, MapsClient],
     words: list[str] | None,
     progress: bool,
+    frame_step: int = 1,
 ) -> Items:
-    """Ask every client for every (frame, word) item of the episodes."""
+    """Ask every client for every (frame, word) item of the episodes (every ``frame_step``-th
+    frame). Clients at the same URL (``--synthetic-url`` = ``--url``) are asked once."""
     from tqdm import tqdm
 
     grid = clients["model"].grid
+    servers = len({client.url for client in clients.values()})
     items = Items()
     seen_examples: set[tuple[str, str]] = set()
-    bar = tqdm(total=len(paths), unit="episode", desc="evaluate", disable=not progress)
+    total = 0
+    for path in paths:  # the bar counts frames sent, to every server
+        objects, _ = read_objects(path)
+        chosen = [w for w in episode_words(objects, table) if words is None or w in words]
+        total += len(objects[::frame_step]) * len(chosen) * servers
+    bar = tqdm(total=total, unit="frame", desc="evaluate", disable=not progress)
     try:
         for path in paths:
             episode = load_labelled(path)
             scenario = str(episode.meta.get("scenario", path.stem))
+            kept = range(0, len(episode.frames), frame_step)
+            frames = episode.frames[::frame_step]  # uint8 [n, H, W, 3]
             for word in episode_words(episode.objects, table):
                 if words is not None and word not in words:
                     continue
                 classes = table.classes_for(word)
-                masks = [episode.mask(t, classes) for t in range(len(episode.frames))]
+                masks = [episode.mask(t, classes) for t in kept]
                 fractions = [patch_fractions(m, grid) for m in masks]
+                answers: dict[str, tuple[np.ndarray, np.ndarray]] = {}
                 for arm, client in clients.items():
-                    maps, rewards = client.maps(episode.frames, [word] * len(episode.frames))
+                    if client.url not in answers:
+                        targets = [word] * len(frames)
+                        answers[client.url] = client.maps(frames, targets, on_sent=bar.update)
+                    maps, rewards = answers[client.url]
                     items.maps[arm] += list(maps)
                     items.rewards[arm] += rewards.tolist()
                 start = len(items.words)
                 items.words += [word] * len(masks)
                 items.scenarios += [scenario] * len(masks)
                 items.fractions += fractions
-                visible = [t for t, f in enumerate(fractions) if f.max() > 0]
+                visible = [i for i, f in enumerate(fractions) if f.max() > 0]
                 if visible and (scenario, word) not in seen_examples:
                     seen_examples.add((scenario, word))
-                    t = visible[len(visible) // 2]
+                    i = visible[len(visible) // 2]
                     items.examples.append(
-                        {"scenario": scenario, "word": word, "index": start + t,
-                         "frame": episode.frames[t], "mask": masks[t]}
+                        {"scenario": scenario, "word": word, "index": start + i,
+                         "frame": frames[i], "mask": masks[i]}
                     )  # fmt: skip
                 bar.set_postfix_str(f"{scenario} {word}")
-            bar.update()
     finally:
         bar.close()
     if not items.words:
-        chosen = f" among {', '.join(words)}" if words else ""
-        raise InvalidInputError(f"no frames show an object of the word table{chosen}")
+        among = f" among {', '.join(words)}" if words else ""
+        raise InvalidInputError(f"no frames show an object of the word table{among}")
     return items
 
 
@@ -233,6 +246,7 @@ def evaluate(
     positive_fraction: float = 0.25,
     kernel: str = "gaussian",
     words: list[str] | None = None,
+    frame_step: int = 1,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Score the service at ``url`` on ``episodes``; write and return the report."""
@@ -242,9 +256,11 @@ def evaluate(
 
     if not 0.0 < positive_fraction <= 1.0:
         raise InvalidInputError("--positive-fraction must be in (0, 1]")
+    if frame_step < 1:
+        raise InvalidInputError("--frame-step must be >= 1")
     paths = find_labelled(episodes)
     for path in paths:  # fail on a bad file before any request
-        load_labelled(path)
+        read_objects(path)
     table = load_words(_words_file(episodes))
     for word in words or []:
         table.check_word(word)
@@ -264,7 +280,7 @@ def evaluate(
                     f"the synthetic server's grid {clients['synthetic'].grid} is not {grid}"
                 )
         stack.callback(client.close)
-        items = collect(paths, table, clients, words, progress)
+        items = collect(paths, table, clients, words, progress, frame_step)
         prior_paths = find_labelled(prior_from) if prior_from is not None else paths
         priors = prior_maps(prior_paths, table, grid, by_scenario=prior_from is None)
         baseline_maps(items, priors, grid)
@@ -273,7 +289,8 @@ def evaluate(
     manifest_path = episodes / "manifest.json"
     report = {
         "episodes": str(episodes),
-        "frames": len(items.words),
+        "items": len(items.words),  # (frame, word) pairs
+        "frame_step": frame_step,
         "url": url,
         "model": _model_summary(client.model),
         "synthetic_model": _model_summary(synthetic_model) if synthetic_model else None,
@@ -363,6 +380,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--kernel", default="gaussian", help="the focal kernel (as the service's)")
     parser.add_argument("--words", nargs="+", default=None, help="only these object words")
+    parser.add_argument(
+        "--frame-step",
+        type=int,
+        default=1,
+        help="evaluate every K-th frame of each episode (a quicker look)",
+    )
     parser.add_argument("--no-progress", action="store_true")  # fmt: skip
 
 
@@ -380,9 +403,10 @@ def run(args: argparse.Namespace) -> int:
         positive_fraction=args.positive_fraction,
         kernel=args.kernel,
         words=args.words,
+        frame_step=args.frame_step,
         progress=not args.no_progress,
     )
-    print(f"{report['model']['name']} on {report['frames']} frames of {args.episodes}")
+    print(f"{report['model']['name']} on {report['items']} (frame, word) items of {args.episodes}")
     for name, result in [*report["words"].items(), ("overall", report["overall"])]:
         for arm in ARMS:
             if arm in result:

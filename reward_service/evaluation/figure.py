@@ -108,6 +108,6 @@ def write_figure(path: Path, report: dict[str, Any], items: Items) -> None:
     header = np.full((28, width, 3), 255, np.uint8)
     model = report["model"]
     _text(header, f"{model['name']} ({'synthetic' if model['synthetic'] else model['weights']}) "
-          f"on {report['frames']} frames; prior: {report['prior']['source']}; "
+          f"on {report['items']} (frame, word) items; prior: {report['prior']['source']}; "
           "green outline = ground truth", (8, 19), 0.45)  # fmt: skip
     path.write_bytes(encode_png(np.vstack([header, *rows])))

@@ -34,6 +34,7 @@ __all__ = [
     "load_labelled",
     "object_mask",
     "patch_fractions",
+    "read_objects",
 ]
 
 PATCH_PIXELS = 16
@@ -138,6 +139,22 @@ def load_labelled(path: Path) -> LabelledEpisode:
     if len(objects) != len(frames):
         raise InvalidInputError(f"{path}: {len(objects)} object lists for {len(frames)} frames")
     return LabelledEpisode(Path(path), frames, labels, objects, meta)
+
+
+def read_objects(path: Path) -> tuple[list[list[dict[str, Any]]], dict[str, Any]]:
+    """An episode's ``objects`` and ``meta`` without decompressing its frames (a cheap check
+    of a whole folder before the work); :class:`InvalidInputError` if it is not an episode."""
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            missing = [name for name in MEMBERS if name not in archive.files]
+            if missing:
+                raise InvalidInputError(
+                    f"{path}: not a labelled episode (no {', '.join(missing)}; "
+                    "record one with `reward-service record-vizdoom`)"
+                )
+            return json.loads(str(archive["objects"])), json.loads(str(archive["meta"]))
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
+        raise InvalidInputError(f"{path}: cannot read a labelled episode ({exc})") from exc
 
 
 def find_labelled(root: Path) -> list[Path]:

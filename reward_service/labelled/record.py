@@ -149,7 +149,9 @@ def record_episode(
     seed = episode_seed(job.seed, scenario, n)
     wanted = job.frames_per_episode
     game = _game(scenario, seed, timeout_tics=wanted * job.every * MAX_STEPS_PER_FRAME + 100)
-    frames, labels, objects = [], [], []
+    frames: list[np.ndarray] = []  # each uint8 [240, 320, 3]
+    labels: list[np.ndarray] = []  # each uint8 [240, 320]
+    objects: list[list[dict[str, Any]]] = []
     empty = restarts = steps = 0
     try:
         _new_episode(game)
@@ -160,13 +162,13 @@ def record_episode(
                 restarts += 1
             state = game.get_state()
             if state is not None:
-                listed = [
+                listed: list[dict[str, Any]] = [
                     {"value": int(o.value), "name": str(o.object_name), "x": int(o.x),
                      "y": int(o.y), "width": int(o.width), "height": int(o.height)}
                     for o in state.labels
                     if o.object_name != PLAYER_CLASS
                 ]  # fmt: skip
-                visible = any(words.word(o["name"]) for o in listed)
+                visible = any(words.word(str(o["name"])) for o in listed)
                 if visible or empty < job.max_empty_share * (len(frames) + 1):
                     empty += not visible
                     frames.append(np.array(state.screen_buffer, dtype=np.uint8))
@@ -222,7 +224,7 @@ def record(job: RecordJob, progress: bool = True) -> dict[str, Any]:
                 path = job.out / meta["split"] / f"{scenario}-{job.seed}-{n}.npz"
                 path.parent.mkdir(exist_ok=True)
                 partial = path.with_name(path.stem + ".partial.npz")  # readers never see half
-                np.savez_compressed(partial, **arrays)
+                np.savez_compressed(partial, **arrays)  # type: ignore[arg-type]
                 partial.replace(path)
                 for listed in json.loads(str(arrays["objects"])):
                     classes.update({o["name"] for o in listed})
