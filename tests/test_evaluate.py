@@ -65,7 +65,9 @@ def test_evaluate_end_to_end_against_a_real_openclip_server(tmp_path: Path, caps
     ]
     assert report["items"] == 12 and set(report["words"]) == {"cacodemon", "medkit"}
     assert report["words"]["cacodemon"]["scenarios"] == ["rocket_basic"]
-    assert report["prior"]["source"] == str(FIXTURE / "train")
+    assert (
+        report["prior"]["source"] == str(FIXTURE / "train") and report["prior_missing_words"] == []
+    )
     # the synthetic baseline is a server evaluate started: the same architecture and input
     # size on synthetic:0, i.e. the very weights under test here, so it scores the same
     assert report["synthetic_model"]["name"] == report["model"]["name"]
@@ -84,7 +86,7 @@ def test_evaluate_end_to_end_against_a_real_openclip_server(tmp_path: Path, caps
         assert report["words"][word]["model"]["pointing"] == pytest.approx(expected), word
     assert report["words"]["medkit"]["model"]["pointing"] > 0
     figure = cv2.imread(str(out / "report.png"))
-    assert figure is not None and figure.shape[1] == 1240 and figure.shape[0] > 440
+    assert figure is not None and figure.shape[1] == 1280 and figure.shape[0] > 440
     printed = capsys.readouterr().out
     assert "overall        synthetic pointing" in printed and "wrote" in printed
 

@@ -302,6 +302,8 @@ def evaluate(
             if prior_from
             else "scenario and word (optimistic: fitted on the frames it is scored on)",
         },
+        # words the prior's source never shows: their prior is a flat map (argmax: patch 0, 0)
+        "prior_missing_words": sorted(set(items.words) - {word for _, word in priors}),
         "chance": f"uniform random maps, seed {CHANCE_SEED}",
         "metrics": {
             "pointing": "argmax patch on the object (fraction > 0), over frames showing it",

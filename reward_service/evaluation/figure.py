@@ -25,7 +25,7 @@ COLOURS = {  # RGB
     "chance": (170, 170, 170),
 }
 FONT = cv2.FONT_HERSHEY_SIMPLEX
-PANEL_W, PANEL_H, BAR_W = 620, 220, 10
+PANEL_W, PANEL_H, BAR_W = 640, 220, 10  # two panels = four 320-px overlays
 OUTLINE = (0, 255, 0)
 
 
