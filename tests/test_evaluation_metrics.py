@@ -125,3 +125,15 @@ def test_pointing_takes_the_argmax_patch():
     maps[0, 1, 2] = 0.9  # on the object
     maps[1, 1, 1] = 0.9  # off it
     assert pointing_hits(maps, truth).tolist() == [True, False]
+
+
+def test_synthetic_baseline_must_match_the_model():
+    from reward_service.errors import InvalidInputError
+    from reward_service.evaluation.evaluate import check_synthetic
+
+    model = {"name": "openclip:a", "grid": [15, 20], "input_size": [240, 320], "synthetic": False}
+    check_synthetic(model, {**model, "synthetic": True}, "http://s")
+    with pytest.raises(InvalidInputError, match="serves real weights"):
+        check_synthetic(model, model, "http://s")
+    with pytest.raises(InvalidInputError, match=r"serves input_size \[160, 256\]"):
+        check_synthetic(model, {**model, "synthetic": True, "input_size": [160, 256]}, "http://s")

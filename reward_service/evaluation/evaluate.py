@@ -130,6 +130,19 @@ def synthetic_server(model: dict[str, Any], cache_dir: Path) -> Iterator[str]:
         server.stop()
 
 
+def check_synthetic(model: dict[str, Any], synthetic: dict[str, Any], url: str) -> None:
+    """The synthetic baseline must be untrained weights of the model's own architecture, grid
+    and input size; :class:`InvalidInputError` naming the difference otherwise."""
+    if not synthetic.get("synthetic"):
+        raise InvalidInputError(f"--synthetic-url {url} serves real weights, not synthetic ones")
+    for key in ("name", "grid", "input_size"):
+        if synthetic.get(key) != model.get(key):
+            raise InvalidInputError(
+                f"--synthetic-url {url} serves {key} {synthetic.get(key)}, the model "
+                f"{model.get(key)}: the baseline must be the same architecture and input size"
+            )
+
+
 def collect(
     paths: list[Path],
     table: WordTable,
@@ -275,10 +288,7 @@ def evaluate(
                 synthetic_url = stack.enter_context(synthetic_server(client.model, cache))
             clients["synthetic"] = MapsClient(synthetic_url, kernel=kernel)
             stack.callback(clients["synthetic"].close)
-            if clients["synthetic"].grid != grid:
-                raise InvalidInputError(
-                    f"the synthetic server's grid {clients['synthetic'].grid} is not {grid}"
-                )
+            check_synthetic(client.model, clients["synthetic"].model, synthetic_url)
         stack.callback(client.close)
         items = collect(paths, table, clients, words, progress, frame_step)
         prior_paths = find_labelled(prior_from) if prior_from is not None else paths
