@@ -77,3 +77,16 @@ def test_record_vizdoom_command_writes_the_documented_layout(tmp_path: Path, cap
     with pytest.raises(SystemExit) as exit_info:
         main(["record-vizdoom", str(out), "--scenarios", "nowhere"])
     assert exit_info.value.code == 2
+
+
+def test_record_reproduces_the_committed_fixture(tmp_path: Path):
+    """tests/data/vizdoom was recorded by this recorder (its README gives the command): the same
+    command records the same arrays here, so the fixture is what the recorder makes (a change to
+    the policy's draws must rename POLICY and re-record it)."""
+    fixture = Path(__file__).parent / "data" / "vizdoom" / "train" / "basic-0-0.npz"
+    record(
+        RecordJob(tmp_path, scenarios=("basic",), episodes=1, frames_per_episode=6, every=8), False
+    )
+    again, committed = np.load(tmp_path / "train/basic-0-0.npz"), np.load(fixture)
+    for member in ("frames", "labels", "objects", "meta"):
+        np.testing.assert_array_equal(again[member], committed[member], err_msg=member)

@@ -38,7 +38,7 @@ import numpy as np
 from ..errors import InvalidInputError
 from .words import PLAYER_CLASS, WordTable, load_words, words_json
 
-__all__ = ["SPLITS", "RecordJob", "record"]
+__all__ = ["SPLITS", "RecordJob", "record", "state_objects"]
 
 SPLITS: dict[str, str] = {
     "basic": "train",
@@ -132,6 +132,19 @@ def _new_episode(game: Any) -> None:
     game.send_game_command("god")
 
 
+def state_objects(state: Any) -> list[dict[str, Any]]:
+    """A ViZDoom state's labelled objects as the episodes store them, the player excluded:
+    ``[{"value", "name", "x", "y", "width", "height"}]``. With ``state.labels_buffer`` this is
+    what :func:`~reward_service.labelled.episodes.object_mask` takes, on a live game too (the
+    ground-truth focal reward of ``bench/learning.py``)."""
+    return [
+        {"value": int(o.value), "name": str(o.object_name), "x": int(o.x), "y": int(o.y),
+         "width": int(o.width), "height": int(o.height)}
+        for o in state.labels
+        if o.object_name != PLAYER_CLASS
+    ]  # fmt: skip
+
+
 def _moves(rng: np.random.Generator) -> Iterator[list[int]]:
     """Button vectors, a move held for a few steps at a time."""
     weights = MOVE_WEIGHTS / MOVE_WEIGHTS.sum()
@@ -162,12 +175,7 @@ def record_episode(
                 restarts += 1
             state = game.get_state()
             if state is not None:
-                listed: list[dict[str, Any]] = [
-                    {"value": int(o.value), "name": str(o.object_name), "x": int(o.x),
-                     "y": int(o.y), "width": int(o.width), "height": int(o.height)}
-                    for o in state.labels
-                    if o.object_name != PLAYER_CLASS
-                ]  # fmt: skip
+                listed = state_objects(state)
                 visible = any(words.word(str(o["name"])) for o in listed)
                 if visible or empty < job.max_empty_share * (len(frames) + 1):
                     empty += not visible
