@@ -129,7 +129,7 @@ def test_pointing_takes_the_argmax_patch():
 
 def test_synthetic_baseline_must_match_the_model():
     from reward_service.errors import InvalidInputError
-    from reward_service.evaluation.evaluate import check_synthetic
+    from reward_service.evaluation.client import check_synthetic
 
     model = {"name": "openclip:a", "grid": [15, 20], "input_size": [240, 320], "synthetic": False}
     check_synthetic(model, {**model, "synthetic": True}, "http://s")

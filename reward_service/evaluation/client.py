@@ -1,15 +1,20 @@
-"""A minimal HTTP client for ``evaluate``: ``/v1/model`` and ``/v1/rewards`` with maps.
+"""The servers ``evaluate`` talks to: a minimal HTTP client (``/v1/model`` and ``/v1/rewards``
+with maps), and the synthetic-weights baseline's server it starts.
 
 ``evaluate`` measures whatever a service serves, so it talks to it as any user would, over HTTP
-(httpx, JSON with base64 raw frames), and imports nothing of the server. Requests are split to
-the limits ``/v1/model`` advertises.
+(httpx, JSON with base64 raw frames) and imports none of its internals (the baseline server is a
+`reward-service serve` subprocess, started by :class:`~reward_service.testing.ServerProcess`).
+Requests are split to the limits ``/v1/model`` advertises.
 """
 
 from __future__ import annotations
 
 import base64
 import json
-from collections.abc import Callable, Sequence
+import tempfile
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -17,7 +22,9 @@ import numpy as np
 
 from ..errors import InvalidInputError
 
-__all__ = ["MapsClient"]
+__all__ = ["MapsClient", "check_synthetic", "synthetic_server"]
+
+SYNTHETIC_READY_S = 600.0  # a cold start computes the vocabulary's prompt ensembles
 
 REQUEST_FRAMES = 16
 """Frames per request at most (fewer if the service's limits say so)."""
@@ -93,3 +100,50 @@ class MapsClient:
             if on_sent is not None:
                 on_sent(len(chunk))
         return np.stack(maps), np.asarray(rewards, dtype=np.float32)
+
+
+@contextmanager
+def synthetic_server(model: dict[str, Any], cache_dir: Path) -> Iterator[str]:
+    """``reward-service serve --checkpoint synthetic:0`` of the model's backend, architecture
+    and input size on 127.0.0.1; yields its URL."""
+    from ..testing import ServerProcess
+
+    backend, arch = model.get("backend", "mineclip"), str(model.get("architecture", ""))
+    if backend == "openclip":
+        height, width = model["input_size"]
+        args: tuple[str, ...] = (
+            "--backend",
+            f"openclip:{arch}",
+            "--input-size",
+            f"{height}x{width}",
+        )
+        preset = "attn"
+    else:
+        args, preset = (), arch.removeprefix("mineclip-") or "attn"
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    log = Path(tempfile.mkdtemp(prefix="evaluate-")) / "synthetic-server.log"
+    server = ServerProcess(cache_dir, args=args, preset=preset, log_path=log)
+    try:
+        server.start(timeout_s=SYNTHETIC_READY_S)
+    except (RuntimeError, TimeoutError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InvalidInputError(
+            f"the synthetic baseline's server did not start ({first}); its log: {log}"
+        ) from exc
+    try:
+        yield server.url
+    finally:
+        server.stop()
+
+
+def check_synthetic(model: dict[str, Any], synthetic: dict[str, Any], url: str) -> None:
+    """The synthetic baseline must be untrained weights of the model's own architecture, grid
+    and input size; :class:`InvalidInputError` naming the difference otherwise."""
+    if not synthetic.get("synthetic"):
+        raise InvalidInputError(f"--synthetic-url {url} serves real weights, not synthetic ones")
+    for key in ("name", "grid", "input_size"):
+        if synthetic.get(key) != model.get(key):
+            raise InvalidInputError(
+                f"--synthetic-url {url} serves {key} {synthetic.get(key)}, the model "
+                f"{model.get(key)}: the baseline must be the same architecture and input size"
+            )

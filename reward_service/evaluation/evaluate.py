@@ -27,10 +27,7 @@ import contextlib
 import json
 import logging
 import math
-import tempfile
 from collections import defaultdict
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -50,7 +47,6 @@ __all__ = ["Items", "evaluate", "prior_maps"]
 
 ARMS = ("model", "synthetic", "prior", "chance")
 CHANCE_SEED = 0
-SYNTHETIC_READY_S = 600.0  # a cold start computes the vocabulary's prompt ensembles
 FIGURE_EXAMPLES = 8
 
 
@@ -94,53 +90,6 @@ def prior_maps(
                 sums[key] = sums.get(key, np.zeros(grid)) + on
                 counts[key] += 1
     return {key: total / counts[key] for key, total in sums.items()}
-
-
-@contextmanager
-def synthetic_server(model: dict[str, Any], cache_dir: Path) -> Iterator[str]:
-    """``reward-service serve --checkpoint synthetic:0`` of the model's backend, architecture
-    and input size on 127.0.0.1; yields its URL."""
-    from ..testing import ServerProcess
-
-    backend, arch = model.get("backend", "mineclip"), str(model.get("architecture", ""))
-    if backend == "openclip":
-        height, width = model["input_size"]
-        args: tuple[str, ...] = (
-            "--backend",
-            f"openclip:{arch}",
-            "--input-size",
-            f"{height}x{width}",
-        )
-        preset = "attn"
-    else:
-        args, preset = (), arch.removeprefix("mineclip-") or "attn"
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    log = Path(tempfile.mkdtemp(prefix="evaluate-")) / "synthetic-server.log"
-    server = ServerProcess(cache_dir, args=args, preset=preset, log_path=log)
-    try:
-        server.start(timeout_s=SYNTHETIC_READY_S)
-    except (RuntimeError, TimeoutError) as exc:
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise InvalidInputError(
-            f"the synthetic baseline's server did not start ({first}); its log: {log}"
-        ) from exc
-    try:
-        yield server.url
-    finally:
-        server.stop()
-
-
-def check_synthetic(model: dict[str, Any], synthetic: dict[str, Any], url: str) -> None:
-    """The synthetic baseline must be untrained weights of the model's own architecture, grid
-    and input size; :class:`InvalidInputError` naming the difference otherwise."""
-    if not synthetic.get("synthetic"):
-        raise InvalidInputError(f"--synthetic-url {url} serves real weights, not synthetic ones")
-    for key in ("name", "grid", "input_size"):
-        if synthetic.get(key) != model.get(key):
-            raise InvalidInputError(
-                f"--synthetic-url {url} serves {key} {synthetic.get(key)}, the model "
-                f"{model.get(key)}: the baseline must be the same architecture and input size"
-            )
 
 
 def collect(
@@ -264,7 +213,7 @@ def evaluate(
 ) -> dict[str, Any]:
     """Score the service at ``url`` on ``episodes``; write and return the report."""
     from ..config import DEFAULT_CACHE_DIR
-    from .client import MapsClient  # httpx: only once there is work
+    from .client import MapsClient, check_synthetic, synthetic_server  # httpx: once there is work
     from .figure import write_figure
 
     if not 0.0 < positive_fraction <= 1.0:
