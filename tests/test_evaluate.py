@@ -68,6 +68,7 @@ def test_evaluate_end_to_end_against_a_real_openclip_server(tmp_path: Path, caps
     assert (
         report["prior"]["source"] == str(FIXTURE / "train") and report["prior_missing_words"] == []
     )
+    assert report["held_out_only_words"] == []  # from the manifest one folder above held_out
     # the synthetic baseline is a server evaluate started: the same architecture and input
     # size on synthetic:0, i.e. the very weights under test here, so it scores the same
     assert report["synthetic_model"]["name"] == report["model"]["name"]

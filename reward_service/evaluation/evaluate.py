@@ -223,7 +223,7 @@ def evaluate(
     paths = find_labelled(episodes)
     for path in paths:  # fail on a bad file before any request
         read_objects(path)
-    table = load_words(_words_file(episodes))
+    table = load_words(_recording_file(episodes, "words.json"))
     for word in words or []:
         table.check_word(word)
     client = MapsClient(url, kernel=kernel)
@@ -245,7 +245,7 @@ def evaluate(
         baseline_maps(items, priors, grid)
         synthetic_model = clients["synthetic"].model if "synthetic" in clients else None
     results = score_all(items, k, positive_fraction)
-    manifest_path = episodes / "manifest.json"
+    manifest_path = _recording_file(episodes, "manifest.json")
     report = {
         "episodes": str(episodes),
         "items": len(items.words),  # (frame, word) pairs
@@ -272,7 +272,7 @@ def evaluate(
             f"({kernel} kernel), over frames",
         },
         "held_out_only_words": json.loads(manifest_path.read_text()).get("held_out_only_words")
-        if manifest_path.exists()
+        if manifest_path is not None
         else None,
         "words": {w: r for w, r in results.items() if w != "overall"},
         "overall": results["overall"],
@@ -288,12 +288,12 @@ def _model_summary(model: dict[str, Any]) -> dict[str, Any]:
     return {k: model.get(k) for k in (*keys, "input_size")}
 
 
-def _words_file(episodes: Path) -> Path | None:
-    """The recording's own ``words.json`` (in the folder given or one above, as for a split
-    folder), else None for the shipped table."""
-    for folder in [episodes, *episodes.parents][:3]:
-        if (folder / "words.json").is_file():
-            return folder / "words.json"
+def _recording_file(episodes: Path, name: str) -> Path | None:
+    """A file the recorder writes beside its splits (``words.json``, ``manifest.json``), in the
+    folder given or one above it (a split folder), else None (the shipped word table)."""
+    for folder in [episodes, *episodes.parents][:2]:
+        if (folder / name).is_file():
+            return folder / name
     return None
 
 
