@@ -55,14 +55,15 @@ class CircuitBreaker:
             return Gate.PROBE
         return Gate.REJECT
 
-    def missing(self) -> bool:
-        """Record a step without reward (failed call, failed probe or rejected); True when it
-        opened a new outage."""
+    def missing(self, step: bool = True) -> bool:
+        """Record a call without an answer (failed call, failed probe or rejected); True when it
+        opened a new outage. ``step=False``: no step's reward depended on it (an env reset's
+        frames), so the outage's count of steps without a reward does not grow."""
         now = self.clock()
         opened = self.started_at is None
         if opened:
             self.started_at, self._missing_steps, self._probes = now, 0, 0
-        self._missing_steps += 1
+        self._missing_steps += int(step)
         if opened or now >= self._retry_at:  # a failed call or probe: cool down again
             self._retry_at = now + self.cooldown_s
         return opened

@@ -108,12 +108,19 @@ class FocalScorer:
         self.synthetic = False
         self.missing_steps = 0
 
-    def score(self, frames: Sequence[np.ndarray], env_indices: Sequence[int]) -> FocalScore:
-        """Score ``frames[k]`` with the task of sub-env ``env_indices[k]``, in ONE request."""
+    def score(
+        self, frames: Sequence[np.ndarray], env_indices: Sequence[int], *, step: bool = True
+    ) -> FocalScore:
+        """Score ``frames[k]`` with the task of sub-env ``env_indices[k]``, in ONE request.
+
+        ``step=False`` when no step's reward comes from this answer (the frames of an env
+        reset in the Gymnasium wrappers): a missing answer then does not count as a step
+        without reward (``missing_steps`` and the outage's end-of-outage line).
+        """
         count = len(frames)
         gate = self.breaker.gate() if self.degrade else Gate.CALL
         if gate is Gate.REJECT:
-            return self._missing(count)
+            return self._missing(count, step)
         targets = [self.tasks.targets[i] for i in env_indices]
         retry = PROBE if gate is Gate.PROBE else None
         started = time.perf_counter()
@@ -129,7 +136,7 @@ class FocalScorer:
                     exc.message,
                     self.breaker.cooldown_s,
                 )
-            return self._missing(count)
+            return self._missing(count, step)
         timings = {"request": (time.perf_counter() - started) * 1000.0}
         timings.update({f"server_{k}": float(v) for k, v in result.timings_ms.items()})
         self.timings.add(timings)
@@ -157,9 +164,9 @@ class FocalScorer:
         """One call: the client downsizes the frames and splits it within the service's limits."""
         return self.client.rewards(frames, targets=targets, retry=retry, **self.options)
 
-    def _missing(self, count: int) -> FocalScore:
-        self.missing_steps += 1
-        self.breaker.missing()
+    def _missing(self, count: int, step: bool) -> FocalScore:
+        self.missing_steps += int(step)
+        self.breaker.missing(step)
         zeros = np.zeros((count, *self.grid), np.float32)
         missing_s = self.breaker.missing_s()
         return FocalScore(np.zeros(count, np.float32), zeros, True, missing_s, self.synthetic)

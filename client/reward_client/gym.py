@@ -142,7 +142,7 @@ class FocalRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs, FocalWrap
     ) -> tuple[Any, dict[str, Any]]:
         options = self.focal.take_task_options(options)
         obs, info = self.env.reset(seed=seed, options=options)
-        score = self.scorer.score([self.focal.frames.frame(obs)], [0])
+        score = self.scorer.score([self.focal.frames.frame(obs)], [0], step=False)
         self.focal.state.start(score.rewards, score.missing)
         return (with_map(obs, score.maps[0]) if self.add_map_to_obs else obs), info
 
@@ -245,7 +245,7 @@ class VectorFocalRewardWrapper(VectorWrapper, FocalWrapperMixin):
         options = self.focal.take_task_options(options, indices)
         obs, info = self.env.reset(seed=seed, options=options)
         frames = self.focal.frames.frames(obs, self.num_envs)
-        score = self.scorer.score(frames, range(self.num_envs))
+        score = self.scorer.score(frames, range(self.num_envs), step=False)  # no reward: a start
         self.focal.state.start(score.rewards, score.missing, mask)
         if mask is None:
             self._resetting[:] = False

@@ -376,6 +376,39 @@ def test_scorer_breaker_fails_fast_after_one_budget_then_probes_once(caplog):
     assert "back after 65.0 s: 53 steps had no intrinsic reward (2 probes)" in warnings[1].message
 
 
+@pytest.mark.parametrize("vector", [False, True], ids=["single", "vector"])
+def test_wrapper_outage_line_counts_exactly_the_steps_marked_missing(caplog, vector):
+    """Resets during an outage are not steps: the end-of-outage line counts the steps whose
+    ``info["reward_missing"]`` was set, as a user summing them would (8 steps and 3 resets,
+    single-env, or 1 reset, vector, here: counting the resets' requests too said 11 and 9)."""
+    service, clock = FakeService(), FakeClock()
+    client = client_for(service)
+    env = SyncVectorEnv([lambda: FrameEnv(length=4)] * 2) if vector else FrameEnv(length=4)
+    wrapper = VectorFocalRewardWrapper if vector else FocalRewardWrapper
+    wrapped = wrapper(env, client, target="cow", degrade=True, breaker_cooldown_s=0.0)
+    wrapped.scorer.breaker.clock = clock
+    wrapped.reset(seed=0)
+    service.down = True
+    marked = 0
+    with caplog.at_level(logging.WARNING, logger="reward_client"):
+        for _ in range(8):
+            clock.now += 1.0
+            _, _, terminated, truncated, info = wrapped.step(wrapped.action_space.sample())
+            marked += int(np.all(info["reward_missing"]))
+            if not vector and (terminated or truncated):
+                wrapped.reset()  # the vector env resets itself (NEXT_STEP: a step of its own)
+        clock.now += 1.0
+        wrapped.reset()  # one more reset before the service answers
+        service.down = False
+        clock.now += 1.0
+        _, _, _, _, back = wrapped.step(wrapped.action_space.sample())
+    wrapped.close()
+    assert not np.any(back["reward_missing"]) and marked == 8
+    assert wrapped.scorer.missing_steps == marked
+    lines = [r.getMessage() for r in caplog.records if "back after" in r.getMessage()]
+    assert len(lines) == 1 and f": {marked} steps had no intrinsic reward" in lines[0], lines
+
+
 def test_scorer_without_degrade_raises_every_time_with_a_full_budget():
     service = FakeService()
     service.down = True
