@@ -26,6 +26,7 @@ from typing import Any
 from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
 
+from .cli_parser import SERVE_EXAMPLES, SERVE_USAGE, CommandParser
 from .config import Settings
 from .errors import RewardServiceError
 from .options import RewardOptions
@@ -196,14 +197,17 @@ def configure_logging(level: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = CommandParser(  # its subcommands name their own unknown flags (cli_parser.py)
         prog="reward-service",
         description="COPL focal-reward service on MineCLIP or an OpenCLIP ViT "
         "(confidence maps + focal rewards).",
     )
     commands = parser.add_subparsers(dest="command", required=True)
 
-    serve = commands.add_parser("serve", help="run the HTTP service")
+    serve = commands.add_parser(
+        "serve", help="run the HTTP service", usage=SERVE_USAGE, description=SERVE_EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )  # fmt: skip
     add_settings_arguments(serve)
 
     score = commands.add_parser("score", help="score frame images and write overlay PNGs")
@@ -340,6 +344,9 @@ def sigterm_drains(server: Any) -> Iterator[None]:
 
 
 def cmd_serve(settings: Settings) -> int:
+    from .listen_check import check_listen_address
+
+    check_listen_address(settings.host, settings.port, settings.uds)  # before the model loads
     import torch
     import uvicorn
 

@@ -102,3 +102,10 @@ class InferenceError(RewardServiceError):
     """The model failed on a batch (a bug or a device fault, not the caller's input)."""
 
     code = "inference_failed"
+
+
+class ListenAddressError(RewardServiceError):
+    """``serve`` cannot listen where it was told (a port or socket in use): found before the
+    model loads, so the fix (another ``--port`` or ``--uds``) costs no load time."""
+
+    code = "listen_address_unavailable"

@@ -5,6 +5,8 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import shlex
+import socket
 import subprocess
 import sys
 import threading
@@ -403,3 +405,84 @@ def test_cli_serve_good_synthetic_checkpoint_still_starts(tmp_path):
         assert httpx.get(f"{server.url}/readyz", timeout=10).status_code == 200
     finally:
         assert server.stop() == 0  # SIGTERM still drains through the startup-error wrapper
+
+
+# --------------------------------------------------- serve: a newcomer's mistakes (issue #27)
+
+
+def test_cli_mistyped_serve_flag_prints_serves_usage_and_the_closest_flag(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["serve", "--chekpoint", "synthetic:0"])
+    err = capsys.readouterr().err
+    assert info.value.code == 2
+    assert err.startswith("usage: reward-service serve "), err  # serve's, not the top level's
+    assert "{serve,score" not in err
+    assert "unrecognized arguments: --chekpoint synthetic:0; did you mean --checkpoint?" in err
+
+
+def test_cli_mistyped_nested_command_flag_names_its_own_closest_flag(capsys):
+    with pytest.raises(SystemExit):
+        main(["weights", "fetch", "--md6", "x", "--no-progess"])
+    err = capsys.readouterr().err
+    assert err.startswith("usage: reward-service weights fetch")
+    assert "did you mean --md5 for --md6?; did you mean --no-progress for --no-progess?" in err
+
+
+def test_cli_serve_help_starts_with_three_examples_that_parse(capsys):
+    with pytest.raises(SystemExit):
+        main(["serve", "--help"])
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("usage: reward-service serve") and lines[2] == "examples:"
+    examples = [line.strip() for line in lines[3:10] if line.strip().startswith("reward-service")]
+    assert len(examples) == 3, lines[:12]
+    for example in examples:  # the flags exist: a renamed one fails here, not for a reader
+        args = build_parser().parse_args(shlex.split(example)[1:])
+        settings_from_args(args)
+
+
+def _serve_on(*flags: str) -> subprocess.CompletedProcess[str]:
+    """``reward-service serve`` as a real process, on a checkpoint path that does not exist: a
+    listen error reported instead proves the address was checked before the weights."""
+    command = [
+        sys.executable, "-m", "reward_service.cli", "serve",
+        "--checkpoint", "/nonexistent/attn.pth", *flags,
+    ]  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if not k.startswith("REWARD_SERVICE_")}
+    return subprocess.run(command, capture_output=True, text=True, timeout=120, cwd=REPO, env=env)
+
+
+def test_cli_serve_port_in_use_is_one_line_naming_port_before_the_model_loads():
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        result = _serve_on("--host", "127.0.0.1", "--port", str(port))
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1, result.stderr
+    assert result.stderr.startswith(f"error: port {port} on 127.0.0.1 is already in use")
+    assert "--port" in result.stderr
+
+
+def test_cli_serve_socket_in_use_is_one_line_naming_uds(tmp_path):
+    path = tmp_path / "reward.sock"
+    with socket.socket(socket.AF_UNIX) as taken:
+        taken.bind(str(path))
+        taken.listen()
+        result = _serve_on("--uds", str(path))
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1, result.stderr
+    assert result.stderr.startswith(f"error: socket {path} is in use") and "--uds" in result.stderr
+
+
+def test_listen_check_passes_a_free_port_and_a_stale_socket_file(tmp_path):
+    from reward_service.errors import ListenAddressError
+    from reward_service.listen_check import check_listen_address
+
+    stale = tmp_path / "stale.sock"
+    with socket.socket(socket.AF_UNIX) as dead:
+        dead.bind(str(stale))  # the file stays, nobody listens: asyncio replaces it at bind
+    check_listen_address("127.0.0.1", 0, stale)
+    check_listen_address("127.0.0.1", free_port(), None)
+    (tmp_path / "file").write_text("not a socket")
+    with pytest.raises(ListenAddressError, match="is not a socket: pass another path with --uds"):
+        check_listen_address("127.0.0.1", 0, tmp_path / "file")
