@@ -31,6 +31,29 @@ def test_repo_ci_runs_exactly_the_readme_test_command():
     assert ci_lines[-1] == readme_command
 
 
+def test_repo_extras_installs_keep_the_cpu_torch_as_the_readme_says():
+    """Issue #27: the openclip extra's torchvision replaced the CPU torch with a CUDA build.
+    The README installs extras through constraints-cpu.txt, CI does the same (no torch pin of
+    its own that would hide a broken route) and then checks the torch it got."""
+    constraints = dict(
+        line.split("#")[0].strip().split("==")
+        for line in (REPO / "constraints-cpu.txt").read_text().splitlines()
+        if line.split("#")[0].strip()
+    )
+    torch_pin = re.search(r"pip install torch==(\S+)", README).group(1)  # the README's install
+    assert constraints["torch"] == f"{torch_pin}+cpu" and "torchvision" in constraints
+    openclip_installs = re.findall(r"pip install [^`\n]*\[[^\]]*openclip[^`\n]*", README)
+    assert openclip_installs, "the README no longer says how to install the openclip extra"
+    for command in openclip_installs:
+        assert "-c constraints-cpu.txt" in command, command
+    ci = [line.strip() for line in (REPO / ".ci/run").read_text().splitlines()]
+    installs = [i for i, line in enumerate(ci) if line.startswith("pip install") and "-e" in line]
+    assert installs and all("-c constraints-cpu.txt" in ci[i] for i in installs), installs
+    assert not any("torch==" in ci[i] for i in installs)
+    check = ci.index(".ci/check-cpu-torch  # fails CI if any install above replaced the CPU torch")
+    assert check > max(installs)
+
+
 def test_repo_readme_settings_table_is_generated_from_the_settings():
     table = README.split("<!-- settings-table:start -->\n")[1].split("<!-- settings-table:end -->")[
         0
