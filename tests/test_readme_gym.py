@@ -1,8 +1,8 @@
-"""The README's Gymnasium snippet runs as written against a real server, and its comments hold.
+"""The README's Gymnasium and Stable-Baselines3 snippets run as pasted against a real server.
 
-The snippet makes its vector env with ``gym.make_vec("MyMinecraftEnv-v0", ...)``: this test
-registers that id as a small env of real frames with ``Dict`` observations holding ``"rgb"``, then
-executes the README's lines unchanged (only the port differs).
+Both use a real first-person env from the ``vizdoom`` extra (``VizdoomBasic-v1``: Dict
+observations with a 240×320 ``"screen"``; headless) and only their port is changed. The server is
+the quickstart's tiny MineCLIP twin, whose grid (10×16) the snippet's comment names.
 """
 
 from __future__ import annotations
@@ -11,63 +11,50 @@ import re
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium import spaces
 
-from tests.conftest import read_frame
 from tests.servers import REPO, ServerProcess
 
 README = (REPO / "README.md").read_text()
-FRAMES = [f"cow_hunt/{n}.png" for n in range(100, 108)]
+
+pytest.importorskip("vizdoom", reason="the vizdoom extra (CI installs it)")
 
 
-class FrameEnv(gym.Env):
-    """Real MineDojo frames as ``{"rgb": frame}`` observations, extrinsic reward 1 per step."""
-
-    def __init__(self) -> None:
-        self.frames = [read_frame(name) for name in FRAMES]
-        self.observation_space = spaces.Dict(
-            {"rgb": spaces.Box(0, 255, self.frames[0].shape, np.uint8)}
-        )
-        self.action_space = spaces.Discrete(3)
-        self.t = 0
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):  # type: ignore[override]
-        super().reset(seed=seed)
-        self.t = int(self.np_random.integers(len(self.frames)))
-        return {"rgb": self.frames[self.t]}, {}
-
-    def step(self, action: Any):  # type: ignore[override]
-        self.t = (self.t + 1) % len(self.frames)
-        return {"rgb": self.frames[self.t]}, 1.0, False, False, {}
-
-
-def gym_snippet() -> str:
+def python_block(marker: str) -> str:
     blocks = re.findall(r"```python\n(.*?)```", README, flags=re.S)
-    return next(block for block in blocks if "VectorFocalRewardWrapper(" in block)
+    (block,) = [block for block in blocks if marker in block]
+    return block
 
 
 @pytest.mark.slow  # a real server
 def test_readme_gym_snippet_runs_and_its_comments_hold(tiny_engine, tiny_cache_dir: Path) -> None:
-    snippet = gym_snippet()
-    assert "gym.make_vec(" in snippet  # the snippet says where envs comes from
+    snippet = python_block("VectorFocalRewardWrapper(")
     reset_part, step_part = snippet.split("obs, reward, terminated", 1)
     step_part = "obs, reward, terminated" + step_part
-    gym.register("MyMinecraftEnv-v0", entry_point=FrameEnv)
-    try:
-        with ServerProcess(tiny_cache_dir) as server:
-            port = server.url.rsplit(":", 1)[1]
-            namespace: dict[str, Any] = {}
-            exec(reset_part.replace("127.0.0.1:8000", f"127.0.0.1:{port}"), namespace)
-            assert namespace["obs"]["confidence_map"].shape == (4, 10, 16)
-            assert namespace["info"] == {}  # "info is {} after a reset"
-            exec(step_part, namespace)
-            info, reward = namespace["info"], namespace["reward"]
-            focal = np.asarray(info["focal_reward"])
-            assert focal.shape == (4,) and np.asarray(info["extrinsic_reward"]).shape == (4,)
-            assert np.allclose(reward, np.asarray(info["extrinsic_reward"]) + 5.0 * focal)
-            namespace["envs"].close()
-    finally:
-        gym.registry.pop("MyMinecraftEnv-v0", None)
+    with ServerProcess(tiny_cache_dir) as server:
+        port = server.url.rsplit(":", 1)[1]
+        namespace: dict[str, Any] = {}
+        exec(reset_part.replace("127.0.0.1:8000", f"127.0.0.1:{port}"), namespace)
+        assert namespace["obs"]["confidence_map"].shape == (2, 10, 16)  # the comment's shape
+        assert namespace["obs"]["screen"].shape == (2, 240, 320, 3)  # a real ViZDoom frame
+        exec(step_part, namespace)
+    info, reward = namespace["info"], namespace["reward"]
+    focal = np.asarray(info["focal_reward"])
+    assert focal.shape == (2,) and np.asarray(info["extrinsic_reward"]).shape == (2,)
+    assert (focal > 0).all()  # scored by the server, not degraded zeros
+    assert np.allclose(reward, np.asarray(info["extrinsic_reward"]) + 5.0 * focal)
+
+
+@pytest.mark.slow  # a real server, and PPO
+def test_readme_sb3_ppo_snippet_trains_on_vizdoom(tiny_engine, tiny_cache_dir: Path) -> None:
+    snippet = python_block("FocalRewardVecEnv(")
+    assert "degrade=True" in snippet
+    with ServerProcess(tiny_cache_dir) as server:
+        port = server.url.rsplit(":", 1)[1]
+        namespace: dict[str, Any] = {}
+        exec(snippet.replace("127.0.0.1:8000", f"127.0.0.1:{port}"), namespace)
+    model, venv = namespace["model"], namespace["venv"]
+    assert model.num_timesteps == 64  # PPO ran its steps through the wrapper
+    assert venv.observation_space["confidence_map"].shape == (10, 16)
+    assert venv.scorer.missing_steps == 0  # every step was answered, none degraded
