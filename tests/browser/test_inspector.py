@@ -177,6 +177,53 @@ def check_tooltip(page, server: ServerProcess, frame: int, row: int, col: int) -
     assert box is not None and box["height"] < 40 + 20 * TOP_WORDS  # no word wrapped
 
 
+def api_maps(server: ServerProcess, target: str) -> list[dict]:
+    frames = [{"png": base64.b64encode(p.read_bytes()).decode()} for p in FRAMES]
+    results: list[dict] = []
+    for start in range(0, len(frames), MAX_FRAMES_PER_REQUEST):
+        body = {"frames": frames[start : start + MAX_FRAMES_PER_REQUEST], "target": target}
+        response = httpx.post(server.url + "/v1/rewards", json=body, timeout=60)
+        response.raise_for_status()
+        results += response.json()["results"]
+    return results
+
+
+def check_tooltip_leaves_the_patch_visible(page) -> None:  # type: ignore[no-untyped-def]
+    """Hovering patch after patch (every column of the middle row, right to left, then the
+    corners), the tooltip never overlaps the patch under the pointer and stays inside the
+    viewer. Frame 3's middle patches list words too long for either side of the patch."""
+    scrub_to(page, 2)
+    box = page.locator("#view").bounding_box()
+    assert box is not None
+    rows, cols = 10, 16
+    cell_x, cell_y = box["width"] / cols, box["height"] / rows
+    patches = [(5, c) for c in reversed(range(cols))] + [(0, 0), (0, 15), (9, 0), (9, 15)]
+    for row, col in patches:
+        x, y = box["x"] + (col + 0.5) * cell_x, box["y"] + (row + 0.5) * cell_y
+        page.mouse.move(x, y)
+        page.wait_for_function(
+            "t => document.querySelector('#patch-tooltip .title').textContent.includes(t)",
+            arg=f"patch ({row}, {col})",
+        )
+        tip = page.locator("#patch-tooltip").bounding_box()
+        assert tip is not None
+        left, top = box["x"] + col * cell_x, box["y"] + row * cell_y
+        apart = (
+            tip["x"] >= left + cell_x
+            or tip["x"] + tip["width"] <= left
+            or tip["y"] >= top + cell_y
+            or tip["y"] + tip["height"] <= top
+        )
+        assert apart, (row, col, tip, (left, top, cell_x, cell_y))
+        inside = (
+            tip["x"] >= box["x"] - 0.5
+            and tip["x"] + tip["width"] <= box["x"] + box["width"] + 0.5
+            and tip["y"] >= box["y"] - 0.5
+            and tip["y"] + tip["height"] <= box["y"] + box["height"] + 0.5
+        )
+        assert inside, (row, col, tip, box)
+
+
 def check_gif_export(page) -> None:  # type: ignore[no-untyped-def]
     """The exported GIF has one frame per episode frame, each the viewer's overlay of that frame
     (as the page draws it now) above a caption band."""
@@ -264,13 +311,26 @@ def test_inspector_scores_an_episode_and_shows_it(browser, server: ServerProcess
     bar = canvas_pixels(page, "#colorbar").astype(np.int64)
     column = bar[:, bar.shape[1] // 2].sum(axis=-1)
     assert column[0] > column[-1] + 300  # bright at the top (high), dark at the bottom
-    assert page.inner_text("#colorbar-low") == "0" and page.inner_text("#colorbar-high") == "1"
-    absolute = canvas_pixels(page, "#view")
-    page.select_option("#scale", "auto")
-    auto = canvas_pixels(page, "#view")
-    assert (absolute != auto).any(axis=-1).mean() > 0.2
+    # the untrained tiny model's maps are faint: the page started in auto scale, and says why
+    peak = max(max(map(max, r["map"])) for r in api_maps(server, "cow"))
+    assert peak < 0.2
+    assert page.input_value("#scale") == "auto"
+    assert page.inner_text("#scale-note").startswith(
+        f"The maps' highest probability is {peak:.3f}: shown in auto scale"
+    )
     assert page.inner_text("#colorbar-low").startswith("auto ")
     assert page.inner_text("#colorbar-high") != "1"
+    auto = canvas_pixels(page, "#view")
+    page.select_option("#scale", "absolute")
+    absolute = canvas_pixels(page, "#view")
+    assert (absolute != auto).any(axis=-1).mean() > 0.2
+    assert page.inner_text("#colorbar-low") == "0" and page.inner_text("#colorbar-high") == "1"
+    assert page.inner_text("#scale-note") == ""  # the user's choice: no note over it
+    page.select_option("#scale", "auto")
+    # the instruction boxes' placeholders read as hints, not values; the flat curve is explained
+    assert page.get_attribute("#instruction", "placeholder").startswith("type one, e.g.")
+    assert page.get_attribute("#target", "placeholder").startswith("optional, e.g.")
+    assert "1/32" in page.inner_text("#mineclip-note") and page.is_visible("#mineclip-note")
 
     # hovering a patch names its probability of the target and lists its top competing words
     box = page.locator("#view").bounding_box()
@@ -282,6 +342,7 @@ def test_inspector_scores_an_episode_and_shows_it(browser, server: ServerProcess
     check_tooltip(page, server, 1, 5, 8)
     page.mouse.move(box["x"] + 40, box["y"] + 40)  # patch (1, 1)
     check_tooltip(page, server, 1, 1, 1)
+    check_tooltip_leaves_the_patch_visible(page)
 
     # the exported CSV holds the rewards the API gives for the same frames, in frame order
     with page.expect_download() as download_info:

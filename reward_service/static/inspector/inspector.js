@@ -12,6 +12,9 @@ const WINDOWS_PER_REQUEST = 16;
 const VIDEO_WINDOW = 16; // COPL's MineCLIP reward window
 const VIDEO_FPS = 4; // frames sampled from a video file
 const MAX_FRAMES = 512;
+// Below this highest probability the absolute 0–1 scale shows almost no colour (untrained
+// weights peak near 0.05): the page then starts in auto scale, and says so.
+const AUTO_SCALE_BELOW = 0.2;
 
 const $ = (id) => document.getElementById(id);
 const state = {
@@ -301,6 +304,7 @@ async function scoreEpisode() {
     }
     state.results = results;
     state.request = request;
+    chooseScale(results);
     state.mineclip = state.frames.map(() => null);
     render();
     setStatus("computing the MineCLIP video reward…");
@@ -345,6 +349,29 @@ async function videoRewards(prompt, results) {
 }
 
 $("score-button").addEventListener("click", scoreEpisode);
+
+// Faint maps in absolute scale look like no overlay at all: switch to auto unless the user
+// picked a scale, and name the peak either way.
+let scaleChosen = false;
+$("scale").addEventListener("input", () => {
+  scaleChosen = true;
+  $("scale-note").textContent = "";
+});
+
+function chooseScale(results) {
+  const peak = Math.max(...results.map((r) => Math.max(...r.map.flat())));
+  const note = $("scale-note");
+  note.textContent = "";
+  if (peak >= AUTO_SCALE_BELOW) return;
+  if (!scaleChosen) {
+    $("scale").value = "auto";
+    note.textContent = `The maps' highest probability is ${peak.toFixed(3)}: shown in auto scale ` +
+      "(each map's own min–max) so their shape is visible; pick absolute to compare frames.";
+  } else if ($("scale").value === "absolute") {
+    note.textContent = `The maps' highest probability is ${peak.toFixed(3)}: in absolute scale ` +
+      "they are nearly transparent; pick auto to see their shape.";
+  }
+}
 
 // ------------------------------------------------------------------------------ drawing
 
@@ -472,13 +499,32 @@ function showTooltip(result, row, col) {
   tooltip.replaceChildren(title, list);
   tooltip.dataset.frame = String(state.current);
   tooltip.hidden = false;
-  // beside the patch, inside the viewer (CSS pixels of the canvas)
+  placeTooltip(tooltip, row, col, result.map.length, result.map[0].length);
+}
+
+// Beside the hovered patch, never over it: right, left, below or above, the first that fits in
+// the viewer (CSS pixels of the canvas), else right of it. Measured at (0, 0) first: at its
+// previous place near an edge the box would be squeezed and measure narrower than it is.
+function placeTooltip(tooltip, row, col, rows, cols) {
   const view = $("view");
-  const cellX = view.clientWidth / result.map[0].length;
-  const cellY = view.clientHeight / result.map.length;
-  const left = (col + 1) * cellX + 8;
-  tooltip.style.left = `${left + tooltip.offsetWidth > view.clientWidth ? col * cellX - tooltip.offsetWidth - 8 : left}px`;
-  tooltip.style.top = `${Math.min(row * cellY, view.clientHeight - tooltip.offsetHeight)}px`;
+  const [cellX, cellY] = [view.clientWidth / cols, view.clientHeight / rows];
+  tooltip.style.left = "0px";
+  tooltip.style.top = "0px";
+  const [width, height] = [tooltip.offsetWidth, tooltip.offsetHeight];
+  const gap = 8;
+  const top = Math.max(0, Math.min(row * cellY, view.clientHeight - height));
+  const left = Math.max(0, Math.min(col * cellX, view.clientWidth - width));
+  const places = [
+    [(col + 1) * cellX + gap, top],
+    [col * cellX - width - gap, top],
+    [left, (row + 1) * cellY + gap],
+    [left, row * cellY - height - gap],
+  ];
+  const fits = ([x, y]) =>
+    x >= 0 && y >= 0 && x + width <= view.clientWidth && y + height <= view.clientHeight;
+  const [x, y] = places.find(fits) || places[0];
+  tooltip.style.left = `${x}px`;
+  tooltip.style.top = `${y}px`;
 }
 
 function showHovered() {
