@@ -451,6 +451,7 @@ def _serve_on(*flags: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(command, capture_output=True, text=True, timeout=120, cwd=REPO, env=env)
 
 
+@pytest.mark.slow  # a serve process (its interpreter and imports: seconds)
 def test_cli_serve_port_in_use_is_one_line_naming_port_before_the_model_loads():
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
@@ -463,6 +464,7 @@ def test_cli_serve_port_in_use_is_one_line_naming_port_before_the_model_loads():
     assert "--port" in result.stderr
 
 
+@pytest.mark.slow  # a serve process (its interpreter and imports: seconds)
 def test_cli_serve_socket_in_use_is_one_line_naming_uds(tmp_path):
     path = tmp_path / "reward.sock"
     with socket.socket(socket.AF_UNIX) as taken:
