@@ -1,9 +1,10 @@
 openapi: 3.1.0
 info:
   title: reward-service
-  description: 'COPL focal rewards from MineCLIP: per-frame 10×16 confidence maps of a target object and
-    a Gaussian-centred reward, plus the MineCLIP video reward baseline. Responses say whether the weights
-    are official, unverified or synthetic (untrained).'
+  description: 'COPL focal rewards from a vision-language backend (GET /v1/model names it, its grid, embed_dim
+    and input_size): per-frame confidence maps of a target object and a Gaussian-centred reward, plus
+    the MineCLIP video reward baseline where the backend has one. Responses say whether the weights are
+    official, unverified or synthetic (untrained).'
   version: 0.1.0
 paths:
   /v1/rewards:
@@ -253,7 +254,7 @@ paths:
         required: true
       responses:
         '200':
-          description: overlay image, 2x the model's view of the frame (320x512 for MineCLIP)
+          description: overlay image, 2x the model's view of the frame (input_size of /v1/model)
           headers:
             X-Reward-Warnings:
               description: 'set when the frame''s aspect ratio differs from the model input''s (it was
@@ -619,7 +620,7 @@ components:
             type: array
           - type: 'null'
           title: Map
-          description: 10×16 target probabilities
+          description: target probabilities, [rows][cols] (the grid of /v1/model)
         embedding:
           anyOf:
           - items:
@@ -627,7 +628,7 @@ components:
             type: array
           - type: 'null'
           title: Embedding
-          description: 512-d CLS image embedding
+          description: CLS image embedding, [embed_dim] (of /v1/model)
         top_words:
           anyOf:
           - $ref: '#/components/schemas/TopWordsModel'
@@ -827,7 +828,8 @@ components:
             type: array
           - type: 'null'
           default: null
-          description: replaces the 66 default words the target competes with
+          description: replaces the backend's default words the target competes with (vocabulary_size
+            of /v1/model)
           title: Vocabulary
         extra_words:
           items:
@@ -837,12 +839,12 @@ components:
           type: array
         return_maps:
           default: true
-          description: include the 10×16 confidence maps
+          description: 'include the confidence maps (the grid of /v1/model: rows × cols)'
           title: Return Maps
           type: boolean
         return_embeddings:
           default: false
-          description: include 512-d CLS image embeddings
+          description: include the CLS image embeddings (embed_dim of /v1/model)
           title: Return Embeddings
           type: boolean
         top_words:
@@ -944,10 +946,10 @@ components:
             type: array
           - type: 'null'
           default: null
-          description: 'default: COPL''s 31 negatives'
+          description: 'default: the backend''s negative prompts (MineCLIP: COPL''s)'
           title: Negative Prompts
         embeddings:
-          description: '[B][T ≤ 32][512]'
+          description: '[B][T][embed_dim]: T up to the backend''s video window, embed_dim of /v1/model'
           items:
             items:
               items:

@@ -175,9 +175,11 @@ def create_app(
         title="reward-service",
         version=__version__,
         description=(
-            "COPL focal rewards from MineCLIP: per-frame 10×16 confidence maps of a target object "
-            "and a Gaussian-centred reward, plus the MineCLIP video reward baseline. Responses "
-            "say whether the weights are official, unverified or synthetic (untrained)."
+            "COPL focal rewards from a vision-language backend (GET /v1/model names it, its "
+            "grid, embed_dim and input_size): per-frame confidence maps of a target object and "
+            "a Gaussian-centred reward, plus the MineCLIP video reward baseline where the "
+            "backend has one. Responses say whether the weights are official, unverified or "
+            "synthetic (untrained)."
         ),
         lifespan=lifespan,
         # Starlette's trailing-slash redirect builds its Location from the request's Host

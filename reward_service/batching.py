@@ -27,6 +27,12 @@ from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
 from .errors import InferenceError, NotReadyError, OverloadedError, RewardServiceError
+from .options import (
+    DEFAULT_MAX_BATCH_FRAMES,
+    DEFAULT_MAX_QUEUE_FRAMES,
+    DEFAULT_MAX_WAIT_MS,
+    RETRY_AFTER_S,
+)
 
 log = logging.getLogger(__name__)
 
@@ -99,12 +105,12 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         self,
         process: Callable[[list[ItemT]], Sequence[ResultT]],
         *,
-        max_batch_size: int = 32,
-        max_wait_ms: float = 5.0,
-        max_queue_size: int = 512,
+        max_batch_size: int = DEFAULT_MAX_BATCH_FRAMES,
+        max_wait_ms: float = DEFAULT_MAX_WAIT_MS,
+        max_queue_size: int = DEFAULT_MAX_QUEUE_FRAMES,
         size_of: Callable[[ItemT], int] = lambda _item: 1,
         on_batch: Callable[[int, float], None] | None = None,
-        retry_after_s: float = 1.0,
+        retry_after_s: float = RETRY_AFTER_S,
         executor: Executor | None = None,
     ) -> None:
         if max_batch_size < 1:

@@ -8,6 +8,7 @@ Validators refuse contradictions at start-up instead of failing on the first req
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -16,7 +17,20 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from . import options as _options
 from .backends.registry import BACKENDS, backend_kind, backend_pattern, backend_spellings
-from .options import DEFAULT_CACHE_DIR, OFFICIAL_ATTN_URL, default_weights_path
+from .options import (
+    DEFAULT_CACHE_DIR,
+    DEFAULT_MAX_BATCH_FRAMES,
+    DEFAULT_MAX_QUEUE_FRAMES,
+    DEFAULT_MAX_WAIT_MS,
+    IMAGE_PIXELS_PER_INPUT,
+    MAX_EXTRA_WORDS,
+    MAX_FRAMES_CEILING,
+    MAX_NEGATIVE_PROMPTS,
+    MAX_VOCABULARY_WORDS,
+    OFFICIAL_ATTN_URL,
+    REQUEST_PIXELS_PER_INPUT,
+    default_weights_path,
+)
 
 
 class BatchingSettings(BaseModel):
@@ -24,37 +38,23 @@ class BatchingSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    max_batch_frames: int = Field(32, ge=1, le=1024, description="frames per model call")
-    # Only paid when more concurrent callers are expected than are queued (a lone caller never
-    # waits); long enough for single-frame clients answered together to come back into one batch
-    # (bench's concurrent-clients rows measure it; too short a wait splits them in half batches).
-    max_wait_ms: float = Field(
-        20.0,
+    max_batch_frames: int = Field(
+        DEFAULT_MAX_BATCH_FRAMES, ge=1, le=1024, description="frames per model call"
+    )
+    max_wait_ms: float = Field(  # why 20 ms: options.DEFAULT_MAX_WAIT_MS
+        DEFAULT_MAX_WAIT_MS,
         ge=0.0,
         le=1000.0,
         description="how long a batch waits for the rest of the expected concurrent requests",
     )
     max_queue_frames: int = Field(
-        512, ge=1, description="frames waiting for the model before new requests get 503"
+        DEFAULT_MAX_QUEUE_FRAMES,
+        ge=1,
+        description="frames waiting for the model before new requests get 503",
     )
     request_timeout_s: float = Field(
         60.0, gt=0.0, description="deadline of a request in the queue; past it the answer is 503"
     )
-
-
-# Ceilings of the list limits: the wire schemas' ``max_length`` (so no configuration parses an
-# unbounded list, and msgpack refuses longer arrays from their headers); the configured limits
-# below them are checked once the bounded lists are parsed.
-MAX_FRAMES_CEILING = 4096
-MAX_VOCABULARY_WORDS = _options.MAX_VOCABULARY_WORDS  # defined once, in the domain
-MAX_EXTRA_WORDS = _options.MAX_EXTRA_WORDS
-MAX_NEGATIVE_PROMPTS = 255
-MAX_VIDEO_WINDOWS = 256
-MAX_WINDOW_FRAMES = 64  # every backend; the model's own bound (MineCLIP: 32) is the engine's check
-MAX_EMBED_DIM = 2048
-# MineCLIP's input is 160×256; a frame is resized to it right after decoding, so a larger one
-# only costs decoding time. 8× each side (64× the pixels) fits common screen captures.
-MODEL_INPUT_PIXELS = 160 * 256
 
 
 class LimitSettings(BaseModel):
@@ -66,16 +66,18 @@ class LimitSettings(BaseModel):
     max_frames_per_request: int = Field(
         256, ge=1, le=MAX_FRAMES_CEILING, description="frames in one request"
     )
-    max_image_pixels: int = Field(
-        64 * MODEL_INPUT_PIXELS,
+    max_image_pixels: int | None = Field(
+        None,
         ge=1,
-        description="largest frame (H×W), checked from its header before decoding",
+        description="largest frame (H×W), checked from its header before decoding; unset = "
+        f"{IMAGE_PIXELS_PER_INPUT}× the backend's input size (input_size of /v1/model)",
     )
-    max_request_pixels: int = Field(
-        256 * MODEL_INPUT_PIXELS,
+    max_request_pixels: int | None = Field(
+        None,
         ge=1,
         description="decoded pixels of all of one request's frames together, checked from "
-        "their headers before decoding",
+        f"their headers before decoding; unset = {REQUEST_PIXELS_PER_INPUT}× the backend's "
+        "input size (and at least max_image_pixels)",
     )
     max_new_words_per_request: int = Field(
         16,
@@ -99,9 +101,39 @@ class LimitSettings(BaseModel):
 
     @model_validator(mode="after")
     def _check_pixels(self) -> LimitSettings:
-        if self.max_request_pixels < self.max_image_pixels:
+        image, request = self.max_image_pixels, self.max_request_pixels
+        if image is not None and request is not None and request < image:
             raise ValueError("limits.max_request_pixels must be >= limits.max_image_pixels")
         return self
+
+    def for_input(self, input_size: tuple[int, int]) -> RequestLimits:
+        """The bounds a service on a backend of ``input_size`` (H, W) enforces: the pixel
+        bounds unset here scale with the backend's input (a frame is resized to it right after
+        decoding, so the bound is about decoding cost relative to what the model sees)."""
+        pixels = input_size[0] * input_size[1]
+        image = self.max_image_pixels or IMAGE_PIXELS_PER_INPUT * pixels
+        request = self.max_request_pixels or max(REQUEST_PIXELS_PER_INPUT * pixels, image)
+        return RequestLimits(
+            max_body_bytes=self.max_body_bytes,
+            max_frames_per_request=self.max_frames_per_request,
+            max_image_pixels=image,
+            max_request_pixels=request,
+            max_new_words_per_request=self.max_new_words_per_request,
+            max_new_prompts_per_request=self.max_new_prompts_per_request,
+        )
+
+
+@dataclass(frozen=True)
+class RequestLimits:
+    """The per-request bounds a running service enforces and ``/v1/model`` advertises
+    (:meth:`LimitSettings.for_input`: the settings with the pixel bounds resolved)."""
+
+    max_body_bytes: int
+    max_frames_per_request: int
+    max_image_pixels: int
+    max_request_pixels: int
+    max_new_words_per_request: int
+    max_new_prompts_per_request: int
 
 
 class ConnectionSettings(BaseModel):

@@ -7,7 +7,7 @@ have arrived, so idle sockets still pile up until the process runs out of file d
 module adds the two bounds uvicorn lacks, on its own h11 protocol:
 
 * **a connection cap**: a connection accepted beyond ``max_connections`` is answered 503 (the
-  error envelope, ``Retry-After: 1``) and closed before anything is read from it; the cap is kept
+  error envelope, ``Retry-After``) and closed before anything is read from it; the cap is kept
   below the file-descriptor limit so the accept loop never fails;
 * **a header deadline**: from connecting (or from the previous response) a connection has
   ``header_timeout_s`` to deliver complete request headers; past it: 408 and close. The same

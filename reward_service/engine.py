@@ -43,7 +43,13 @@ from .hardware import resolve_precision
 from .models.checkpoint import LoadedModel, load_model
 from .models.config import MINECLIP_ATTN, MineCLIPConfig
 from .models.mineclip import ImageTowers, MineCLIP
-from .options import DEFAULT_CACHE_DIR, RewardOptions, WeightsKind, check_top_words
+from .options import (
+    DEFAULT_CACHE_DIR,
+    MAX_INSTRUCTION_CHARS,
+    RewardOptions,
+    WeightsKind,
+    check_top_words,
+)
 from .rewards.focal import focal_kernel
 from .rewards.video import video_reward
 from .scoring import TopWords, score_frames
@@ -595,6 +601,6 @@ def normalize_prompt(prompt: object) -> str:
     """A non-empty prompt of reasonable length (the tokenizer truncates at 75 tokens anyway)."""
     if not isinstance(prompt, str) or not prompt.strip():
         raise InvalidInputError("prompts must be non-empty strings")
-    if len(prompt) > 1000:
-        raise InvalidInputError("prompts are limited to 1000 characters")
+    if len(prompt) > MAX_INSTRUCTION_CHARS:
+        raise InvalidInputError(f"prompts are limited to {MAX_INSTRUCTION_CHARS} characters")
     return " ".join(prompt.split())

@@ -87,7 +87,7 @@ class OverloadedError(RewardServiceError):
 
     code = "overloaded"
 
-    def __init__(self, message: str, *, retry_after_s: float = 1.0, **kwargs: Any) -> None:
+    def __init__(self, message: str, *, retry_after_s: float, **kwargs: Any) -> None:
         super().__init__(message, **kwargs)
         self.retry_after_s = retry_after_s
 

@@ -133,6 +133,50 @@ def normalize_word(word: object, *, field: str = "word") -> str:
     return cleaned
 
 
+# ---------------------------------------------------------------------- request bounds
+
+MAX_INSTRUCTION_CHARS = 1000
+"""Longest instruction or video-reward prompt: they are one sentence, and a bound keeps the
+rules, the LLM and the tokenizer cheap."""
+
+# Ceilings of the list limits: the wire schemas' ``max_length`` (so no configuration parses an
+# unbounded list, and msgpack refuses longer arrays from their headers); the configured limits
+# below them are checked once the bounded lists are parsed.
+MAX_FRAMES_CEILING = 4096
+"""Most frames (or instructions, targets) one request can list, whatever the settings."""
+MAX_NEGATIVE_PROMPTS = 255
+"""Most negative prompts one video-reward request may give."""
+MAX_VIDEO_WINDOWS = 256
+"""Most windows of embeddings one video-reward request may hold."""
+MAX_WINDOW_FRAMES = 64
+"""Longest window any backend's video reward can be sent; the model's own bound (its
+``max_video_frames``) is the engine's check."""
+MAX_EMBED_DIM = 2048
+"""Widest embedding a video-reward window may carry (the backend's ``embed_dim`` is checked
+by the engine)."""
+
+IMAGE_PIXELS_PER_INPUT = 64
+"""Default largest frame, in backend inputs: a frame is resized to the backend's input size
+right after decoding, so a larger one only costs decoding time; 8× each side (64× the pixels)
+fits common screen captures."""
+REQUEST_PIXELS_PER_INPUT = 256
+"""Default decoded pixels of one request's frames together, in backend inputs."""
+
+RETRY_AFTER_S = 1.0
+"""What ``Retry-After`` tells a caller refused as overloaded or not ready."""
+
+# ---------------------------------------------------------------------------- batching
+
+DEFAULT_MAX_BATCH_FRAMES = 32
+"""Frames per model call."""
+DEFAULT_MAX_WAIT_MS = 20.0
+"""How long a batch waits for the rest of the expected concurrent requests. Only paid when more
+concurrent callers are expected than are queued (a lone caller never waits); long enough for
+single-frame clients answered together to come back into one batch (bench's concurrent-clients
+rows measure it; too short a wait splits them in half batches)."""
+DEFAULT_MAX_QUEUE_FRAMES = 512
+"""Frames waiting for the model before new requests are refused as overloaded."""
+
 # ------------------------------------------------------------------------------ options
 
 

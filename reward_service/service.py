@@ -37,7 +37,7 @@ import torch
 
 from . import frames as frame_input
 from .batching import BatcherStats, BatchTiming, MicroBatcher
-from .config import LimitSettings, Settings
+from .config import RequestLimits, Settings
 from .engine import FrameFeatures, ModelInfo, RewardEngine, RewardOptions, RewardResult
 from .errors import InvalidInputError, NotReadyError, RewardServiceError
 from .targets import Resolution
@@ -102,7 +102,7 @@ class ServiceInfo:
     model: ModelInfo
     ready: bool
     pad_embedding: np.ndarray | None
-    limits: LimitSettings
+    limits: RequestLimits
 
 
 @dataclass(frozen=True)
@@ -140,6 +140,8 @@ class RewardService:
     ) -> None:
         self.engine = engine
         self.settings = settings
+        self.limits: RequestLimits = settings.limits.for_input(engine.backend.input_size)
+        """What requests are held to (the pixel bounds scaled to the backend's input)."""
         self.executor = executor or model_thread()
         batching = settings.batching
         self.batcher: MicroBatcher[RewardJob, JobOutcome] = MicroBatcher(
@@ -222,7 +224,7 @@ class RewardService:
         """The model, readiness, the pad embedding (computed on the model thread) and limits."""
         engine = self.engine
         pad = await self.on_model_thread(engine.pad_embedding) if engine.ready else None
-        return ServiceInfo(engine.info, self.ready, pad, self.settings.limits)
+        return ServiceInfo(engine.info, self.ready, pad, self.limits)
 
     def stats(self) -> ServiceStats:
         """Counters for metrics (read without locks: they only ever grow)."""

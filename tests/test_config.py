@@ -9,7 +9,7 @@ import pytest
 import torch
 from pydantic import SecretStr, ValidationError
 
-from reward_service.config import Settings
+from reward_service.config import LimitSettings, Settings
 from reward_service.options import DEFAULT_CACHE_DIR, OFFICIAL_ATTN_FILENAME
 
 SECRET = "sk-do-not-log-me-4242"
@@ -41,8 +41,8 @@ def test_settings_defaults():
     assert settings.batching.request_timeout_s == 60.0
     assert settings.limits.max_frames_per_request == 256
     assert settings.limits.max_body_bytes == 64 * 1024 * 1024
-    assert settings.limits.max_image_pixels == 64 * 160 * 256  # 8× MineCLIP's input each side
-    assert settings.limits.max_request_pixels == 256 * 160 * 256
+    assert settings.limits.max_image_pixels is None  # scaled to the backend: for_input
+    assert settings.limits.max_request_pixels is None
     assert settings.limits.max_new_words_per_request == 16
     assert settings.limits.max_new_prompts_per_request == 64
     assert settings.limits.max_text_cache_bytes == 64 * 1024 * 1024
@@ -174,3 +174,19 @@ def test_settings_api_key_from_kwargs_is_secret():
     assert SECRET not in repr(settings)
     assert settings.llm.api_key is not None
     assert settings.llm.api_key.get_secret_value() == SECRET
+
+
+@pytest.mark.parametrize(
+    ("input_size", "image", "all_frames"),
+    [((160, 256), 64 * 160 * 256, 256 * 160 * 256), ((224, 224), 64 * 224 * 224, 256 * 224 * 224)],
+    ids=["mineclip", "vit-b-16"],
+)
+def test_config_pixel_limits_scale_with_the_backend_input(input_size, image, all_frames):
+    """Unset, the pixel bounds are 8× each side (64×) and 256× the backend's input pixels, not
+    MineCLIP's 160×256 for every backend; a configured bound is kept as it is."""
+    limits = LimitSettings().for_input(input_size)
+    assert (limits.max_image_pixels, limits.max_request_pixels) == (image, all_frames)
+    configured = LimitSettings(max_image_pixels=100, max_request_pixels=1000).for_input(input_size)
+    assert (configured.max_image_pixels, configured.max_request_pixels) == (100, 1000)
+    large = LimitSettings(max_image_pixels=10**9).for_input(input_size)
+    assert large.max_request_pixels == 10**9  # never below the largest frame

@@ -47,6 +47,12 @@ def test_openclip_served_over_http(tmp_path: Path) -> None:
         assert model["name"] == f"openclip:{TINY_ARCH}" and model["synthetic"] is True
         assert (model["grid"], model["input_size"]) == ([3, 6], [48, 96])
         assert (model["templates"], model["vocabulary_size"]) == (80, 3)
+        pixels = 48 * 96  # the pixel bounds scale with this backend's input, not MineCLIP's
+        limits = model["limits"]
+        assert (limits["max_image_pixels"], limits["max_request_pixels"]) == (
+            64 * pixels,
+            256 * pixels,
+        )
         frame = np.random.default_rng(0).integers(0, 256, (96, 192, 3), dtype=np.uint8)
         body = {
             "frames": [{"raw": base64.b64encode(frame.tobytes()).decode(), "shape": [96, 192, 3]}],

@@ -24,8 +24,8 @@ import pytest
 import reward_service.targets as targets_pkg
 from bench.eval_targets import FPV_CASES, passes, split_held_out
 from reward_service.errors import InvalidInputError
+from reward_service.options import MAX_INSTRUCTION_CHARS
 from reward_service.targets import (
-    MAX_INSTRUCTION_CHARS,
     LLMResolver,
     Resolution,
     TargetResolver,

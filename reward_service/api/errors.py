@@ -36,6 +36,7 @@ from ..errors import (
     UnknownOptionError,
     WeightsFetchError,
 )
+from ..options import RETRY_AFTER_S
 from .schemas import ErrorResponse
 
 log = logging.getLogger(__name__)
@@ -183,12 +184,11 @@ def error_json(
     return json.dumps(error_envelope(code, message, details, request_id)).encode()
 
 
-def retry_after(code: str, retry_after_s: float = 1.0) -> str | None:
-    """The ``Retry-After`` of a refusal the caller should retry (overload, not ready)."""
-    if code == OverloadedError.code:
+def retry_after(code: str, retry_after_s: float = RETRY_AFTER_S) -> str | None:
+    """The ``Retry-After`` of a refusal the caller should retry (overload, not ready): whole
+    seconds, at least one."""
+    if code in (OverloadedError.code, NotReadyError.code):
         return str(max(1, math.ceil(retry_after_s)))
-    if code == NotReadyError.code:
-        return "1"
     return None
 
 
@@ -252,7 +252,7 @@ def render_domain_error(request: Request, exc: RewardServiceError) -> JSONRespon
     if status >= 500 and exc.code != OverloadedError.code and exc.code != NotReadyError.code:
         log.error("request %s failed: %s: %s", request_id(request), exc.code, exc.message)
     response = envelope(request, status, exc.code, exc.message, _json_safe(exc.details))
-    again = retry_after(exc.code, getattr(exc, "retry_after_s", 1.0))
+    again = retry_after(exc.code, getattr(exc, "retry_after_s", RETRY_AFTER_S))
     if again is not None:
         response.headers["Retry-After"] = again
     return response

@@ -2,8 +2,9 @@
 
 Names follow ``<Operation>Request`` / ``<Operation>Response``. Fields are only ever added, never
 renamed: clients in other languages rely on them. Every list has a ``max_length`` (the ceilings in
-:mod:`reward_service.config`), so validation stops at the first item past it; the configured,
-lower limits are checked once the bounded list is parsed.
+:mod:`reward_service.options`), so validation stops at the first item past it; the configured,
+lower limits are checked once the bounded list is parsed. The descriptions hold for every backend:
+a model's own facts (its grid, ``embed_dim``, input size, vocabulary) are ``GET /v1/model``'s.
 """
 
 from __future__ import annotations
@@ -13,17 +14,16 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ..backends.registry import BACKENDS
-from ..config import (
-    MAX_EMBED_DIM,
-    MAX_FRAMES_CEILING,
-    MAX_NEGATIVE_PROMPTS,
-    MAX_VIDEO_WINDOWS,
-    MAX_WINDOW_FRAMES,
-)
 from ..options import (
+    MAX_EMBED_DIM,
     MAX_EXTRA_WORDS,
+    MAX_FRAMES_CEILING,
+    MAX_INSTRUCTION_CHARS,
+    MAX_NEGATIVE_PROMPTS,
     MAX_TOP_WORDS,
+    MAX_VIDEO_WINDOWS,
     MAX_VOCABULARY_WORDS,
+    MAX_WINDOW_FRAMES,
     MAX_WORD_CHARS,
     KernelName,
     RewardOptions,
@@ -89,12 +89,17 @@ class RewardOptionsModel(BaseModel):
     )
     vocabulary: list[str] | None = Field(
         None,
-        description="replaces the 66 default words the target competes with",
+        description="replaces the backend's default words the target competes with "
+        "(vocabulary_size of /v1/model)",
         max_length=MAX_VOCABULARY_WORDS,
     )
     extra_words: list[str] = Field(default_factory=list, max_length=MAX_EXTRA_WORDS)
-    return_maps: bool = Field(True, description="include the 10×16 confidence maps")
-    return_embeddings: bool = Field(False, description="include 512-d CLS image embeddings")
+    return_maps: bool = Field(
+        True, description="include the confidence maps (the grid of /v1/model: rows × cols)"
+    )
+    return_embeddings: bool = Field(
+        False, description="include the CLS image embeddings (embed_dim of /v1/model)"
+    )
     top_words: int = Field(
         0,
         ge=0,
@@ -112,8 +117,8 @@ class RewardsTask(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    instruction: str | None = Field(None, max_length=1000, examples=["hunt a cow"])
-    instructions: list[Annotated[str, Field(max_length=1000)]] | None = Field(
+    instruction: str | None = Field(None, max_length=MAX_INSTRUCTION_CHARS, examples=["hunt a cow"])
+    instructions: list[Annotated[str, Field(max_length=MAX_INSTRUCTION_CHARS)]] | None = Field(
         None, max_length=MAX_FRAMES_CEILING
     )
     target: str | None = Field(None, max_length=MAX_WORD_CHARS, examples=["cow"])
@@ -187,8 +192,12 @@ class TopWordsModel(BaseModel):
 class RewardResultModel(BaseModel):
     reward: float = Field(..., description="focal reward of the frame")
     target: str = Field(..., description="the object the map is about")
-    map: list[list[float]] | None = Field(None, description="10×16 target probabilities")
-    embedding: list[float] | None = Field(None, description="512-d CLS image embedding")
+    map: list[list[float]] | None = Field(
+        None, description="target probabilities, [rows][cols] (the grid of /v1/model)"
+    )
+    embedding: list[float] | None = Field(
+        None, description="CLS image embedding, [embed_dim] (of /v1/model)"
+    )
     top_words: TopWordsModel | None = Field(
         None, description="each patch's most likely words (only with options.top_words > 0)"
     )
@@ -211,7 +220,9 @@ class RewardsResponse(BaseModel):
 class TargetsRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    instruction: str = Field(..., min_length=1, max_length=1000, examples=["obtain wool"])
+    instruction: str = Field(
+        ..., min_length=1, max_length=MAX_INSTRUCTION_CHARS, examples=["obtain wool"]
+    )
 
 
 class TargetsResponse(BaseModel):
@@ -232,16 +243,17 @@ class MineclipRewardsTask(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    prompt: str = Field(..., min_length=1, max_length=1000, examples=["hunt a cow"])
-    negative_prompts: list[Annotated[str, Field(min_length=1, max_length=1000)]] | None = Field(
+    prompt: str = Field(
+        ..., min_length=1, max_length=MAX_INSTRUCTION_CHARS, examples=["hunt a cow"]
+    )
+    negative_prompts: (
+        list[Annotated[str, Field(min_length=1, max_length=MAX_INSTRUCTION_CHARS)]] | None
+    ) = Field(
         None,
         min_length=1,
         max_length=MAX_NEGATIVE_PROMPTS,
-        description="default: COPL's 31 negatives",
+        description="default: the backend's negative prompts (MineCLIP: COPL's)",
     )
-
-
-MAX_WINDOWS = MAX_VIDEO_WINDOWS
 
 
 class MineclipRewardsRequest(MineclipRewardsTask):
@@ -252,7 +264,12 @@ class MineclipRewardsRequest(MineclipRewardsTask):
             list[Annotated[list[float], Field(max_length=MAX_EMBED_DIM)]],
             Field(max_length=MAX_WINDOW_FRAMES),
         ]
-    ] = Field(..., min_length=1, max_length=MAX_WINDOWS, description="[B][T ≤ 32][512]")
+    ] = Field(
+        ...,
+        min_length=1,
+        max_length=MAX_VIDEO_WINDOWS,
+        description="[B][T][embed_dim]: T up to the backend's video window, embed_dim of /v1/model",
+    )
 
 
 class MineclipRewardsResponse(BaseModel):
@@ -349,7 +366,7 @@ class VisualizeRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     frame: FrameModel
-    instruction: str | None = Field(None, max_length=1000)
+    instruction: str | None = Field(None, max_length=MAX_INSTRUCTION_CHARS)
     target: str | None = Field(None, max_length=MAX_WORD_CHARS)
     options: RewardOptionsModel = Field(default_factory=RewardOptionsModel)
     scale: Literal["absolute", "auto"] = Field(

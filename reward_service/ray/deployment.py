@@ -94,6 +94,7 @@ class RewardDeployment:
         loop = asyncio.get_running_loop()
         engine = await loop.run_in_executor(None, load_warm_engine, self.settings)
         self.fastapi = create_app(self.settings, engine=engine, warm_up=False)
+        self.limits = self.settings.limits.for_input(engine.backend.input_size)
         self.metrics: Metrics = self.fastapi.state.metrics
         # In-process requests to this replica's own app for the rarely called handle methods
         # (targets, model, the video reward): the routes answer them, not a copy of the routes.
@@ -217,7 +218,7 @@ class RewardDeployment:
             kind = frames.dtype if isinstance(frames, np.ndarray) else type(frames).__name__
             raise InvalidInputError(f"frames must be a uint8 numpy array [N, H, W, 3], got {kind}")
         block = {"data": np.ascontiguousarray(frames).tobytes(), "shape": list(frames.shape)}
-        limits = self.settings.limits
+        limits = self.limits
         return decode_frames(
             block,
             limits.max_image_pixels,

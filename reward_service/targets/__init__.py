@@ -23,13 +23,12 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal, get_args
 
 from ..errors import InvalidInputError
-from ..options import Domain
+from ..options import MAX_INSTRUCTION_CHARS, Domain
 from .general import resolve_general
 from .rules import resolve_rules
 
 __all__ = [
     "DOMAINS",
-    "MAX_INSTRUCTION_CHARS",
     "Domain",
     "LLMAnswer",
     "LLMResolver",
@@ -37,9 +36,6 @@ __all__ = [
     "Resolver",
     "TargetResolver",
 ]
-
-MAX_INSTRUCTION_CHARS = 1000
-"""Longer text is refused: prompts are one sentence, and a bound keeps rules and LLM cheap."""
 
 Source = Literal["explicit", "rules", "llm"]
 DOMAINS: tuple[Domain, ...] = get_args(Domain)

@@ -28,7 +28,7 @@ def test_model_advertises_the_input_size_and_the_default_limits(
 ) -> None:
     body = api.get("/v1/model").json()
     assert body["input_size"] == list(engine.info.input_size) == [160, 256]
-    defaults = LimitSettings()
+    defaults = LimitSettings().for_input(engine.info.input_size)
     assert body["limits"] == {name: getattr(defaults, name) for name in LIMIT_NAMES}
 
 

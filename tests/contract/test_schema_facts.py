@@ -10,18 +10,24 @@ import dataclasses
 import typing
 
 import pytest
+import yaml
 
 from reward_service.api.schemas import (
+    MineclipRewardsRequest,
     ModelInfoResponse,
     ModelStamp,
     RewardOptionsModel,
     RewardsTask,
+    TargetsRequest,
+    VisualizeRequest,
 )
 from reward_service.cli import build_parser
 from reward_service.options import (
     KERNELS,
     MAX_EXTRA_WORDS,
+    MAX_INSTRUCTION_CHARS,
     MAX_TOP_WORDS,
+    MAX_VIDEO_WINDOWS,
     MAX_VOCABULARY_WORDS,
     MAX_WORD_CHARS,
     REWARD_OPTION_DEFAULTS,
@@ -59,6 +65,51 @@ def test_schema_kernels_limits_and_weights_kinds_are_the_domain_ones() -> None:
     )
     for model in (ModelStamp, ModelInfoResponse):
         assert _literal_values(model.model_fields["weights"].annotation) == WEIGHTS_KINDS
+
+
+def test_schema_instruction_and_window_limits_are_the_domain_ones() -> None:
+    task = RewardsTask.model_json_schema()["properties"]
+    assert task["instruction"]["anyOf"][0]["maxLength"] == MAX_INSTRUCTION_CHARS
+    assert task["instructions"]["anyOf"][0]["items"]["maxLength"] == MAX_INSTRUCTION_CHARS
+    assert TargetsRequest.model_json_schema()["properties"]["instruction"]["maxLength"] == (
+        MAX_INSTRUCTION_CHARS
+    )
+    visualize = VisualizeRequest.model_json_schema()["properties"]["instruction"]
+    assert visualize["anyOf"][0]["maxLength"] == MAX_INSTRUCTION_CHARS
+    video = MineclipRewardsRequest.model_json_schema()["properties"]
+    assert video["prompt"]["maxLength"] == MAX_INSTRUCTION_CHARS
+    assert video["negative_prompts"]["anyOf"][0]["items"]["maxLength"] == MAX_INSTRUCTION_CHARS
+    assert video["embeddings"]["maxItems"] == MAX_VIDEO_WINDOWS
+
+
+# One model's facts spelled into the contract: MineCLIP's grid, width, vocabulary, negatives and
+# window, its 160×256 input.
+MODEL_FACTS = ("10×16", "10x16", "512-d", "[512]", "66 ", "31 ", "T ≤ 32", "160×256", "320x512")
+
+
+def test_schema_descriptions_are_backend_neutral() -> None:
+    """The wire docs hold for every backend: a model's own facts are /v1/model's (its grid,
+    embed_dim, input_size), not numbers of MineCLIP's in a description (examples may show
+    MineCLIP's values: they are examples)."""
+    from reward_service.cli import openapi_yaml
+
+    spec = yaml.safe_load(openapi_yaml())
+    descriptions: list[str] = [spec["info"]["description"]]
+
+    def collect(node: typing.Any) -> None:
+        if isinstance(node, dict):
+            for key, value in node.items():
+                if key == "description" and isinstance(value, str):
+                    descriptions.append(value)
+                elif key not in ("examples", "example"):
+                    collect(value)
+        elif isinstance(node, list):
+            for value in node:
+                collect(value)
+
+    collect(spec)
+    found = [(fact, text) for text in descriptions for fact in MODEL_FACTS if fact in text]
+    assert not found, found
 
 
 def test_cli_score_flags_are_the_domain_options(capsys: pytest.CaptureFixture[str]) -> None:

@@ -10,14 +10,13 @@ import numpy as np
 from fastapi import Request
 from pydantic import BaseModel
 
-from ...config import (
+from ...config import RequestLimits, Settings
+from ...options import (
     MAX_EXTRA_WORDS,
     MAX_FRAMES_CEILING,
     MAX_NEGATIVE_PROMPTS,
     MAX_VOCABULARY_WORDS,
     MAX_WINDOW_FRAMES,
-    LimitSettings,
-    Settings,
 )
 from ...service import RewardService
 from ..codecs import (
@@ -55,7 +54,7 @@ def json_request_body(schema_name: str, msgpack_note: str | None = None) -> dict
 MIN_JSON_VALUES = 4096
 
 
-def msgpack_limits(limits: LimitSettings) -> MsgpackLimits:
+def msgpack_limits(limits: RequestLimits) -> MsgpackLimits:
     """The longest list any request may hold (the schemas' ceiling: past the configured frame
     limit the answer is a 413 naming it), the widest map (a request's fields) and the largest
     string or byte block (the body itself)."""
@@ -103,7 +102,7 @@ async def read_frames_request(
     frames as bytes, so they are taken out before the rest validates as ``msgpack_task``.
     """
     body = await request.body()  # size and media type already checked by the RequestGuard
-    limits = settings.limits
+    limits = service.limits
     task: TaskT | BaseModel
     if body_format(request) == "msgpack":
         payload = await parse_msgpack(service, body, msgpack_limits(limits))

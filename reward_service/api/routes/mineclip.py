@@ -6,12 +6,12 @@ from functools import partial
 
 from fastapi import APIRouter, Request, Response
 
+from ...options import MAX_VIDEO_WINDOWS
 from ..codecs import decode_embedding_windows, embedding_windows_from_lists
 from ..convert import mineclip_rewards_payload, reply
 from ..deps import ServiceDep, SettingsDep, parse_json, parse_msgpack, validate
 from ..errors import ERROR_RESPONSES
 from ..schemas import (
-    MAX_WINDOWS,
     MineclipRewardsRequest,
     MineclipRewardsResponse,
     MineclipRewardsTask,
@@ -41,11 +41,11 @@ async def mineclip_rewards(
     body = await request.body()  # size and media type already checked by the RequestGuard
     model = service.model
     if body_format(request) == "msgpack":
-        payload = await parse_msgpack(service, body, msgpack_limits(settings.limits))
-        embeddings = decode_embedding_windows(payload.pop("embeddings", None), MAX_WINDOWS)
+        payload = await parse_msgpack(service, body, msgpack_limits(service.limits))
+        embeddings = decode_embedding_windows(payload.pop("embeddings", None), MAX_VIDEO_WINDOWS)
         task: MineclipRewardsTask = validate(MineclipRewardsTask, payload)
     else:
-        values = mineclip_json_values(model.embed_dim, MAX_WINDOWS)
+        values = mineclip_json_values(model.embed_dim, MAX_VIDEO_WINDOWS)
         parsed = await parse_json(service, MineclipRewardsRequest, body, max_values=values)
         embeddings = embedding_windows_from_lists(parsed.embeddings)
         task = parsed

@@ -26,7 +26,8 @@ WARNINGS_HEADER = "X-Reward-Warnings"
     responses={
         200: {
             "content": {"image/png": {}},
-            "description": "overlay image, 2x the model's view of the frame (320x512 for MineCLIP)",
+            "description": "overlay image, 2x the model's view of the frame "
+            "(input_size of /v1/model)",
             "headers": {
                 WARNINGS_HEADER: {
                     "description": "set when the frame's aspect ratio differs from the model "
@@ -45,7 +46,7 @@ async def visualize(request: Request, service: ServiceDep, settings: SettingsDep
     body = await parse_json(
         service, VisualizeRequest, await request.body(), max_values=rewards_json_values(1)
     )
-    limits = settings.limits
+    limits = service.limits
     # The frame is resized to the model input as it is decoded, so the overlay is drawn on what
     # the model saw and its size is bounded whatever size the request declares.
     sizes: list[tuple[int, int]] = []
