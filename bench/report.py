@@ -1,7 +1,8 @@
-"""Render bench runs as the README's generated performance sections.
+"""Render bench runs as the generated performance sections of the docs (docs/performance.md).
 
-python -m bench.report                      # print the Markdown
-python -m bench.report --readme README.md   # replace the text between the perf markers
+python -m bench.report           # print the Markdown
+python -m bench.report --write   # replace the text between each section's markers, in the file
+                                 # (README.md or docs/*.md) that holds them
 
 ``bench/results/bench.json`` (``python -m bench.run``) fills the MineCLIP section,
 ``openclip_backends.json`` beside it (``python -m bench.openclip_backends``) the backends'.
@@ -12,12 +13,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
 from bench.run import DENSE_GFLOP_PER_FRAME, RESULTS
 
+REPO = Path(__file__).resolve().parent.parent
 START, END = "<!-- perf:start -->", "<!-- perf:end -->"
 OPENCLIP_START, OPENCLIP_END = "<!-- perf-openclip:start -->", "<!-- perf-openclip:end -->"
 
@@ -66,7 +69,7 @@ def render(report: dict, source: str) -> str:
     text = report["text_per_word_s"]
     startup = report["startup_s"]
     return f"""{START}
-One run of `python -m bench.run` (rendered by `python -m bench.report --readme README.md`) on this
+One run of `python -m bench.run` (rendered by `python -m bench.report --write`) on this
 2-core CPU (AMX/AVX-512-BF16), full-size MineCLIP with `synthetic:0` weights (weights do not change
 speed). Throughput on this VM drifts by up to ~25 % over minutes, so every ratio
 compares configurations measured **in alternating rounds** (one call of each per round, for
@@ -164,8 +167,8 @@ def render_openclip(report: dict, source: str) -> str:
         "`--dtype auto` picks fp32 on it; MineCLIP's bf16 figures above\nare from an AMX machine"
     )
     return f"""{OPENCLIP_START}
-One run of `python -m bench.openclip_backends` (rendered by `python -m bench.report --readme
-README.md`; raw numbers: [`{source}/openclip_backends.json`]({source}/openclip_backends.json))
+One run of `python -m bench.openclip_backends` (rendered by `python -m bench.report --write`;
+raw numbers: [`{source}/openclip_backends.json`]({source}/openclip_backends.json))
 on a 2-core CPU {bf16_note}; synthetic weights. FLOPs per frame are counted by torch's
 `FlopCounterMode` on a real call (`bench/flops.py`: matrix products, convolutions and attention);
 the ceiling is that count against the matmul peak measured in the same run
@@ -198,7 +201,7 @@ sending {batch} frames per request (% = share of the in-process engine measured 
 
 
 class Section(NamedTuple):
-    """A generated README section: its markers, the bench run it renders and how to make one."""
+    """A generated docs section: its markers, the bench run it renders and how to make one."""
 
     results: str  # the run's file name, beside --results
     start: str
@@ -219,6 +222,24 @@ SECTIONS = (
 )
 
 
+def markdown_files(root: Path = REPO) -> list[Path]:
+    """Where generated sections may live: the README and the pages under docs/."""
+    return [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+
+
+def holding(marker: str, root: Path = REPO) -> Path:
+    """The one Markdown file holding ``marker``, so a section moves with its page, not its tool."""
+    found = [path for path in markdown_files(root) if marker in path.read_text()]
+    if len(found) != 1:
+        raise LookupError(f"{marker} is in {len(found)} Markdown files, not one: {found}")
+    return found[0]
+
+
+def link_prefix(page: Path, root: Path = REPO) -> str:
+    """How ``page`` links to the committed runs in docs/bench (``bench`` from docs/*.md)."""
+    return Path(os.path.relpath(root / "docs" / "bench", page.parent)).as_posix()
+
+
 def replace_between(text: str, start: str, end: str, section: str) -> str:
     before, rest = text.split(start, 1)
     return before + section + end + rest.split(end, 1)[1]
@@ -227,23 +248,25 @@ def replace_between(text: str, start: str, end: str, section: str) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--results", type=Path, default=RESULTS / "bench.json")
-    parser.add_argument("--source", default="docs/bench", help="where the README links to")
-    parser.add_argument("--readme", type=Path, default=None)
+    parser.add_argument(
+        "--source", default=None, help="how links reach the runs (default: docs/bench, relative)"
+    )
+    parser.add_argument(
+        "--write", action="store_true", help="update the Markdown file holding each section"
+    )
     args = parser.parse_args()
-    rendered = {
-        section: section.render(json.loads(path.read_text()), args.source)
-        for section in SECTIONS
-        if (path := args.results.with_name(section.results)).exists()
-    }
-    if args.readme is None:
-        for section, text in rendered.items():
+    for section in SECTIONS:
+        path = args.results.with_name(section.results)
+        if not path.exists():
+            continue
+        page = holding(section.start)
+        source = args.source or link_prefix(page)
+        text = section.render(json.loads(path.read_text()), source)
+        if not args.write:
             print(text + section.end)
-        return
-    readme = args.readme.read_text()
-    for section, text in rendered.items():
-        readme = replace_between(readme, section.start, section.end, text)
-    args.readme.write_text(readme)
-    print(f"updated {args.readme}")
+            continue
+        page.write_text(replace_between(page.read_text(), section.start, section.end, text))
+        print(f"updated {page.relative_to(REPO)} ({section.results})")
 
 
 if __name__ == "__main__":

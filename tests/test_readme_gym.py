@@ -7,7 +7,6 @@ executes the README's lines unchanged (only the port differs).
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 from typing import Any
 
@@ -17,9 +16,9 @@ import pytest
 from gymnasium import spaces
 
 from tests.conftest import read_frame
-from tests.servers import REPO, ServerProcess
+from tests.markdown import code_blocks
+from tests.servers import ServerProcess
 
-README = (REPO / "README.md").read_text()
 FRAMES = [f"cow_hunt/{n}.png" for n in range(100, 108)]
 
 
@@ -45,8 +44,7 @@ class FrameEnv(gym.Env):
 
 
 def gym_snippet() -> str:
-    blocks = re.findall(r"```python\n(.*?)```", README, flags=re.S)
-    return next(block for block in blocks if "VectorFocalRewardWrapper(" in block)
+    return next(block for block in code_blocks("python") if "VectorFocalRewardWrapper(" in block)
 
 
 @pytest.mark.slow  # a real server

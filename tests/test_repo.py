@@ -11,18 +11,17 @@ import sys
 import pytest
 
 from reward_service.cli import settings_table
+from tests.markdown import anchors, code_blocks, holding, markdown_files, relative_links
 from tests.servers import REPO, ServerProcess
 
 README = (REPO / "README.md").read_text()
-
-
-def code_blocks(language: str) -> list[str]:
-    return re.findall(rf"```{language}\n(.*?)```", README, flags=re.S)
+GUIDE_MAX_LINES = 350  # the README is a guide; reference material lives in docs/*.md
 
 
 def test_repo_ci_runs_exactly_the_readme_test_command():
-    readme_command = code_blocks("bash")[1].strip()  # "Test command (CI runs exactly this)"
-    assert "Test command" in README.split(readme_command)[0][-200:]
+    found = re.search(r"Test command \(CI runs exactly this\):\n\n```bash\n(.*?)```", README, re.S)
+    assert found, "README.md must keep 'Test command (CI runs exactly this):' and its bash block"
+    readme_command = found.group(1).strip()
     ci_lines = [
         line.strip()
         for line in (REPO / ".ci/run").read_text().splitlines()
@@ -32,10 +31,35 @@ def test_repo_ci_runs_exactly_the_readme_test_command():
 
 
 def test_repo_readme_settings_table_is_generated_from_the_settings():
-    table = README.split("<!-- settings-table:start -->\n")[1].split("<!-- settings-table:end -->")[
-        0
-    ]
-    assert table == settings_table(), "run `reward-service settings` and paste it into README.md"
+    page = holding("<!-- settings-table:start -->")
+    text = page.read_text()
+    table = text.split("<!-- settings-table:start -->\n")[1].split("<!-- settings-table:end -->")[0]
+    assert table == settings_table(), f"run `reward-service settings` and paste it into {page}"
+
+
+def test_repo_readme_stays_a_guide_with_its_task_table():
+    """Short, with the "I want X → run Y" table that sends a reader to the right page."""
+    lines = README.splitlines()
+    assert len(lines) <= GUIDE_MAX_LINES, f"README.md: {len(lines)} lines; move reference to docs/"
+    assert "| I want to | run or read |" in README, "README.md lost its task table"
+    pages = {f"docs/{page.name}" for page in markdown_files() if page.parent.name == "docs"}
+    linked = {target.split("#")[0] for target in relative_links(REPO / "README.md")}
+    assert pages <= linked, f"docs pages the README never links to: {sorted(pages - linked)}"
+
+
+@pytest.mark.parametrize(
+    "page", markdown_files(), ids=lambda page: page.relative_to(REPO).as_posix()
+)
+def test_repo_markdown_relative_links_point_at_files_and_headings_that_exist(page):
+    broken = []
+    for target in relative_links(page):
+        path, _, anchor = target.partition("#")
+        linked = (page.parent / path).resolve() if path else page
+        if not linked.exists():
+            broken.append(f"{target} (no such file)")
+        elif anchor and linked.suffix == ".md" and anchor not in anchors(linked):
+            broken.append(f"{target} (no such heading)")
+    assert not broken, f"{page.relative_to(REPO)}: broken links {broken}"
 
 
 def test_repo_layering_fastapi_only_in_api_and_app_and_models_know_no_http():
@@ -67,7 +91,7 @@ def test_repo_readme_in_process_example_runs(full_engine, full_cache_dir, tmp_pa
     same full-size ``synthetic:0`` weights, computed once by ``full_engine`` (the golden tests
     already need them). Cold computation is the text-cache tests' job; this one proves the
     example runs and prints what the README says, and no longer writes into the real home."""
-    example = next(block for block in code_blocks("python") if "RewardEngine" in block)
+    example = next(block for block in code_blocks("python") if "RewardEngine.from_" in block)
     full_engine.warm_up()
     (tmp_path / ".cache").mkdir()
     (tmp_path / ".cache" / "reward-service").symlink_to(full_cache_dir, target_is_directory=True)
@@ -125,22 +149,23 @@ def test_repo_lint_format_and_types_are_clean(command):
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
 
 
-README_SECTIONS = ("bench.json", "openclip_backends.json")
+GENERATED_SECTIONS = ("bench.json", "openclip_backends.json")
 
 
-@pytest.mark.parametrize("results", README_SECTIONS)
+@pytest.mark.parametrize("results", GENERATED_SECTIONS)
 def test_repo_readme_performance_sections_are_rendered_from_the_committed_bench_runs(results):
     import json
 
-    from bench.report import SECTIONS
+    from bench.report import SECTIONS, link_prefix
 
-    assert sorted(s.results for s in SECTIONS) == sorted(README_SECTIONS)  # none left untested
+    assert sorted(s.results for s in SECTIONS) == sorted(GENERATED_SECTIONS)  # none untested
     (section,) = [s for s in SECTIONS if s.results == results]
     report = json.loads((REPO / "docs/bench" / results).read_text())
-    text = README.split(section.start, 1)[1].split(section.end, 1)[0]
-    assert section.start + text == section.render(report, "docs/bench"), (
+    page = holding(section.start)  # README.md or the docs page the section moved to
+    text = page.read_text().split(section.start, 1)[1].split(section.end, 1)[0]
+    assert section.start + text == section.render(report, link_prefix(page)), (
         f"run `{section.command}`, copy bench/results/{results} (and any plot) to docs/bench/ "
-        "and `python -m bench.report --results docs/bench/bench.json --readme README.md`"
+        "and `python -m bench.report --results docs/bench/bench.json --write`"
     )
 
 

@@ -1,10 +1,10 @@
 """The CPU image and the compose stack on a real Docker engine, as a user runs them.
 
-The image is built from the repository as the README says (``docker build -f docker/Dockerfile
--t reward-service:cpu .``) and ``REWARD_SERVICE_CHECKPOINT=synthetic:0 docker compose up`` runs
-the repository's compose.yaml unchanged: the full-size model on synthetic weights, what a user
-without the checkpoint gets. The stack is reached only through the port compose publishes on
-127.0.0.1.
+The image is built from the repository as docs/deployment.md says (``docker build -f
+docker/Dockerfile -t reward-service:cpu .``) and ``REWARD_SERVICE_CHECKPOINT=synthetic:0 docker
+compose up`` runs the repository's compose.yaml unchanged: the full-size model on synthetic
+weights, what a user without the checkpoint gets. The stack is reached only through the port
+compose publishes on 127.0.0.1.
 
 Two additions to the build, for CI machines: ``--network host`` (their daemon runs without a
 default bridge, so a build container has no other way out) and, when ``TORCH_INDEX_URL`` is set,
@@ -35,8 +35,8 @@ from tests.servers import REPO, free_port
 
 pytestmark = [pytest.mark.docker, pytest.mark.slow]
 
-README = (REPO / "README.md").read_text()
-README_BUILD = f"docker build -f docker/Dockerfile -t {IMAGE} ."
+DEPLOYMENT = (REPO / "docs/deployment.md").read_text()  # the Docker section
+BUILD_COMMAND = f"docker build -f docker/Dockerfile -t {IMAGE} ."
 BUILD_TIMEOUT_S = 1500.0  # cold: torch and the dependencies are installed from the index
 HEALTHY_TIMEOUT_S = 600.0  # the image's HEALTHCHECK start period: a cold vocabulary, busy CPU
 FRAMES = {"cow_hunt/040.png": "cow", "pig_hunt/004.png": "pig"}
@@ -58,11 +58,11 @@ def image(docker_log: Path) -> str:
         if os.environ.get("CI"):
             pytest.fail(f"CI must run the Docker tests, but {reason}")
         pytest.skip(reason)
-    assert README_BUILD in README, "the README's build command changed: update this test"
+    assert BUILD_COMMAND in DEPLOYMENT, "docs/deployment.md's build command changed: update this"
     ci_args = ["--network", "host"]
     if os.environ.get("TORCH_INDEX_URL"):
         ci_args += ["--build-arg", f"TORCH_INDEX_URL={os.environ['TORCH_INDEX_URL']}"]
-    command = shlex.split(README_BUILD)
+    command = shlex.split(BUILD_COMMAND)
     run(
         [*command[:2], *ci_args, *command[2:]],
         env={"DOCKER_BUILDKIT": "0"},  # the builder docker-compose v1 uses; no frontend pull
@@ -128,7 +128,7 @@ def test_compose_runs_the_weights_one_shot_then_a_healthy_service_on_loopback(st
 def test_compose_weights_import_takes_a_downloaded_file_into_the_volume_if_its_md5_is_known(
     stack, tmp_path: Path
 ):
-    """The README's way around Drive's quota: `compose run ... weights weights import PATH`."""
+    """docs/deployment.md's way around Drive's quota: `compose run ... weights weights import`."""
     downloaded = tmp_path / "attn.pth"
     content = np.random.default_rng(1).bytes(100_000)  # not the official file
     downloaded.write_bytes(content)
