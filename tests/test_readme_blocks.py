@@ -1,4 +1,5 @@
-"""Every code block of the README runs in a test, or is listed here with the reason it cannot.
+"""Every code block of the README and the docs pages runs in a test, or is listed here with the
+reason it cannot.
 
 ``BLOCKS`` names each block by a line of it and says which test runs it, or why none does; the
 inventory test fails on a block that is not listed (a new example nobody runs) and on an entry
@@ -21,9 +22,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.markdown import markdown_files
 from tests.servers import REPO, ServerProcess, free_port
-
-README = (REPO / "README.md").read_text()
 
 
 @dataclass(frozen=True)
@@ -89,7 +89,18 @@ BLOCKS: dict[str, Runs | NotRun] = {
         "starts a Ray cluster and a KubeRay deployment; tests/ray/test_serve.py deploys the "
         "same application on a local cluster"
     ),
-    "RL trainer process": NotRun("a diagram"),
+    " RL trainer process                                reward-service (one per GPU": NotRun(
+        "a diagram"
+    ),
+    "RL trainer process                              reward-service process (one": NotRun(
+        "a diagram (docs/architecture.md)"
+    ),
+    "client/reward_client/   the separate": NotRun("a diagram of the layers"),
+    "reward-service record-vizdoom data/vizdoom --episodes 2": NotRun(
+        "records ViZDoom episodes and starts a foreground server; tests/test_record_vizdoom.py "
+        "runs record-vizdoom's CLI and tests/test_evaluate.py runs evaluate against a real "
+        "server on the same tiny OpenCLIP model"
+    ),
     "python -m pytest -q                       # everything": NotRun(
         "the development commands: the test suite itself and benchmarks of minutes"
     ),
@@ -97,8 +108,13 @@ BLOCKS: dict[str, Runs | NotRun] = {
 
 
 def readme_blocks() -> list[str]:
-    """Every fenced block, whatever its language (a diagram's bare fence included)."""
-    return re.findall(r"^```[\w-]*\n(.*?)^```", README, flags=re.S | re.M)
+    """Every fenced block of README.md and docs/*.md, whatever its language (a diagram's bare
+    fence included)."""
+    return [
+        found
+        for page in markdown_files()
+        for found in re.findall(r"^```[\w-]*\n(.*?)^```", page.read_text(), flags=re.S | re.M)
+    ]
 
 
 def block(key: str) -> str:
