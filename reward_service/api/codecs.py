@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import DTypeLike
 
 from ..errors import InvalidInputError, PayloadTooLargeError
+from .msgpack_scan import scan_msgpack
 
 MEDIA_JSON = "application/json"
 MEDIA_MSGPACK = "application/msgpack"
@@ -373,18 +374,23 @@ def check_frame_count(count: int, max_frames: int) -> None:
 class MsgpackLimits:
     """Largest array, map, string and byte string a msgpack body may hold (each, not in all).
 
-    The unpacker refuses a container from its length header, before building any of its items.
+    The unpacker refuses a container from its length header, before building any of its items;
+    ``max_objects`` bounds them all together and ``keys`` names the top-level fields, both
+    checked by :func:`~reward_service.api.msgpack_scan.scan_msgpack` before anything is built.
     """
 
     max_array_len: int = 4096
     max_map_len: int = 64
     max_str_len: int = 1024 * 1024
     max_bin_len: int = 64 * 1024 * 1024
+    max_objects: int = 65536
+    keys: frozenset[str] | None = None
 
 
 def unpack_msgpack(body: bytes, limits: MsgpackLimits | None = None) -> dict[str, Any]:
     """Parse a msgpack body into a dict (raw bytes stay bytes, strings become str)."""
     limits = limits or MsgpackLimits()
+    scan_msgpack(body, limits.max_objects, limits.keys)
     try:
         value = msgpack.unpackb(
             body,

@@ -24,6 +24,7 @@ from hypothesis.extra.numpy import array_shapes, arrays
 from reward_client import _wire
 from reward_service.api import codecs
 from reward_service.api.convert import rewards_msgpack
+from reward_service.api.msgpack_scan import scan_msgpack
 from reward_service.api.schemas import RewardsRequest, RewardsTask
 from reward_service.engine import RewardResult
 from reward_service.errors import InvalidInputError, PayloadTooLargeError
@@ -244,6 +245,30 @@ def test_codecs_unpack_msgpack_only_raises_input_errors(body: bytes):
     except InvalidInputError:
         return
     assert isinstance(value, dict)
+
+
+def _objects(value: Any) -> int:
+    """Objects msgpack encodes for ``value``: itself, plus every key and item inside it."""
+    if isinstance(value, dict):
+        return 1 + sum(_objects(k) + _objects(v) for k, v in value.items())
+    if isinstance(value, list | tuple):
+        return 1 + sum(_objects(v) for v in value)
+    return 1
+
+
+@FAST
+@given(value=st.dictionaries(st.text(max_size=8), values, max_size=6))
+def test_codecs_msgpack_scan_counts_every_object(value: dict[str, Any]):
+    """The header walk counts exactly the objects msgpack builds: a body of that many passes
+    (and unpacks), one fewer allowed is a 413 before anything is built."""
+    body = _packb(value)
+    if not body or (body[0] not in range(0x80, 0x90) and body[0] not in (0xDE, 0xDF)):
+        return  # _packb fell back to a string
+    count = _objects(value)
+    limits = codecs.MsgpackLimits(max_objects=count, max_array_len=2**31, max_map_len=2**31)
+    assert _packb(codecs.unpack_msgpack(body, limits)) == body  # (NaN != NaN: compare bytes)
+    with pytest.raises(PayloadTooLargeError, match="objects"):
+        scan_msgpack(body, count - 1)
 
 
 # --------------------------------------------------------------------------- result blocks

@@ -55,15 +55,19 @@ def json_request_body(schema_name: str, msgpack_note: str | None = None) -> dict
 MIN_JSON_VALUES = 4096
 
 
-def msgpack_limits(limits: LimitSettings) -> MsgpackLimits:
+def msgpack_limits(limits: LimitSettings, task: type[BaseModel], *blocks: str) -> MsgpackLimits:
     """The longest list any request may hold (the schemas' ceiling: past the configured frame
-    limit the answer is a 413 naming it), the widest map (a request's fields) and the largest
-    string or byte block (the body itself)."""
+    limit the answer is a 413 naming it), the widest map (a request's fields), the largest
+    string or byte block (the body itself), the objects of the whole body (what a rewards body
+    of the most frames holds, as for JSON) and its top-level fields (``task``'s and the
+    ``blocks`` taken out before it validates)."""
     return MsgpackLimits(
         max_array_len=max(MAX_FRAMES_CEILING, MAX_VOCABULARY_WORDS),
         max_map_len=32,
         max_str_len=limits.max_body_bytes,
         max_bin_len=limits.max_body_bytes,
+        max_objects=rewards_json_values(),
+        keys=frozenset(task.model_fields) | frozenset(blocks),
     )
 
 
@@ -106,7 +110,7 @@ async def read_frames_request(
     limits = settings.limits
     task: TaskT | BaseModel
     if body_format(request) == "msgpack":
-        payload = await parse_msgpack(service, body, msgpack_limits(limits))
+        payload = await parse_msgpack(service, body, msgpack_limits(limits, msgpack_task, "frames"))
         raw_frames = payload.pop("frames", None)
         task = validate(msgpack_task, payload)
     else:

@@ -41,7 +41,8 @@ async def mineclip_rewards(
     body = await request.body()  # size and media type already checked by the RequestGuard
     model = service.model
     if body_format(request) == "msgpack":
-        payload = await parse_msgpack(service, body, msgpack_limits(settings.limits))
+        limits = msgpack_limits(settings.limits, MineclipRewardsTask, "embeddings")
+        payload = await parse_msgpack(service, body, limits)
         embeddings = decode_embedding_windows(payload.pop("embeddings", None), MAX_WINDOWS)
         task: MineclipRewardsTask = validate(MineclipRewardsTask, payload)
     else:
