@@ -78,6 +78,12 @@ class LimitSettings(BaseModel):
         description="decoded pixels of all of one request's frames together, checked from "
         "their headers before decoding",
     )
+    max_jpeg_scans: int = Field(
+        _options.MAX_JPEG_SCANS,
+        ge=1,
+        description="scans one JPEG frame may hold, counted from its markers before decoding "
+        "(each costs a pass over the image; progressive JPEGs have about ten)",
+    )
     max_new_words_per_request: int = Field(
         16,
         ge=0,

@@ -102,6 +102,15 @@ def normalize_word(word: object, *, field: str = "word") -> str:
     return cleaned
 
 
+# ------------------------------------------------------------------------------- frames
+
+MAX_JPEG_SCANS = 100
+"""Scans a JPEG may hold (the default of ``limits.max_jpeg_scans``): a baseline JPEG has one, a
+progressive one about ten; each costs a pass over every block of the image, so thousands of
+repeated scans in a few hundred KB cost seconds of CPU to decode at a size the pixel limits
+allow."""
+
+
 # ------------------------------------------------------------------------------ options
 
 

@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import DTypeLike
 
 from ..errors import InvalidInputError, PayloadTooLargeError
+from ..options import MAX_JPEG_SCANS
 from .msgpack_scan import scan_msgpack
 
 MEDIA_JSON = "application/json"
@@ -131,8 +132,11 @@ def _not_a(kind: str, data: bytes, field: str) -> InvalidInputError:
     return InvalidInputError(message, details=details)
 
 
-def image_size(data: bytes, kind: str, field: str) -> tuple[int, int]:
-    """(height, width) from a PNG/JPEG header, without decoding the pixels."""
+def image_size(
+    data: bytes, kind: str, field: str, max_jpeg_scans: int = MAX_JPEG_SCANS
+) -> tuple[int, int]:
+    """(height, width) from a PNG/JPEG header, without decoding the pixels; a JPEG's scans are
+    counted on the way (:func:`jpeg_size`)."""
     if kind == "png":
         if len(data) < 24 or not data.startswith(PNG_SIGNATURE) or data[12:16] != b"IHDR":
             raise _not_a(kind, data, field)
@@ -140,21 +144,62 @@ def image_size(data: bytes, kind: str, field: str) -> tuple[int, int]:
         return height, width
     if not data.startswith(b"\xff\xd8"):
         raise _not_a(kind, data, field)
+    return jpeg_size(data, field, max_jpeg_scans)
+
+
+def jpeg_size(data: bytes, field: str, max_scans: int) -> tuple[int, int]:
+    """(height, width) of a JPEG from its frame header, after a walk over every marker that
+    counts the start-of-scan ones and refuses more than ``max_scans``.
+
+    The entropy-coded data after each scan header is skipped with ``bytes.find`` (a marker is
+    0xFF followed by anything but a stuffed 0x00, a restart marker or fill), so the walk costs a
+    step per 0xFF byte, not per byte.
+
+    Raises:
+        PayloadTooLargeError: more scans than ``max_scans`` (``limits.max_jpeg_scans``).
+        InvalidInputError: no frame header before the first scan or the end.
+    """
+    size: tuple[int, int] | None = None
+    scans = 0
     offset = 2
-    while offset + 9 <= len(data):
+    while offset + 4 <= len(data):
         if data[offset] != 0xFF:
             offset += 1
             continue
         marker = data[offset + 1]
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7 or marker == 0xFF:
+        if marker in (0xD8, 0x01, 0xFF) or 0xD0 <= marker <= 0xD7:
             offset += 1 if marker == 0xFF else 2
             continue
+        if marker == 0xD9:  # end of image
+            break
         (length,) = struct.unpack(">H", data[offset + 2 : offset + 4])
-        if marker in JPEG_SOF_MARKERS:
+        if marker in JPEG_SOF_MARKERS and size is None and offset + 9 <= len(data):
             height, width = struct.unpack(">HH", data[offset + 5 : offset + 9])
-            return height, width
+            size = (height, width)
         offset += 2 + length
-    raise InvalidInputError(f"{field}: JPEG has no frame header", details={"field": field})
+        if marker != 0xDA:
+            continue
+        if size is None:
+            break  # a scan before any frame header: refused below
+        scans += 1
+        if scans > max_scans:
+            raise PayloadTooLargeError(
+                f"{field}: the JPEG holds more than {max_scans} scans; at most {max_scans} are "
+                "allowed (limits.max_jpeg_scans)",
+                details={"field": field, "max": max_scans},
+            )
+        while True:  # the entropy-coded segment: up to the next real marker
+            offset = data.find(b"\xff", offset)
+            if offset < 0 or offset + 1 >= len(data):
+                return size
+            follower = data[offset + 1]
+            if follower == 0x00 or 0xD0 <= follower <= 0xD7 or follower == 0xFF:
+                offset += 1 if follower == 0xFF else 2
+                continue
+            break
+    if size is None:
+        raise InvalidInputError(f"{field}: JPEG has no frame header", details={"field": field})
+    return size
 
 
 def check_pixels(height: int, width: int, max_pixels: int, field: str) -> None:
@@ -167,10 +212,17 @@ def check_pixels(height: int, width: int, max_pixels: int, field: str) -> None:
         )
 
 
-def decode_image(data: bytes, kind: str, max_pixels: int, field: str) -> np.ndarray:
+def decode_image(
+    data: bytes, kind: str, max_pixels: int, field: str, max_jpeg_scans: int = MAX_JPEG_SCANS
+) -> np.ndarray:
     """PNG/JPEG bytes → uint8 RGB [H, W, 3] (gray and alpha images are converted)."""
-    height, width = image_size(data, kind, field)
+    height, width = image_size(data, kind, field, max_jpeg_scans)
     check_pixels(height, width, max_pixels, field)
+    return _imdecode(data, kind, field)
+
+
+def _imdecode(data: bytes, kind: str, field: str) -> np.ndarray:
+    """Header-checked PNG/JPEG bytes → uint8 RGB [H, W, 3]."""
     bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     if bgr is None:
         raise InvalidInputError(f"{field}: cannot decode the {kind.upper()} image")
@@ -262,7 +314,9 @@ class EncodedFrame:
     field: str
 
 
-def read_frame(frame: dict[str, Any], max_pixels: int, field: str) -> EncodedFrame:
+def read_frame(
+    frame: dict[str, Any], max_pixels: int, field: str, max_jpeg_scans: int = MAX_JPEG_SCANS
+) -> EncodedFrame:
     """A frame dict (bytes from msgpack, base64 text from JSON) → its bytes and header size,
     refusing a frame over ``max_pixels`` before anything is decoded."""
     kinds = [kind for kind in ("png", "jpeg", "raw") if frame.get(kind) is not None]
@@ -282,7 +336,7 @@ def read_frame(frame: dict[str, Any], max_pixels: int, field: str) -> EncodedFra
             raise InvalidInputError(f"{field}: a single raw frame needs shape [H, W, 3]")
         height, width = shape[0], shape[1]
     else:
-        height, width = image_size(data, kind, field)
+        height, width = image_size(data, kind, field, max_jpeg_scans)
     check_pixels(height, width, max_pixels, field)
     return EncodedFrame(kind, data, height, width, shape, field)
 
@@ -290,7 +344,7 @@ def read_frame(frame: dict[str, Any], max_pixels: int, field: str) -> EncodedFra
 def decode_encoded(frame: EncodedFrame, max_pixels: int) -> np.ndarray:
     if frame.kind == "raw":
         return decode_raw(frame.data, frame.shape, max_pixels, frame.field)
-    return decode_image(frame.data, frame.kind, max_pixels, frame.field)
+    return _imdecode(frame.data, frame.kind, frame.field)  # read_frame checked its header
 
 
 def decode_frame(frame: dict[str, Any], max_pixels: int, field: str) -> np.ndarray:
@@ -324,6 +378,7 @@ def decode_frames(
     *,
     max_request_pixels: int | None = None,
     fit: Callable[[np.ndarray], np.ndarray] | None = None,
+    max_jpeg_scans: int = MAX_JPEG_SCANS,
 ) -> np.ndarray | list[np.ndarray]:
     """A msgpack ``frames`` value (block or list) or JSON frame dicts → uint8 frames.
 
@@ -350,7 +405,7 @@ def decode_frames(
     for index, frame in enumerate(frames):
         if not isinstance(frame, dict):
             raise InvalidInputError(f"frames[{index}] must be an object")
-        encoded.append(read_frame(frame, max_pixels, f"frames[{index}]"))
+        encoded.append(read_frame(frame, max_pixels, f"frames[{index}]", max_jpeg_scans))
     check_request_pixels(sum(f.height * f.width for f in encoded), max_request_pixels)
     decoded = []
     for index, item in enumerate(encoded):

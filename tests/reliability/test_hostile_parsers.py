@@ -14,12 +14,16 @@ README's reliability table.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
+import cv2
 import msgpack
+import numpy as np
 import pytest
 
 from tests.conftest import copy_warm_cache
+from tests.contract.helpers import b64
 from tests.reliability.helpers import (
     MSGPACK_HEADERS,
     peak_rss_mb,
@@ -30,6 +34,7 @@ from tests.reliability.helpers import (
 from tests.servers import ServerProcess
 
 NEST = 4096
+JSON_HEADERS = {"Content-Type": "application/json"}
 
 
 @pytest.fixture(scope="module")
@@ -72,3 +77,44 @@ def test_hostile_nested_msgpack_refused_before_objects_are_built(cache_dir: Path
     # walk), not the seconds that building 16.7 million lists holds the GIL for.
     for result in results.values():
         assert result.attack_s < 10 * result.unloaded_s, result.summary()
+
+
+def progressive_jpeg(side: int = 1600) -> bytes:
+    """A black side×side progressive JPEG (about ten scans, 15 kB)."""
+    ok, encoded = cv2.imencode(
+        ".jpg", np.zeros((side, side, 3), np.uint8), [cv2.IMWRITE_JPEG_PROGRESSIVE, 1]
+    )
+    assert ok
+    return encoded.tobytes()
+
+
+def scan_bomb(repeats: int) -> bytes:
+    """The progressive JPEG with its smallest scan (a few bytes: an end-of-band run over every
+    block) repeated ``repeats`` times before the end marker. Every pixel check passes; each
+    repeat costs the decoder a pass over the image's 40,000 blocks."""
+    data = progressive_jpeg()
+    starts = [i for i in range(len(data) - 1) if data[i : i + 2] == b"\xff\xda"]
+    ends = [*starts[1:], len(data) - 2]
+    start, end = min(zip(starts, ends, strict=True), key=lambda span: span[1] - span[0])
+    return data[:-2] + data[start:end] * repeats + b"\xff\xd9"
+
+
+def test_hostile_jpeg_scan_bomb_refused_from_its_markers(cache_dir: Path):
+    bomb = scan_bomb(1000)
+    decoded = cv2.imdecode(np.frombuffer(bomb, np.uint8), cv2.IMREAD_COLOR)
+    assert decoded is not None and decoded.shape == (1600, 1600, 3)  # a real, decodable bomb
+    two = json.dumps({"frames": [{"jpeg": b64(bomb)}] * 2, "target": "cow"}).encode()
+    normal = json.dumps({"frames": [{"jpeg": b64(progressive_jpeg())}], "target": "cow"})
+    with ServerProcess(cache_dir) as server:
+        beside = send_beside(
+            server.url, lambda c: c.post("/v1/rewards", content=two, headers=JSON_HEADERS)
+        )
+        with server.http(timeout=60) as client:
+            progressive = client.post("/v1/rewards", content=normal, headers=JSON_HEADERS)
+    assert beside.attack.status_code == 413, beside.attack.text[:300]
+    error = beside.attack.json()["error"]
+    assert "limits.max_jpeg_scans" in error["message"], error
+    assert error["details"] == {"field": "frames[0]", "max": 100}
+    assert progressive.status_code == 200, progressive.text[:300]  # ten scans: within the limit
+    assert set(beside.normal_status) == {200}
+    print(f"\nhostile JPEG scans: 2 x {len(bomb)} B, 1000 scans each -> {beside.summary()}")

@@ -129,6 +129,7 @@ async def read_frames_request(
         limits.max_image_pixels,
         limits.max_frames_per_request,
         max_request_pixels=limits.max_request_pixels,
+        max_jpeg_scans=limits.max_jpeg_scans,
         fit=fit,
     )
     # A raw msgpack block decodes to a view of the body: inline is cheaper than a thread hop.

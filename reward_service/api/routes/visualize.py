@@ -60,6 +60,7 @@ async def visualize(request: Request, service: ServiceDep, settings: SettingsDep
         limits.max_image_pixels,
         1,
         max_request_pixels=limits.max_request_pixels,
+        max_jpeg_scans=limits.max_jpeg_scans,
         fit=fit,
     )
     warnings = service.stretch_warnings(sizes)
