@@ -37,6 +37,7 @@ from tqdm import tqdm
 
 from .engine import RewardEngine
 from .errors import InvalidInputError
+from .frame_arrays import read_frames_array
 from .overlay import MapScale, render_overlay
 
 IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg"})
@@ -95,23 +96,6 @@ def _read_video(path: Path, max_frames: int) -> list[np.ndarray]:
     return frames
 
 
-def _read_array(path: Path) -> np.ndarray:
-    if path.suffix == ".npy":
-        array = np.load(path, allow_pickle=False)
-    else:
-        with np.load(path, allow_pickle=False) as archive:
-            names = list(archive.keys())
-            name = "frames" if "frames" in names else names[0] if len(names) == 1 else None
-            if name is None:
-                raise InvalidInputError(f"{path}: name the frames array 'frames' (has {names})")
-            array = archive[name]
-    if array.dtype != np.uint8 or array.ndim != 4 or array.shape[-1] != 3:
-        raise InvalidInputError(
-            f"{path}: frames must be uint8 [T, H, W, 3], got {array.dtype} {list(array.shape)}"
-        )
-    return array
-
-
 def load_episode(path: Path, max_frames: int = 1024) -> Episode:
     """The frames of ``path`` (see the module docstring for what it may be), at most
     ``max_frames`` of them."""
@@ -128,7 +112,7 @@ def load_episode(path: Path, max_frames: int = 1024) -> Episode:
     if suffix in IMAGE_SUFFIXES:
         return Episode(path, [_read_image(path)], [path.name])
     if suffix in ARRAY_SUFFIXES:
-        array = _read_array(path)[:max_frames]
+        array = read_frames_array(path, max_frames)  # checked from its header first
         return Episode(path, list(array), [f"{path.name}[{i}]" for i in range(len(array))])
     frames = _read_video(path, max_frames)
     return Episode(path, frames, [f"{path.name}#{i}" for i in range(len(frames))])

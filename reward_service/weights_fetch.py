@@ -18,6 +18,7 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import BinaryIO
 
 import httpx
 from tqdm import tqdm
@@ -134,6 +135,8 @@ def fetch_weights(
                 return dest
             logger.warning("%s has md5 %s, expected %s; downloading again", dest, actual, expected)
         dest.parent.mkdir(parents=True, exist_ok=True)
+        if part.is_symlink():  # planted: writing through it would overwrite its target
+            raise _error(f"{part} is a symbolic link; refusing to write through it", dest)
         failures: list[str] = []
         with httpx.Client(transport=transport, follow_redirects=True, timeout=timeout_s) as client:
             for number, url in enumerate(sources, 1):
@@ -298,7 +301,7 @@ def _save_body(
         length = resp.headers.get("content-length")
         total = int(length) if length and length.isdigit() else None
     bar = progress_bar(total, dest.name, initial=offset, enabled=progress)
-    with open(part, mode) as f, bar:
+    with _open_part(part, mode) as f, bar:
         for chunk in itertools.chain((head,), chunks):
             f.write(chunk)
             hasher.update(chunk)
@@ -328,8 +331,17 @@ def progress_bar(total: int | None, desc: str, *, initial: int = 0, enabled: boo
     return tqdm(total=total, initial=initial, desc=desc, disable=not enabled, **_BAR)
 
 
+def _open_part(part: Path, mode: str) -> BinaryIO:
+    """``part`` opened for writing (``"wb"`` or ``"ab"``) without following a symbolic link
+    there (O_NOFOLLOW: one planted after the check in :func:`fetch_weights` fails with ELOOP),
+    created private (0600) like the temporary file of ``weights import``."""
+    flags = os.O_WRONLY | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0)
+    flags |= os.O_APPEND if mode == "ab" else os.O_TRUNC
+    return os.fdopen(os.open(part, flags, 0o600), mode)
+
+
 def _fsync(path: Path) -> None:
-    with open(path, "ab") as f:
+    with _open_part(path, "ab") as f:
         os.fsync(f.fileno())
 
 

@@ -430,3 +430,24 @@ def test_weights_fetch_every_source_failing_is_reported(server: FileServer, dest
     assert lines[2].startswith(f"  2. md5 mismatch for attn.pth from {server.url}")
     assert "weights import" in lines[3]
     assert _leftovers(dest_dir) == []
+
+
+def test_weights_fetch_never_writes_through_a_planted_part_symlink(
+    server: FileServer, dest_dir: Path, tmp_path: Path
+) -> None:
+    """Another local user plants ``<dest>.part`` → a file of yours: the download must not
+    overwrite (or append to) that file; it is refused naming the link (issue 26 item 6)."""
+    victim = tmp_path / "victim.txt"
+    victim.write_bytes(b"precious")
+    (dest_dir / "attn.pth.part").symlink_to(victim)
+    with pytest.raises(WeightsFetchError, match="symbolic link"):
+        _fetch(server, dest_dir)
+    assert victim.read_bytes() == b"precious"
+    assert not server.requests
+    # A link planted after the check (a race) is not followed either: O_NOFOLLOW.
+    from reward_service.weights_fetch import _open_part
+
+    for mode in ("wb", "ab"):
+        with pytest.raises(OSError, match=r"symbolic links|Too many levels"):
+            _open_part(dest_dir / "attn.pth.part", mode)
+    assert victim.read_bytes() == b"precious"

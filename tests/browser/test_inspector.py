@@ -30,6 +30,7 @@ import pytest
 
 from reward_service.options import MAX_TOP_WORDS
 from tests.servers import REPO, ServerProcess
+from tests.test_frame_arrays import zip_bomb
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -356,6 +357,27 @@ def test_inspector_reads_gif_video_and_npz_episodes(
             )
             assert values == pytest.approx(expected, abs=1e-6), path.name
     assert external == []
+    page.close()
+
+
+def test_inspector_refuses_a_zip_bomb_npz_within_its_cap(
+    browser, server: ServerProcess, tmp_path
+) -> None:
+    """A 0.8 MB ``.npz`` whose deflated frames declare [1000, 512, 512, 3] (786 MB of zeros):
+    the page inflates only the header and the frames it would read, sees that its 512 frames
+    are past ``MAX_ARRAY_BYTES`` and says so, instead of inflating every byte (issue 26)."""
+    bomb = zip_bomb(tmp_path / "bomb.npz", (1000, 512, 512, 3))
+    assert bomb.stat().st_size < 2_000_000
+    page = offline_page(browser, [])
+    page.goto(server.url + "/")
+    page.wait_for_selector("body[data-ready='true']")
+    heap_before = page.evaluate("performance.memory.usedJSHeapSize")
+    page.set_input_files("#frames-input", str(bomb))
+    page.wait_for_selector("#status.error", timeout=60_000)
+    message = page.text_content("#status") or ""
+    assert "at most 268435456 are read" in message and "zip bomb" in message, message
+    heap_after = page.evaluate("performance.memory.usedJSHeapSize")
+    assert heap_after - heap_before < 64 * 1024 * 1024, (heap_before, heap_after)
     page.close()
 
 
