@@ -19,7 +19,7 @@ from reward_service.inspect import load_episode
 from reward_service.relabel import read_episode
 
 TINY_FLAGS = ["--checkpoint", "synthetic:0", "--model-preset", "tiny", "--dtype", "float32"]
-BOMB_SHAPE = (2000, 160, 256, 3)  # 246 MB of zeros: a ~240 kB member
+BOMB_SHAPE = (700, 160, 256, 3)  # 86 MB of zeros (over RATIO_CHECKED_BYTES): an 84 kB member
 
 
 def npy_header(shape: tuple[int, ...], descr: str = "|u1") -> bytes:
@@ -51,7 +51,7 @@ def bomb(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_frame_arrays_zip_bomb_refused_from_the_header(bomb: Path, tmp_path: Path, capsys):
-    assert bomb.stat().st_size < 1_000_000  # 246 MB declared
+    assert bomb.stat().st_size < 1_000_000  # 86 MB declared
     tracemalloc.start()
     try:
         for read in (load_episode, read_episode):
