@@ -447,7 +447,8 @@ class RewardEngine:
         out = []
         for index, item in enumerate(items):
             if targets is not None:
-                out.append(normalize_word(item, field=f"targets[{index}]"))
+                field = "target" if isinstance(given, str) else f"targets[{index}]"
+                out.append(normalize_word(item, field=field))
                 continue
             if item not in resolved:
                 resolution = self.resolve(item)

@@ -225,13 +225,24 @@ def encode_gif(images: Sequence[np.ndarray], frame_ms: int = FRAME_MS) -> bytes:
     return bytes(data)
 
 
+FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r")
+"""What makes a spreadsheet read a CSV cell as a formula (OWASP's list)."""
+
+
+def csv_text(value: str) -> str:
+    """A text cell that a spreadsheet shows as text: one starting like a formula (a frame or
+    target name such as ``=HYPERLINK(...)``) gets a leading ``'``. Numbers are written as they
+    are (a negative reward stays a number)."""
+    return f"'{value}" if value.startswith(FORMULA_PREFIXES) else value
+
+
 def rewards_csv(report: EpisodeReport) -> str:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(["frame", "name", "target", "focal_reward", "mineclip_reward", "max_prob"])
     for index, name in enumerate(report.episode.names):
         writer.writerow(
-            [index, name, report.targets[index], f"{report.focal[index]:.6f}",
+            [index, csv_text(name), csv_text(report.targets[index]), f"{report.focal[index]:.6f}",
              f"{report.mineclip[index]:.6f}", f"{report.maps[index].max():.6f}"]
         )  # fmt: skip
     return buffer.getvalue()

@@ -10,6 +10,7 @@ prompt templates) are not here: they belong to its backend (:mod:`reward_service
 
 from __future__ import annotations
 
+import unicodedata
 from dataclasses import dataclass, fields
 from typing import Literal, get_args
 
@@ -92,6 +93,8 @@ def normalize_word(word: object, *, field: str = "word") -> str:
     """
     if not isinstance(word, str):
         raise InvalidInputError(f"{field} must be a string, got {type(word).__name__}")
+    word = unicodedata.normalize("NFKC", word)  # "ｃｏｗ" and "cow" are one word
+    _refuse_invisible(word, field)
     cleaned = " ".join(word.replace("_", " ").lower().split())
     if not cleaned:
         raise InvalidInputError(f"{field} is empty")
@@ -99,7 +102,42 @@ def normalize_word(word: object, *, field: str = "word") -> str:
         raise InvalidInputError(
             f"{field} is {len(cleaned)} characters long; at most {MAX_WORD_CHARS} are allowed"
         )
+    _refuse_mixed_scripts(cleaned, field)
     return cleaned
+
+
+def _refuse_invisible(word: str, field: str) -> None:
+    """Control and format characters (zero-width spaces and joiners, direction marks, soft
+    hyphens) do not change what a word looks like, only which cache entry it is: each such
+    spelling would cost a new text encoding. Tabs and newlines count as spaces."""
+    for char in word:
+        if unicodedata.category(char) in ("Cc", "Cf") and char not in "\t\n\r":
+            raise InvalidInputError(
+                f"{field} holds the invisible character U+{ord(char):04X}; words are plain text",
+                details={"field": field, "character": f"U+{ord(char):04X}"},
+            )
+
+
+# Scripts written together in one word: Japanese mixes kana and kanji, Korean hangul and hanja.
+_SCRIPT_FAMILIES = {"HIRAGANA": "CJK", "KATAKANA": "CJK", "HANGUL": "CJK", "IDEOGRAPHIC": "CJK"}
+
+
+def _script(char: str) -> str:
+    """A letter's script, from the first word of its Unicode name ("LATIN SMALL LETTER C")."""
+    first = unicodedata.name(char, "?").split(" ")[0]
+    return _SCRIPT_FAMILIES.get(first, first)
+
+
+def _refuse_mixed_scripts(word: str, field: str) -> None:
+    """A word whose letters come from more than one script ("сow" with a Cyrillic "с") looks
+    like another word but is a new one to encode (and never matches the vocabulary's)."""
+    scripts = {_script(char) for char in word if char.isalpha()}
+    if len(scripts) > 1:
+        raise InvalidInputError(
+            f"{field} mixes letters of several scripts ({', '.join(sorted(scripts))}): "
+            "a look-alike of another word",
+            details={"field": field, "scripts": sorted(scripts)},
+        )
 
 
 # ------------------------------------------------------------------------------- frames

@@ -143,3 +143,24 @@ def test_inspect_refuses_what_it_cannot_read(tmp_path, capsys) -> None:
         assert main([*argv, *TINY_FLAGS]) == 2
         assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()  # refused before any model was loaded
+
+
+def test_inspect_csv_cells_never_start_a_formula() -> None:
+    """A frame or target name starting with =, +, -, @ (a file named ``=HYPERLINK(...).png``)
+    is written as text (a leading '), so a spreadsheet never runs it; numbers stay numbers."""
+    from reward_service.inspect import Episode, EpisodeReport, rewards_csv
+
+    names = ['=HYPERLINK("http://x").png', "+1.png", "@sum.png", "plain.png"]
+    frames = [np.zeros((4, 4, 3), np.uint8)] * len(names)
+    report = EpisodeReport(
+        Episode(Path("ep"), frames, names),
+        ["-cow", "cow", "cow", "=pig"],
+        np.array([-0.5, 0.1, 0.2, 0.3], np.float32),
+        np.zeros(4, np.float32),
+        np.zeros((4, 2, 2), np.float32),
+        synthetic=True,
+    )
+    rows = list(csv.DictReader(rewards_csv(report).splitlines()))
+    assert [row["name"] for row in rows] == ["'" + names[0], "'+1.png", "'@sum.png", "plain.png"]
+    assert [row["target"] for row in rows] == ["'-cow", "cow", "cow", "'=pig"]
+    assert rows[0]["focal_reward"] == "-0.500000"  # a negative number is not text

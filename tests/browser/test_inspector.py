@@ -89,7 +89,10 @@ def server(cache_dir: Path) -> Iterator[ServerProcess]:
 
 
 def offline_page(browser, external: list[str]):  # type: ignore[no-untyped-def]
-    """A page that may reach only 127.0.0.1: anything else is recorded and refused."""
+    """A page that may reach only 127.0.0.1: anything else is recorded and refused.
+
+    The pages' CSP forbids eval: ``wait_for_function`` gets functions (``"() => ..."``), not
+    bare expressions, which Playwright would evaluate as strings while polling."""
     page = browser.new_page(viewport={"width": 1280, "height": 900}, accept_downloads=True)
 
     def guard(route) -> None:  # type: ignore[no-untyped-def]
@@ -101,6 +104,16 @@ def offline_page(browser, external: list[str]):  # type: ignore[no-untyped-def]
             route.abort()
 
     page.route("**/*", guard)
+    # A Content-Security-Policy violation (the pages allow only their own origin) is recorded
+    # with the external requests: every test that checks those checks these too.
+    page.on(
+        "console",
+        lambda message: (
+            external.append(f"CSP: {message.text}")
+            if "Content Security Policy" in message.text
+            else None
+        ),
+    )
     return page
 
 
@@ -218,23 +231,23 @@ def test_inspector_scores_an_episode_and_shows_it(browser, server: ServerProcess
 
     # the instruction is resolved through /v1/targets, and a non-object task is named as such
     page.fill("#instruction", "hunt a cow")
-    page.wait_for_function("document.getElementById('resolved').textContent.includes('cow')")
+    page.wait_for_function("() => document.getElementById('resolved').textContent.includes('cow')")
     assert "object-centric" in page.inner_text("#resolved")
     page.fill("#instruction", "craft a wooden sword")
     page.wait_for_function(
-        "document.getElementById('resolved').textContent.includes('not object-centric')"
+        "() => document.getElementById('resolved').textContent.includes('not object-centric')"
     )
     page.fill("#instruction", "hunt a cow")
     assert page.get_attribute("#top-words", "max") == str(MAX_TOP_WORDS)  # read from the contract
     page.fill("#top-words", str(TOP_WORDS))
 
     page.set_input_files("#frames-input", [str(path) for path in FRAMES])
-    page.wait_for_function("!document.getElementById('score-button').disabled")
+    page.wait_for_function("() => !document.getElementById('score-button').disabled")
     before_scoring = canvas_pixels(page, "#view")
     page.click("#score-button")
     page.wait_for_selector("body[data-scored='true']")
     page.wait_for_function(
-        f"document.querySelectorAll('#mineclip-curve circle.point').length === {len(FRAMES)}",
+        f"() => document.querySelectorAll('#mineclip-curve circle.point').length === {len(FRAMES)}",
         timeout=60_000,
     )
     assert "error" not in (page.get_attribute("#status", "class") or ""), page.inner_text("#status")
@@ -347,7 +360,7 @@ def test_inspector_reads_gif_video_and_npz_episodes(
         )
         page.click("#score-button")
         page.wait_for_function(
-            f"document.querySelectorAll('#focal-curve circle.point').length === {count}",
+            f"() => document.querySelectorAll('#focal-curve circle.point').length === {count}",
             timeout=60_000,
         )
         assert "error" not in (page.get_attribute("#status", "class") or "")
@@ -416,3 +429,28 @@ def test_swagger_docs_work_offline_and_are_routes(browser, server: ServerProcess
     for route in ("/docs", "/docs/assets/{name}", "/openapi.json", "/", "/inspector/{name}"):
         assert f'route="{route}"' in metrics, route
     assert 'route="unmatched"' not in metrics
+
+
+def test_pages_allow_only_their_origin_and_refuse_framing(browser, server: ServerProcess) -> None:
+    """``/``, ``/docs`` and their assets send a self-only CSP, nosniff and no-framing headers
+    (the page keeps the API key in sessionStorage); a page of another origin that frames the
+    inspector gets nothing (issue 26 item 7). The pages themselves still work under the policy:
+    every other test here fails on a CSP violation."""
+    for path in ("/", "/docs", "/inspector/npz.js", "/docs/assets/swagger-ui.css"):
+        headers = httpx.get(server.url + path, timeout=10).headers
+        policy = headers["content-security-policy"]
+        assert "default-src 'self'" in policy and "frame-ancestors 'none'" in policy, path
+        assert "'unsafe-inline'" not in policy, path
+        assert headers["x-content-type-options"] == "nosniff", path
+        assert headers["x-frame-options"] == "DENY", path
+    page = browser.new_page()
+    with page.expect_console_message(
+        lambda message: "frame-ancestors" in message.text or "X-Frame-Options" in message.text,
+        timeout=30_000,
+    ) as refused:
+        page.set_content(f'<iframe id="framed" src="{server.url}/"></iframe>')
+    framed = [frame for frame in page.frames if frame.url.startswith(server.url)]
+    rendered = [frame for frame in framed if frame.query_selector("#target") is not None]
+    page.close()
+    assert rendered == [], "the inspector rendered inside another origin's frame"
+    assert "blocked" in refused.value.text, refused.value.text

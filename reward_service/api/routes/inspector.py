@@ -5,16 +5,25 @@ Swagger UI's from ``fastapi-offline``, so the pages work where no CDN can be rea
 talks only to the public ``/v1`` API. Assets are served from fixed lists (no path from the
 request ever reaches the file system) and through routes, so metrics label them by route
 instead of ``unmatched``.
+
+Every page and asset carries a Content-Security-Policy that allows only this origin (no inline
+script but Swagger UI's own start-up snippet, allowed by its hash; no framing:
+``frame-ancestors 'none'`` and ``X-Frame-Options: DENY``) and ``X-Content-Type-Options:
+nosniff``: the page keeps the API key in sessionStorage, so no other site may frame it or run
+script in its origin.
 """
 
 from __future__ import annotations
 
+import base64
+import hashlib
+import re
 from pathlib import Path
 
 import fastapi_offline
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 
 INSPECTOR_DIR = Path(__file__).resolve().parents[2] / "static" / "inspector"
 SWAGGER_DIR = Path(fastapi_offline.__file__).resolve().parent / "static"
@@ -27,42 +36,64 @@ SWAGGER_ASSETS = frozenset({"swagger-ui-bundle.js", "swagger-ui.css", "favicon.p
 
 router = APIRouter(include_in_schema=False)
 
+CSP = (
+    "default-src 'self'; script-src 'self'{scripts}; style-src 'self'; "
+    "img-src 'self' data: blob:; media-src 'self' blob:; connect-src 'self'; "
+    "object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
+)
 
-def _asset(directory: Path, allowed: frozenset[str], name: str) -> FileResponse:
+
+def secured(response: Response, inline_scripts: tuple[str, ...] = ()) -> Response:
+    """``response`` with the page headers (module docstring); ``inline_scripts`` are allowed
+    by their SHA-256 (CSP level 2 hash sources)."""
+    hashes = "".join(
+        f" 'sha256-{base64.b64encode(hashlib.sha256(code.encode()).digest()).decode()}'"
+        for code in inline_scripts
+    )
+    response.headers["Content-Security-Policy"] = CSP.format(scripts=hashes)
+    response.headers["X-Content-Type-Options"] = "nosniff"
+    response.headers["X-Frame-Options"] = "DENY"
+    response.headers["Referrer-Policy"] = "no-referrer"
+    return response
+
+
+def _asset(directory: Path, allowed: frozenset[str], name: str) -> Response:
     if name not in allowed:
         raise HTTPException(404, f"no asset {name!r}")
     path = directory / name
-    return FileResponse(path, media_type=MEDIA_TYPES[path.suffix])
+    return secured(FileResponse(path, media_type=MEDIA_TYPES[path.suffix]))
 
 
 @router.get("/")
-async def inspector_page() -> FileResponse:
-    return FileResponse(INSPECTOR_DIR / "index.html", media_type="text/html")
+async def inspector_page() -> Response:
+    return secured(FileResponse(INSPECTOR_DIR / "index.html", media_type="text/html"))
 
 
 @router.get("/inspector/{name}")
-async def inspector_asset(name: str) -> FileResponse:
+async def inspector_asset(name: str) -> Response:
     return _asset(INSPECTOR_DIR, INSPECTOR_ASSETS, name)
 
 
 @router.get("/inspector/vendor/{name}")
-async def inspector_vendor_asset(name: str) -> FileResponse:
+async def inspector_vendor_asset(name: str) -> Response:
     return _asset(INSPECTOR_DIR / "vendor", VENDOR_ASSETS, name)
 
 
 @router.get("/docs")
-async def swagger_page() -> HTMLResponse:
-    return get_swagger_ui_html(
+async def swagger_page() -> Response:
+    page = get_swagger_ui_html(
         openapi_url="/openapi.json",
         title="reward-service API",
         swagger_js_url="/docs/assets/swagger-ui-bundle.js",
         swagger_css_url="/docs/assets/swagger-ui.css",
         swagger_favicon_url="/docs/assets/favicon.png",
     )
+    inline = re.findall(r"<script>(.*?)</script>", bytes(page.body).decode(), re.DOTALL)
+    return secured(HTMLResponse(page.body), tuple(inline))
 
 
 @router.get("/docs/assets/{name}")
-async def swagger_asset(name: str) -> FileResponse:
+async def swagger_asset(name: str) -> Response:
     return _asset(SWAGGER_DIR, SWAGGER_ASSETS, name)
 
 

@@ -528,7 +528,11 @@ function download(name, type, content) {
 
 $("export-csv").addEventListener("click", () => {
   const rows = perFrame();
-  const quote = (v) => (typeof v === "string" ? `"${v.replaceAll('"', '""')}"` : v === null ? "" : v);
+  // A text cell starting like a formula (=, +, -, @, tab, CR: a file named "=cmd|..." or a
+  // target) gets a leading ' so a spreadsheet shows it as text; numbers stay numbers.
+  const text = (v) => (/^[=+\-@\t\r]/.test(v) ? `'${v}` : v);
+  const quote = (v) =>
+    typeof v === "string" ? `"${text(v).replaceAll('"', '""')}"` : v === null ? "" : v;
   const header = Object.keys(rows[0]);
   const lines = [header.join(","), ...rows.map((row) => header.map((k) => quote(row[k])).join(","))];
   download("rewards.csv", "text/csv", lines.join("\n") + "\n");
