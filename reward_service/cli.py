@@ -70,7 +70,9 @@ def is_secret(field: FieldInfo) -> bool:
     return "SecretStr" in str(field.annotation)
 
 
-SECRET_FLAG_NOTE = "; a flag's value is visible to every local user in `ps`: prefer the env var"
+SECRET_FLAG_NOTE = (
+    "; refused as a flag (its value would be visible to every local user in `ps`): set the env var"
+)
 
 
 # Settings only a server reads: the offline commands (``score``, ``inspect``) hide them from
@@ -134,20 +136,24 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
     return Settings(**overrides)
 
 
-def warn_secret_flags(args: argparse.Namespace) -> None:
-    """Secrets given as flags sit in the process's command line, which any local user can read
-    (``ps``, ``/proc/PID/cmdline``): say so, and where to put them instead."""
+def secret_flag_error(args: argparse.Namespace) -> str | None:
+    """Why a secret given as a flag is refused, or ``None``.
+
+    A flag's value sits in the process's command line for its whole life, where every local
+    user can read it (``ps``, ``/proc/PID/cmdline``). Scrubbing argv after parsing would still
+    leave it readable between exec and the scrub (and in shell history and process
+    accounting), so the keys are taken only from the environment or a file.
+    """
     for flag, path, field in settings_flags():
         if is_secret(field) and getattr(args, "__".join(path), None) is not None:
             alternative = f"the environment variable {env_name(path)}"
             if path == ("auth", "api_keys"):
                 alternative += " or --auth-api-keys-file"
-            log.warning(
-                "%s was given on the command line, where every local user can read it (ps); "
-                "use %s instead",
-                flag,
-                alternative,
+            return (
+                f"{flag} is refused: on the command line every local user can read it (ps, "
+                f"/proc/PID/cmdline); use {alternative}"
             )
+    return None
 
 
 def add_reward_option_arguments(parser: argparse.ArgumentParser) -> None:
@@ -564,6 +570,10 @@ def cmd_weights_import(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    refused = secret_flag_error(args)
+    if refused is not None:
+        print(f"error: {refused}", file=sys.stderr)
+        return 2
     try:
         settings = (
             settings_from_args(args)
@@ -574,8 +584,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"invalid settings:\n{exc}", file=sys.stderr)
         return 2
     configure_logging(settings.log_level if settings else "info")
-    if settings is not None:
-        warn_secret_flags(args)
     try:
         if args.command == "serve":
             assert settings is not None

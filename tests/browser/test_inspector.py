@@ -395,7 +395,9 @@ def test_inspector_refuses_a_zip_bomb_npz_within_its_cap(
 
 
 def test_inspector_asks_for_the_api_key(browser, cache_dir: Path) -> None:
-    locked = ServerProcess(cache_dir, args=("--auth-api-keys", API_KEY))
+    keys = cache_dir / "api-keys"
+    keys.write_text(API_KEY + "\n")
+    locked = ServerProcess(cache_dir, args=("--auth-api-keys-file", str(keys)))
     locked.start(timeout_s=READY_TIMEOUT_S)
     try:
         external: list[str] = []

@@ -28,10 +28,13 @@ def server(
     tmp_path_factory: pytest.TempPathFactory, tiny_warm_text: Path
 ) -> Iterator[ServerProcess]:
     cache = copy_warm_cache(tiny_warm_text, tmp_path_factory.mktemp("hostile-small"))
-    # --log-level info: the observer logs every 4xx/5xx with its path
-    args = ("--log-level", "info", "--llm-api-key", LLM_KEY)
-    with ServerProcess(cache, args=args) as process:
-        yield process
+    # --log-level info: the observer logs every 4xx/5xx with its path. The LLM key comes the
+    # only way it may, from the environment (a flag is refused: see the last test).
+    args = ("--log-level", "info")
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv("REWARD_SERVICE_LLM__API_KEY", LLM_KEY)
+        with ServerProcess(cache, args=args) as process:
+            yield process
 
 
 def series(text: str, name: str) -> list[str]:
@@ -123,11 +126,39 @@ def test_hostile_trailing_slash_is_404_without_a_host_redirect(server: ServerPro
     assert response.json()["error"]["code"] == "not_found"
 
 
-def test_hostile_secret_flags_are_warned_about(server: ServerProcess) -> None:
-    log = server.log().split("\n", 1)[1]  # the server's output, after the test's command line
-    assert "--llm-api-key was given on the command line" in log
-    assert "REWARD_SERVICE_LLM__API_KEY" in log
-    assert LLM_KEY not in log
+def test_hostile_secret_flags_are_refused_and_keys_never_in_cmdline(
+    server: ServerProcess, tmp_path: Path, tiny_warm_text: Path
+) -> None:
+    """Keys given as flags would stay readable in /proc/PID/cmdline for the life of the
+    process (issue 26 item 8): they are refused before anything starts, naming where a key
+    goes instead; a server given its keys by the environment or a file never shows them."""
+    assert server.process is not None
+    cmdline = Path(f"/proc/{server.process.pid}/cmdline").read_bytes()
+    assert b"reward_service.cli" in cmdline and LLM_KEY.encode() not in cmdline
+    assert LLM_KEY not in server.log()
+    keys_file = tmp_path / "keys"
+    keys_file.write_text("file-key-1\n")
+    cache = copy_warm_cache(tiny_warm_text, tmp_path / "cache")
+    with ServerProcess(cache, args=("--auth-api-keys-file", str(keys_file))) as locked:
+        assert locked.process is not None
+        cmdline = Path(f"/proc/{locked.process.pid}/cmdline").read_bytes()
+        with locked.http() as client:
+            assert client.get("/v1/model").status_code == 401
+            keyed = client.get("/v1/model", headers={"X-API-Key": "file-key-1"})
+    assert keyed.status_code == 200 and b"file-key-1" not in cmdline
+    for flag, env in (
+        ("--auth-api-keys", "REWARD_SERVICE_AUTH__API_KEYS"),
+        ("--llm-api-key", "REWARD_SERVICE_LLM__API_KEY"),
+    ):
+        refused = subprocess.run(
+            [sys.executable, "-m", "reward_service.cli", "serve", flag, "secret-on-argv"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert refused.returncode == 2, refused.stderr
+        assert f"{flag} is refused" in refused.stderr and env in refused.stderr
+        assert "secret-on-argv" not in refused.stderr
     help_text = subprocess.run(
         [sys.executable, "-m", "reward_service.cli", "serve", "--help"],
         capture_output=True,
