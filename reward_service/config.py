@@ -139,6 +139,12 @@ class ConnectionSettings(BaseModel):
         description="time a request has to send its whole body once the headers are in; past "
         "it: 408 and close",
     )
+    send_timeout_s: float = Field(
+        30.0,
+        gt=0.0,
+        description="time a client may read nothing of its answer while the server waits to "
+        "send more; past it the connection and the buffered answer are dropped",
+    )
     keep_alive_timeout_s: float = Field(
         5.0, gt=0.0, description="idle keep-alive connections are closed after this long"
     )

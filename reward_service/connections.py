@@ -12,7 +12,9 @@ module adds the two bounds uvicorn lacks, on its own h11 protocol:
 * **a header deadline**: from connecting (or from the previous response) a connection has
   ``header_timeout_s`` to deliver complete request headers; past it: 408 and close. The same
   timer closes a connection that keeps sending the body of a request already answered (a 401 or
-  413 sent before the body was read).
+  413 sent before the body was read);
+* **a send deadline**: a client that stops reading its answer (the socket buffer stays full)
+  for ``send_timeout_s`` is dropped, with the answer buffered for it (nginx's ``send_timeout``).
 
 Body deadlines and the bytes bodies may hold are the request guard's (``api/guard.py``), which
 sees requests; this layer sees only sockets. Repeated log lines (a flood of malformed requests,
@@ -107,9 +109,35 @@ def bounded_protocol(settings: ConnectionSettings) -> type[H11Protocol]:
         {"header_timeout_s": header_timeout_s},
     )
 
+    send_timeout_s = settings.send_timeout_s
+
     class BoundedH11Protocol(H11Protocol):
         refused = False
         header_timer: asyncio.TimerHandle | None = None
+        send_timer: asyncio.TimerHandle | None = None
+
+        def pause_writing(self) -> None:
+            """The client stopped reading (the socket buffer is full): it has
+            ``send_timeout_s`` to take more before the connection is dropped (nginx's
+            ``send_timeout``), so a reader that never reads holds neither its socket nor the
+            answer buffered for it for longer."""
+            super().pause_writing()
+            if self.send_timer is None:
+                self.send_timer = self.loop.call_later(send_timeout_s, self._send_timeout)
+
+        def resume_writing(self) -> None:
+            self._cancel_send_timer()
+            super().resume_writing()
+
+        def _cancel_send_timer(self) -> None:
+            if self.send_timer is not None:
+                self.send_timer.cancel()
+                self.send_timer = None
+
+        def _send_timeout(self) -> None:
+            self.send_timer = None
+            log.info("client read nothing for %g s; connection dropped", send_timeout_s)
+            self.transport.abort()  # discards the buffered answer; connection_lost follows
 
         def connection_made(self, transport: asyncio.BaseTransport) -> None:
             if len(self.connections) >= max_connections:
@@ -125,6 +153,7 @@ def bounded_protocol(settings: ConnectionSettings) -> type[H11Protocol]:
             if self.refused:
                 return
             self._cancel_header_timer()
+            self._cancel_send_timer()
             super().connection_lost(exc)
 
         def data_received(self, data: bytes) -> None:
