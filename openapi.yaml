@@ -59,6 +59,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorResponse'
+        '429':
+          description: this client's budget of new text encodings is spent (Retry-After set)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
         '503':
           description: overloaded (Retry-After set) or not ready
           content:
@@ -116,6 +122,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorResponse'
+        '429':
+          description: this client's budget of new text encodings is spent (Retry-After set)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
         '503':
           description: overloaded (Retry-After set) or not ready
           content:
@@ -161,6 +173,12 @@ paths:
                 $ref: '#/components/schemas/ErrorResponse'
         '422':
           description: invalid input; the message names the problem
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '429':
+          description: this client's budget of new text encodings is spent (Retry-After set)
           content:
             application/json:
               schema:
@@ -216,6 +234,12 @@ paths:
                 $ref: '#/components/schemas/ErrorResponse'
         '422':
           description: invalid input; the message names the problem
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '429':
+          description: this client's budget of new text encodings is spent (Retry-After set)
           content:
             application/json:
               schema:
@@ -282,6 +306,12 @@ paths:
                 $ref: '#/components/schemas/ErrorResponse'
         '422':
           description: invalid input; the message names the problem
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '429':
+          description: this client's budget of new text encodings is spent (Retry-After set)
           content:
             application/json:
               schema:

@@ -97,6 +97,13 @@ class LimitSettings(BaseModel):
         le=MAX_NEGATIVE_PROMPTS + 1,
         description="video-reward prompts one request may add to the text cache",
     )
+    max_new_texts_per_minute: int = Field(
+        120,
+        ge=1,
+        description="new words and prompts one client (its API key; everyone together without "
+        "auth) may add to the text cache per minute, across requests; past it: 429 + "
+        "Retry-After",
+    )
     max_text_cache_bytes: int = Field(
         64 * 1024 * 1024,
         ge=4096,

@@ -92,6 +92,17 @@ class OverloadedError(RewardServiceError):
         self.retry_after_s = retry_after_s
 
 
+class RateLimitedError(RewardServiceError):
+    """A client's budget of new text encodings is spent (:mod:`reward_service.text_budget`);
+    the caller should retry after ``retry_after_s``."""
+
+    code = "rate_limited"
+
+    def __init__(self, message: str, *, retry_after_s: float = 1.0, **kwargs: Any) -> None:
+        super().__init__(message, **kwargs)
+        self.retry_after_s = retry_after_s
+
+
 class NotReadyError(RewardServiceError):
     """The model or the default vocabulary is still loading."""
 

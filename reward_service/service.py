@@ -41,6 +41,7 @@ from .config import LimitSettings, Settings
 from .engine import FrameFeatures, ModelInfo, RewardEngine, RewardOptions, RewardResult
 from .errors import InvalidInputError, NotReadyError, RewardServiceError
 from .targets import Resolution
+from .text_budget import TextBudget, client_key
 from .text_cache import CacheStats
 from .warm_up import WarmUpProgress
 
@@ -140,6 +141,7 @@ class RewardService:
     ) -> None:
         self.engine = engine
         self.settings = settings
+        self.text_budget = TextBudget(settings.limits.max_new_texts_per_minute)
         self.executor = executor or model_thread()
         batching = settings.batching
         self.batcher: MicroBatcher[RewardJob, JobOutcome] = MicroBatcher(
@@ -441,6 +443,7 @@ class RewardService:
                 f"send them over several requests",
                 details={"new": len(new), "max": limit, "setting": setting},
             )
+        self.text_budget.take(len(new), client_key.get())  # 429 past the client's budget
         for text in new:
             await self.on_model_thread(cache, text)
 

@@ -8,9 +8,11 @@ never logged.
 
 from __future__ import annotations
 
+import hashlib
 import hmac
 from collections.abc import Sequence
 
+from ..text_budget import client_key
 from .errors import send_error
 from .guard import ASGIApp, Receive, Scope, Send
 
@@ -47,6 +49,8 @@ class ApiKeyAuth:
         headers = {key.lower(): value for key, value in scope.get("headers", [])}
         presented = presented_key(headers)
         if presented is not None and key_matches(presented, self.keys):
+            # the client, for per-client budgets (text_budget): a digest, never the key itself
+            client_key.set(hashlib.sha256(presented).hexdigest()[:16])
             await self.app(scope, receive, send)
             return
         await send_error(

@@ -32,6 +32,7 @@ from ..errors import (
     NotReadyError,
     OverloadedError,
     PayloadTooLargeError,
+    RateLimitedError,
     RewardServiceError,
     UnknownOptionError,
     WeightsFetchError,
@@ -52,6 +53,7 @@ STATUS_BY_CODE: dict[str, int] = {
     "not_found": 404,
     "method_not_allowed": 405,
     "bad_request": 400,
+    RateLimitedError.code: 429,
     OverloadedError.code: 503,
     NotReadyError.code: 503,
     InferenceError.code: 500,
@@ -67,6 +69,7 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
         (413, "payload too large (frames, pixels or bytes over a limit)"),
         (415, "unsupported Content-Type"),
         (422, "invalid input; the message names the problem"),
+        (429, "this client's budget of new text encodings is spent (Retry-After set)"),
         (503, "overloaded (Retry-After set) or not ready"),
     )
 }
@@ -185,7 +188,7 @@ def error_json(
 
 def retry_after(code: str, retry_after_s: float = 1.0) -> str | None:
     """The ``Retry-After`` of a refusal the caller should retry (overload, not ready)."""
-    if code == OverloadedError.code:
+    if code in (OverloadedError.code, RateLimitedError.code):
         return str(max(1, math.ceil(retry_after_s)))
     if code == NotReadyError.code:
         return "1"
