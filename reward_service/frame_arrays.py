@@ -79,7 +79,7 @@ def _read_frames(
             f"{MAX_FRAMES_BYTES} are read from one file (split the episode)",
         )
     frames = np.empty((count, *shape[1:]), dtype=np.uint8)
-    buffer = memoryview(frames.reshape(-1))
+    buffer = memoryview(frames.reshape(-1))  # type: ignore[arg-type]  # ndarray is a buffer
     filled = 0
     while filled < len(buffer):
         got = stream.readinto(buffer[filled:])  # type: ignore[attr-defined]

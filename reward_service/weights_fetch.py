@@ -337,7 +337,7 @@ def _open_part(part: Path, mode: str) -> BinaryIO:
     created private (0600) like the temporary file of ``weights import``."""
     flags = os.O_WRONLY | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0)
     flags |= os.O_APPEND if mode == "ab" else os.O_TRUNC
-    return os.fdopen(os.open(part, flags, 0o600), mode)
+    return os.fdopen(os.open(part, flags, 0o600), mode)  # type: ignore[return-value]
 
 
 def _fsync(path: Path) -> None:
