@@ -60,6 +60,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorResponse'
+        '429':
+          description: this client's budget of new text encodings is spent (Retry-After set)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
         '503':
           description: overloaded (Retry-After set) or not ready
           content:
@@ -117,6 +123,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorResponse'
+        '429':
+          description: this client's budget of new text encodings is spent (Retry-After set)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
         '503':
           description: overloaded (Retry-After set) or not ready
           content:
@@ -162,6 +174,12 @@ paths:
                 $ref: '#/components/schemas/ErrorResponse'
         '422':
           description: invalid input; the message names the problem
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '429':
+          description: this client's budget of new text encodings is spent (Retry-After set)
           content:
             application/json:
               schema:
@@ -217,6 +235,12 @@ paths:
                 $ref: '#/components/schemas/ErrorResponse'
         '422':
           description: invalid input; the message names the problem
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '429':
+          description: this client's budget of new text encodings is spent (Retry-After set)
           content:
             application/json:
               schema:
@@ -283,6 +307,12 @@ paths:
                 $ref: '#/components/schemas/ErrorResponse'
         '422':
           description: invalid input; the message names the problem
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+        '429':
+          description: this client's budget of new text encodings is spent (Retry-After set)
           content:
             application/json:
               schema:

@@ -79,6 +79,12 @@ class LimitSettings(BaseModel):
         f"their headers before decoding; unset = {REQUEST_PIXELS_PER_INPUT}× the backend's "
         "input size (and at least max_image_pixels)",
     )
+    max_jpeg_scans: int = Field(
+        _options.MAX_JPEG_SCANS,
+        ge=1,
+        description="scans one JPEG frame may hold, counted from its markers before decoding "
+        "(each costs a pass over the image; progressive JPEGs have about ten)",
+    )
     max_new_words_per_request: int = Field(
         16,
         ge=0,
@@ -91,6 +97,13 @@ class LimitSettings(BaseModel):
         ge=0,
         le=MAX_NEGATIVE_PROMPTS + 1,
         description="video-reward prompts one request may add to the text cache",
+    )
+    max_new_texts_per_minute: int = Field(
+        120,
+        ge=1,
+        description="new words and prompts one client (its API key; everyone together without "
+        "auth) may add to the text cache per minute, across requests; past it: 429 + "
+        "Retry-After",
     )
     max_text_cache_bytes: int = Field(
         64 * 1024 * 1024,
@@ -163,6 +176,12 @@ class ConnectionSettings(BaseModel):
         gt=0.0,
         description="time a request has to send its whole body once the headers are in; past "
         "it: 408 and close",
+    )
+    send_timeout_s: float = Field(
+        30.0,
+        gt=0.0,
+        description="time a client may read nothing of its answer while the server waits to "
+        "send more; past it the connection and the buffered answer are dropped",
     )
     keep_alive_timeout_s: float = Field(
         5.0, gt=0.0, description="idle keep-alive connections are closed after this long"
