@@ -246,6 +246,14 @@ def build_parser() -> argparse.ArgumentParser:
     inspect.add_argument("--out", type=Path, default=Path("inspect-reports"))
     add_settings_arguments(inspect, only=ENGINE_SETTINGS)
 
+    from .grounding.command import add_arguments as add_grounding_arguments
+
+    add_grounding_arguments(
+        commands.add_parser(
+            "train-grounding", help="train the ViZDoom demo grounding model (an OpenCLIP ViT)"
+        )
+    )
+
     openapi = commands.add_parser("openapi", help="write or check openapi.yaml")
     openapi.add_argument(
         "--output",
@@ -601,6 +609,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .labelled.record import run as cmd_record_vizdoom
 
             return cmd_record_vizdoom(args)
+        if args.command == "train-grounding":
+            from .grounding.command import run as cmd_train_grounding
+
+            return cmd_train_grounding(args)
         if args.command == "openapi":
             return cmd_openapi(args)
         if args.command == "settings":

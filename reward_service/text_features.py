@@ -29,7 +29,7 @@ import torch.nn.functional as F
 
 from .text_cache import TextFeatureCache
 
-__all__ = ["TextFeatures", "cache_namespace", "ensemble_feature"]
+__all__ = ["TextFeatures", "cache_namespace", "ensemble_feature", "ensemble_mean"]
 
 EncodeTexts = Callable[[Sequence[str]], torch.Tensor]
 """Prompts → raw float32 [P, E] (a backend's ``encode_texts``)."""
@@ -39,8 +39,15 @@ def ensemble_feature(encode_texts: EncodeTexts, templates: Sequence[str], word: 
     """COPL's prompt ensemble of ``word``: normalise each template's embedding, average,
     renormalise → float32 [E], unit length."""
     embeddings = encode_texts([t.format(word) for t in templates]).float()  # [T, E]
-    mean = F.normalize(embeddings, dim=-1).mean(dim=0)
-    return F.normalize(mean, dim=-1).cpu().numpy()
+    return ensemble_mean(embeddings).cpu().numpy()
+
+
+def ensemble_mean(embeddings: torch.Tensor) -> torch.Tensor:
+    """Raw embeddings of one word's prompts [..., T, E] → its unit ensemble feature [..., E].
+
+    The one definition of the ensemble, as a differentiable torch function: the grounding
+    trainer (:mod:`reward_service.grounding.train`) trains the text tower through it."""
+    return F.normalize(F.normalize(embeddings, dim=-1).mean(dim=-2), dim=-1)
 
 
 def cache_namespace(fingerprint: str, model_name: str, templates: Sequence[str]) -> str:

@@ -17,14 +17,16 @@ modules for every step (``conv1``, ``class_embedding``, ``ln_pre``, the residual
   OpenAI ImageNet templates.
 
 Weights: ``synthetic:<seed>`` (``torch.manual_seed(seed)`` then ``create_model(arch,
-pretrained=None)``: untrained, for tests and goldens), a local open_clip checkpoint file, or
-``pretrained:<tag>`` (open_clip downloads it; offline this fails with a clear error).
+pretrained=None)``: untrained, for tests and goldens), a local open_clip checkpoint file,
+``demo:vizdoom`` (the packaged demo model trained here on ViZDoom labels: a local file, not a
+CLIP), or ``pretrained:<tag>`` (open_clip downloads it; offline this fails with a clear error).
 """
 
 from __future__ import annotations
 
 import copy
 import functools
+import json
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -44,9 +46,11 @@ from .openclip_import import import_open_clip
 
 __all__ = [
     "DEFAULT_VOCABULARY",
+    "DEMO_CHECKPOINTS",
     "TINY_ARCH",
     "LoadedOpenCLIP",
     "OpenCLIPBackend",
+    "demo_checkpoint",
     "dense_features",
     "encode_text",
     "load_openclip",
@@ -68,6 +72,11 @@ config mechanism: the fast twin of a real arch for tests that need no golden."""
 _TINY_CONFIG = Path(__file__).resolve().parents[1] / "data" / f"{TINY_ARCH}.json"
 _SYNTHETIC = re.compile(r"synthetic:(\d+)")
 _PRETRAINED = "pretrained:"
+_DEMO = "demo:"
+DEMO_CHECKPOINTS = {"vizdoom": "vizdoom-demo.pt"}
+"""``demo:<name>`` → a checkpoint shipped in ``reward_service/data`` (its provenance beside it,
+``.json``): demo models trained here on ViZDoom labels (``reward-service train-grounding``), not
+CLIPs. Loaded as any local file (``unverified``), served at the input size they were trained at."""
 
 
 @dataclass(frozen=True)
@@ -134,7 +143,7 @@ def load_openclip(arch: str, checkpoint: str | Path) -> LoadedOpenCLIP:
                 "retries)"
             ) from exc
         return LoadedOpenCLIP(model.eval(), arch, "official", f"openclip:{arch}:{tag}", spec)
-    path = Path(spec)
+    path = demo_checkpoint(spec)[0] if spec.startswith(_DEMO) else Path(spec)
     if not path.is_file():
         raise CheckpointError(
             f"checkpoint {spec!r} is neither a file nor synthetic:<seed> / pretrained:<tag>"
@@ -168,8 +177,24 @@ def openclip_backend(
     if kind != "openclip" or not arch:
         raise InvalidInputError(f"backend must look like openclip:<arch>, got {spec!r}")
     size = parse_input_size(input_size) if input_size is not None else None
+    if size is None and checkpoint.startswith(_DEMO):
+        size = demo_checkpoint(checkpoint)[1]  # a demo model is served at its training size
     placed, precision = resolve_precision(device, dtype)
     return OpenCLIPBackend(load_openclip(arch, checkpoint), placed, precision, size)
+
+
+def demo_checkpoint(spec: str) -> tuple[Path, tuple[int, int]]:
+    """``demo:<name>`` → (the packaged file, the input size its provenance records)."""
+    name = spec[len(_DEMO) :]
+    if name not in DEMO_CHECKPOINTS:
+        raise CheckpointError(
+            f"unknown demo checkpoint {spec!r} (known: "
+            + ", ".join(f"demo:{n}" for n in DEMO_CHECKPOINTS)
+            + ")"
+        )
+    path = _TINY_CONFIG.parent / DEMO_CHECKPOINTS[name]
+    record = json.loads(path.with_suffix(".json").read_text())
+    return path, (int(record["input_size"][0]), int(record["input_size"][1]))
 
 
 @functools.cache
