@@ -271,6 +271,12 @@ def build_parser() -> argparse.ArgumentParser:
         commands.add_parser("record-vizdoom", help="record labelled ViZDoom episodes (masks)")
     )
 
+    from .evaluation.evaluate import add_arguments as add_evaluate_arguments
+
+    add_evaluate_arguments(
+        commands.add_parser("evaluate", help="score a service's maps on labelled episodes")
+    )
+
     commands.add_parser("settings", help="print every setting as a Markdown table (for the README)")
 
     weights = commands.add_parser("weights", help="manage the official MineCLIP checkpoint")
@@ -613,6 +619,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .grounding.command import run as cmd_train_grounding
 
             return cmd_train_grounding(args)
+        if args.command == "evaluate":
+            from .evaluation.evaluate import run as cmd_evaluate
+
+            return cmd_evaluate(args)
         if args.command == "openapi":
             return cmd_openapi(args)
         if args.command == "settings":
