@@ -107,7 +107,7 @@ def held_out_quality(
         data = load_patch_targets(files, table, backend.grid, words=words)
         quality = map_quality(backend, data)
         print(f"held out, {name}: {quality.summary()}", file=sys.stderr)
-        out[name] = {"pointing": quality.pointing, "auroc": quality.auroc, "frames": quality.frames}
+        out[name] = quality.by_word
     return out
 
 

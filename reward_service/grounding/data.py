@@ -30,12 +30,14 @@ class PatchTargets:
         fractions: float16 [N, rows, cols, K], share of each patch's pixels on word k's objects.
         words: the K object words, in column order.
         scenarios: N scenario names (``meta``), one per frame.
+        episodes: int [N], which of the files each frame comes from.
     """
 
     frames: np.ndarray
     fractions: np.ndarray
     words: tuple[str, ...]
     scenarios: tuple[str, ...]
+    episodes: np.ndarray
 
 
 def episode_files(root: Path, split: str) -> list[Path]:
@@ -60,8 +62,8 @@ def load_patch_targets(
         words: the object words to keep, in order; ``None`` = every word seen, sorted.
         max_frames_per_episode: keep this many frames of each episode, evenly spaced.
     """
-    frames, masks, scenarios = [], [], []
-    for path in files:
+    frames, masks, scenarios, episodes = [], [], [], []
+    for number, path in enumerate(files):
         episode = load_labelled(path)
         picks = _evenly(len(episode.frames), max_frames_per_episode)
         frames.append(episode.frames[picks])
@@ -73,6 +75,7 @@ def load_patch_targets(
                     by_word.setdefault(word, []).append(obj["name"])
             masks.append((episode, int(t), by_word))
             scenarios.append(scenario)
+            episodes.append(number)
     kept = tuple(words) if words is not None else tuple(sorted({w for *_, b in masks for w in b}))
     fractions = np.zeros((len(masks), *grid, len(kept)), dtype=np.float16)  # [N, rows, cols, K]
     for index, (episode, t, by_word) in enumerate(masks):
@@ -81,7 +84,9 @@ def load_patch_targets(
                 fractions[index, ..., column] = patch_fractions(
                     episode.mask(t, by_word[word]), grid
                 )
-    return PatchTargets(np.concatenate(frames), fractions, kept, tuple(scenarios))
+    return PatchTargets(
+        np.concatenate(frames), fractions, kept, tuple(scenarios), np.array(episodes, dtype=int)
+    )
 
 
 def _evenly(count: int, keep: int | None) -> np.ndarray:

@@ -17,7 +17,8 @@ model's own logit scale. The losses:
 * **dense** — for each object word *w*, the softmax over the backend's default vocabulary plus
   *w* (exactly the vocabulary a request for target *w* gets) should put *w* on patches that are
   mostly *w* (≥ :data:`OBJECT_FRACTION`) and a default (scenery) word on patches with none of
-  *w*; positives and negatives are averaged separately so that small objects count;
+  *w*; positives and negatives are averaged separately so that small objects count; and a
+  pointing term (:func:`pointing_loss`): the map's mass on the patches the object touches;
 * **contrastive** — CLIP's image–text loss on the CLS embedding, against the object words
   present in each frame (multi-positive, both directions).
 
@@ -82,6 +83,7 @@ class TrainResult:
     steps_done: int
     seconds: float
     final_losses: dict[str, float]
+    cpu_seconds: float
 
 
 def train(config: TrainConfig, words_table: WordTable, *, progress: bool = True) -> TrainResult:
@@ -108,7 +110,7 @@ def train(config: TrainConfig, words_table: WordTable, *, progress: bool = True)
     optimizer = torch.optim.AdamW(trained, lr=config.lr, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, _warmup_cosine(config.steps))
     order = _batches(len(data.frames), config.batch, config.steps, rng)
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     losses: dict[str, float] = {}
     bar = _progress(config.steps, progress)
     steps_done = 0
@@ -143,7 +145,8 @@ def train(config: TrainConfig, words_table: WordTable, *, progress: bool = True)
             bar.set_postfix({k: f"{v:.3f}" for k, v in losses.items()}, refresh=False)
     if bar is not None:
         bar.close()
-    return TrainResult(model.eval(), data.words, steps_done, time.perf_counter() - started, losses)
+    seconds, cpu_seconds = time.perf_counter() - started, time.process_time() - cpu_started
+    return TrainResult(model.eval(), data.words, steps_done, seconds, losses, cpu_seconds)
 
 
 def dense_loss(
@@ -176,7 +179,23 @@ def dense_loss(
     per_word_neg = -(log_scenery * negative).sum((0, 1, 2)) / negative.sum((0, 1, 2)).clamp(min=1)
     has_positive = positive.sum((0, 1, 2)) > 0  # [K]
     pos = per_word_pos[has_positive].mean() if has_positive.any() else patches.new_zeros(())
-    return pos + per_word_neg.mean()
+    return pos + per_word_neg.mean() + pointing_loss(log_object, fractions)
+
+
+def pointing_loss(log_object: torch.Tensor, fractions: torch.Tensor) -> torch.Tensor:
+    """−log of the share of a map's mass on the object's patches (any fraction > 0), over the
+    (frame, word) pairs where the object is visible: the map's argmax should land on it.
+
+    Args:
+        log_object: [B, rows, cols, K] log p(word k) per patch; fractions: the same shape.
+    """
+    logs = log_object.flatten(1, 2).transpose(1, 2)  # [B, K, patches]
+    on = fractions.flatten(1, 2).transpose(1, 2) > 0
+    visible = on.any(-1)  # [B, K]
+    if not visible.any():
+        return logs.new_zeros(())
+    on_object = torch.logsumexp(logs.masked_fill(~on, -torch.inf), -1)
+    return (torch.logsumexp(logs, -1) - on_object)[visible].mean()
 
 
 def contrastive_loss(
@@ -290,6 +309,7 @@ def provenance(config: TrainConfig, result: TrainResult, argv: Sequence[str]) ->
         "default_vocabulary": list(DEFAULT_VOCABULARY),
         "steps_done": result.steps_done,
         "train_seconds": round(result.seconds, 1),
+        "train_cpu_seconds": round(result.cpu_seconds, 1),  # what a dedicated machine needs
         "final_losses": result.final_losses,
         "git_commit": git_commit(),
         "data_manifest": manifest,
