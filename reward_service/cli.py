@@ -370,7 +370,8 @@ def cmd_serve(settings: Settings) -> int:
 
     # Fail now, in one line that names the fix, rather than as a lifespan traceback in uvicorn.
     checkpoint = resolve_checkpoint(settings)
-    check_checkpoint(checkpoint, allow_unknown_weights=settings.allow_unknown_weights)
+    if not checkpoint.startswith("demo:"):  # a packaged demo model (backends.openclip)
+        check_checkpoint(checkpoint, allow_unknown_weights=settings.allow_unknown_weights)
     DrainingServer = draining_server_class()
     if settings.torch_threads:
         torch.set_num_threads(settings.torch_threads)
