@@ -70,7 +70,7 @@ def map_quality(backend: OpenCLIPBackend, targets: PatchTargets, batch: int = 64
             continue
         vocabulary = build_vocabulary(word, backend.default_vocabulary)
         maps, _ = target_maps(
-            patches[items],
+            patches[torch.from_numpy(items)],
             text.vocabulary_features(vocabulary),
             [vocabulary.index(word)] * int(items.sum()),
             backend.logit_scale,
