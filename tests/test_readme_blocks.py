@@ -92,6 +92,10 @@ BLOCKS: dict[str, Runs | NotRun] = {
     " RL trainer process                                reward-service (one per GPU": NotRun(
         "a diagram"
     ),
+    "--checkpoint demo:vizdoom\n": NotRun(
+        "a foreground server; tests/test_grounding.py builds the same backend from demo:vizdoom "
+        "and checks what /v1/model reports of it"
+    ),
     "RL trainer process                              reward-service process (one": NotRun(
         "a diagram (docs/architecture.md)"
     ),

@@ -18,14 +18,16 @@ modules for every step (``conv1``, ``class_embedding``, ``ln_pre``, the residual
 
 Weights (:func:`check_openclip_checkpoint` reads every spec): ``synthetic:<seed>``
 (``torch.manual_seed(seed)`` then ``create_model(arch, pretrained=None)``: untrained, for tests
-and goldens), a local open_clip state-dict file (served as ``unverified``), or ``pretrained:<tag>``
-(open_clip downloads it; offline this fails with a clear error).
+and goldens), a local open_clip state-dict file (served as ``unverified``), ``demo:vizdoom`` (the
+packaged demo model trained here on ViZDoom labels: a local file, not a CLIP) or
+``pretrained:<tag>`` (open_clip downloads it; offline this fails with a clear error).
 """
 
 from __future__ import annotations
 
 import copy
 import functools
+import json
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -48,6 +50,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DEFAULT_VOCABULARY",
+    "DEMO_CHECKPOINTS",
     "TINY_ARCH",
     "LoadedOpenCLIP",
     "OpenCLIPBackend",
@@ -55,6 +58,7 @@ __all__ = [
     "build",
     "check",
     "check_openclip_checkpoint",
+    "demo_checkpoint",
     "dense_features",
     "encode_text",
     "load_openclip",
@@ -77,6 +81,11 @@ _TINY_CONFIG = Path(__file__).resolve().parents[1] / "data" / f"{TINY_ARCH}.json
 _SYNTHETIC_PREFIX = "synthetic:"
 _SYNTHETIC = re.compile(r"synthetic:(\d+)")
 _PRETRAINED = "pretrained:"
+_DEMO = "demo:"
+DEMO_CHECKPOINTS = {"vizdoom": "vizdoom-demo.pt"}
+"""``demo:<name>`` → a checkpoint shipped in ``reward_service/data`` (its provenance beside it,
+``.json``): demo models trained here on ViZDoom labels (``reward-service train-grounding``), not
+CLIPs. Loaded as any local file (``unverified``), served at the input size they were trained at."""
 
 
 @dataclass(frozen=True)
@@ -157,6 +166,8 @@ def check_openclip_checkpoint(arch: str, checkpoint: str | Path) -> OpenCLIPChec
         tag = spec[len(_PRETRAINED) :]
         file = _pretrained_file(arch, tag)
         return OpenCLIPCheckpoint(spec, "official", file=file, fingerprint=f"openclip:{arch}:{tag}")
+    if spec.startswith(_DEMO):  # a demo model shipped in the package: a local file
+        return OpenCLIPCheckpoint(spec, "unverified", file=_readable_file(demo_checkpoint(spec)[0]))
     return OpenCLIPCheckpoint(spec, "unverified", file=_readable_file(Path(spec).expanduser()))
 
 
@@ -185,7 +196,10 @@ def _pretrained_file(arch: str, tag: str) -> Path:
 
 def _readable_file(path: Path) -> Path:
     """``path`` if it is a file this process can read, else a one-line error naming the fix."""
-    specs = "--checkpoint takes synthetic:<seed>, pretrained:<tag> or an open_clip state-dict file"
+    specs = (
+        "--checkpoint takes synthetic:<seed>, pretrained:<tag>, demo:vizdoom or an open_clip "
+        "state-dict file"
+    )
     if path.is_dir():
         raise CheckpointError(f"checkpoint {path} is a directory; {specs}")
     try:
@@ -259,6 +273,8 @@ def openclip_backend(
     if kind != "openclip" or not arch:
         raise InvalidInputError(f"backend must look like openclip:<arch>, got {spec!r}")
     size = parse_input_size(input_size) if input_size is not None else None
+    if size is None and checkpoint.startswith(_DEMO):
+        size = demo_checkpoint(checkpoint)[1]  # a demo model is served at its training size
     placed, precision = resolve_precision(device, dtype)
     return OpenCLIPBackend(load_openclip(arch, checkpoint), placed, precision, size)
 
@@ -279,6 +295,20 @@ def build(settings: Settings) -> OpenCLIPBackend:
         dtype=settings.dtype,
         input_size=settings.input_size,
     )
+
+
+def demo_checkpoint(spec: str) -> tuple[Path, tuple[int, int]]:
+    """``demo:<name>`` → (the packaged file, the input size its provenance records)."""
+    name = spec[len(_DEMO) :]
+    if name not in DEMO_CHECKPOINTS:
+        raise CheckpointError(
+            f"unknown demo checkpoint {spec!r} (known: "
+            + ", ".join(f"demo:{n}" for n in DEMO_CHECKPOINTS)
+            + ")"
+        )
+    path = _TINY_CONFIG.parent / DEMO_CHECKPOINTS[name]
+    record = json.loads(path.with_suffix(".json").read_text())
+    return path, (int(record["input_size"][0]), int(record["input_size"][1]))
 
 
 @functools.cache

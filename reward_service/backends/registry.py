@@ -115,7 +115,10 @@ BACKENDS: tuple[BackendKind, ...] = (
         name="openclip",
         module="reward_service.backends.openclip",
         domain="general",
-        checkpoints="synthetic:<seed>, pretrained:<tag> or a local open_clip state-dict file",
+        checkpoints=(
+            "synthetic:<seed>, pretrained:<tag>, demo:vizdoom (a demo model trained here on "
+            "ViZDoom labels, not a CLIP) or a local open_clip state-dict file"
+        ),
         vocabulary="first-person scenery words (backends/openclip.py) and open_clip's ImageNet "
         "templates",
         arch=_ARCH,
