@@ -1,4 +1,4 @@
-"""Standing mutations of the reward math: each must make the fast tests fail (run by hand).
+"""Standing mutations: each must make the tests named with it fail (run by hand).
 
 A test that still passes with its feature broken proves nothing. This script breaks the reward
 math in a few well-known ways, one at a time, in a *copy* of the working tree (the tree itself is
@@ -11,13 +11,15 @@ Usage (from the repository root)::
     python -m bench.mutations -k binar   # those whose name contains "binar"
 
 Exit status 0 when every mutation was caught (and the unmutated copy passes), 1 otherwise.
-Add a mutation when you add reward math: name it, give the exact line it changes and the tests
-that must catch it.
+Add a mutation when you add reward math, or when an audit finds a feature whose tests still pass
+with it broken: name it, give the exact line it changes and the tests that must catch it (the
+fast ones where one can: a mutation caught only by a slow suite is caught late).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import subprocess
 import sys
@@ -30,7 +32,9 @@ FOCAL = "reward_service/rewards/focal.py"
 CONFIDENCE = "reward_service/rewards/confidence.py"
 VIDEO = "reward_service/rewards/video.py"
 ENGINE = "reward_service/engine.py"
-CONTRACT_OPTIONS = "tests/contract/test_api.py::test_rewards_options_match_engine"
+CONTRACT_OPTIONS = "tests/contract/test_rewards.py::test_rewards_options_match_engine"
+BREAKER = "client/reward_client/_breaker.py"
+WRAPPERS_UNIT = "tests/client/test_wrappers_unit.py"
 
 
 @dataclass(frozen=True)
@@ -99,6 +103,14 @@ MUTATIONS = (
         "negatives = () if negatives is None else negatives",
         ("tests/test_engine.py", "-k", "mineclip"),
     ),
+    # ---- issue 29: features whose tests passed with them broken
+    Mutation(
+        "circuit breaker never closes after a good probe",
+        BREAKER,
+        "        self.started_at = None\n        return outage",
+        "        return outage",
+        (WRAPPERS_UNIT, "-k", "breaker"),
+    ),
 )
 
 
@@ -120,9 +132,14 @@ def copy_tree(destination: Path) -> None:
 
 
 def run_tests(root: Path, tests: tuple[str, ...]) -> int:
-    """pytest in the copy: the copy's packages shadow the editable install (cwd comes first)."""
+    """pytest in the copy: the copy's packages shadow the editable install and any PYTHONPATH
+    (the client distribution lives in ``client/``, so it is put first too; servers the tests
+    start inherit the same path)."""
     command = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests]
-    return subprocess.run(command, cwd=root, capture_output=True).returncode
+    inherited = os.environ.get("PYTHONPATH", "")
+    path = os.pathsep.join(filter(None, [str(root), str(root / "client"), inherited]))
+    environment = {**os.environ, "PYTHONPATH": path}
+    return subprocess.run(command, cwd=root, capture_output=True, env=environment).returncode
 
 
 def main() -> int:

@@ -376,6 +376,25 @@ def test_scorer_breaker_fails_fast_after_one_budget_then_probes_once(caplog):
     assert "back after 65.0 s: 53 steps had no intrinsic reward (2 probes)" in warnings[1].message
 
 
+def test_scorer_breaker_closes_after_a_good_probe_so_a_new_outage_costs_a_full_budget():
+    service, clock = FakeService(), FakeClock()
+    client = client_for(service)
+    scorer = FocalScorer(client, TaskList(client, 1, target="cow"), GRID, degrade=True,
+                         breaker_cooldown_s=30.0, clock=clock)  # fmt: skip
+    frame = [np.full(SHAPE, 50, np.uint8)]
+    service.down = True
+    assert scorer.score(frame, [0]).missing  # outage: one whole budget, breaker open
+    service.down = False
+    clock.now += 31.0
+    assert not scorer.score(frame, [0]).missing  # the probe succeeds
+    assert not scorer.breaker.is_open
+    service.down = True
+    before = service.rewards_requests()
+    second = scorer.score(frame, [0])  # closed again: a normal call, not a single probe
+    assert second.missing and second.missing_s == 0.0
+    assert service.rewards_requests() - before == BUDGET.max_attempts
+
+
 def test_scorer_without_degrade_raises_every_time_with_a_full_budget():
     service = FakeService()
     service.down = True
