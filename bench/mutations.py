@@ -35,6 +35,8 @@ ENGINE = "reward_service/engine.py"
 CONTRACT_OPTIONS = "tests/contract/test_rewards.py::test_rewards_options_match_engine"
 BREAKER = "client/reward_client/_breaker.py"
 WRAPPERS_UNIT = "tests/client/test_wrappers_unit.py"
+SB3 = "client/reward_client/sb3.py"
+GYM = "client/reward_client/gym.py"
 
 
 @dataclass(frozen=True)
@@ -110,6 +112,27 @@ MUTATIONS = (
         "        self.started_at = None\n        return outage",
         "        return outage",
         (WRAPPERS_UNIT, "-k", "breaker"),
+    ),
+    Mutation(
+        "SB3 wrapper: reward_missing always False",
+        SB3,
+        'info["reward_missing"] = source.missing',
+        'info["reward_missing"] = False',
+        (WRAPPERS_UNIT, "-k", "reward_missing"),
+    ),
+    Mutation(
+        "gym wrapper: reward_missing always False",
+        GYM,
+        '            "reward_missing": score.missing,',
+        '            "reward_missing": False,',
+        (WRAPPERS_UNIT, "-k", "reward_missing"),
+    ),
+    Mutation(
+        "vector wrapper: reward_missing always False",
+        GYM,
+        '"reward_missing": np.full(count, score.missing)',
+        '"reward_missing": np.full(count, False)',
+        (WRAPPERS_UNIT, "-k", "reward_missing"),
     ),
 )
 

@@ -431,6 +431,54 @@ def test_wrapper_degraded_reset_then_delta_step_earns_zero_then_the_change():
     assert info2["intrinsic_reward"] == pytest.approx(10 / 255, abs=1e-6)  # 30 - 20 brightness
 
 
+@pytest.mark.parametrize("kind", ["single", "vector", "sb3"])
+def test_every_wrapper_says_reward_missing_and_earns_zero_while_the_service_is_down(kind):
+    """Degraded, a step without an answer is flagged in ``info`` and earns no intrinsic reward
+    (only the env's own reward, here the action 1); with the service back the flag is down."""
+    service = FakeService()
+    client = client_for(service)
+    degraded = {"degrade": True, "breaker_cooldown_s": 0.0}
+    if kind == "single":
+        wrapper: Any = FocalRewardWrapper(FrameEnv(length=10), client, target="cow", **degraded)
+    elif kind == "vector":
+        envs = SyncVectorEnv([lambda: FrameEnv(length=10)] * 2)
+        wrapper = VectorFocalRewardWrapper(envs, client, target="cow", **degraded)
+    else:
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        from reward_client.sb3 import FocalRewardVecEnv
+
+        envs = DummyVecEnv([lambda: FrameEnv(length=10)] * 2)
+        wrapper = FocalRewardVecEnv(envs, client, target="cow", **degraded)
+
+    def step() -> tuple[list[bool], list[float], list[float]]:
+        """(reward_missing, intrinsic_reward, total reward) per sub-env, for action 1."""
+        if kind == "single":
+            _, total, _, _, info = wrapper.step(1)
+            return [info["reward_missing"]], [info["intrinsic_reward"]], [total]
+        if kind == "vector":
+            _, totals, _, _, info = wrapper.step(np.ones(2, np.int64))
+            return list(info["reward_missing"]), list(info["intrinsic_reward"]), list(totals)
+        wrapper.step_async(np.ones(2, np.int64))
+        _, totals, _, infos = wrapper.step_wait()
+        missing = [info["reward_missing"] for info in infos]
+        return missing, [info["intrinsic_reward"] for info in infos], list(totals)
+
+    service.down = True
+    wrapper.reset(seed=0) if kind != "sb3" else wrapper.reset()
+    down = [step() for _ in range(2)]
+    service.down = False
+    step()  # SB3 rewards the source state: its first step back still rewards a missing frame
+    up = step()
+    wrapper.close()
+    for missing, intrinsic, total in down:
+        assert all(flag is True or flag == np.True_ for flag in missing), missing
+        assert intrinsic == [0.0] * len(intrinsic) and total == pytest.approx([1.0] * len(total))
+    missing, intrinsic, total = up
+    assert not any(missing) and all(value > 0.05 for value in intrinsic)
+    assert total == pytest.approx([1.0 + 5.0 * value for value in intrinsic])
+
+
 # --------------------------------------------------------------------------- large requests
 
 
