@@ -134,6 +134,34 @@ MUTATIONS = (
         '"reward_missing": np.full(count, False)',
         (WRAPPERS_UNIT, "-k", "reward_missing"),
     ),
+    Mutation(
+        "vector wrapper, SAME_STEP: the terminal step rewards the reset frame",
+        GYM,
+        "        focal[final] = score.rewards[count:]",
+        "        pass",
+        (WRAPPERS_UNIT, "-k", "same_step"),
+    ),
+    Mutation(
+        "vector wrapper, SAME_STEP: the next delta starts from the last frame",
+        GYM,
+        "next_baseline=current,",
+        "next_baseline=None,",
+        (WRAPPERS_UNIT, "-k", "same_step"),
+    ),
+    Mutation(
+        "vector wrapper, NEXT_STEP: a truncated sub-env's reset step is rewarded",
+        GYM,
+        "self._resetting = np.logical_or(terminated, truncated)",
+        "self._resetting = np.asarray(terminated, bool)",
+        (WRAPPERS_UNIT, "-k", "truncation"),
+    ),
+    Mutation(
+        "SB3 wrapper: terminal_observation keeps no map of its own",
+        SB3,
+        "            infos[i][TERMINAL] = with_map(infos[i][TERMINAL], score.maps[count + k])",
+        "            infos[i][TERMINAL] = with_map(infos[i][TERMINAL], score.maps[i])",
+        (WRAPPERS_UNIT, "-k", "terminal"),
+    ),
 )
 
 

@@ -612,6 +612,60 @@ def test_vector_wrapper_autoreset_disabled_reset_mask_starts_new_baselines():
     assert info["focal_reward"][0] == pytest.approx(80 / 255 + 0.03, abs=1e-6)
 
 
+def test_vector_wrapper_same_step_rewards_the_true_last_frame_and_rebases_on_the_reset_one():
+    """SAME_STEP autoreset returns the next episode's first frame at the terminal step: the
+    reward is the last frame's (in ``final_obs``), the next delta starts from the reset frame."""
+    service = FakeService()
+    envs = SyncVectorEnv([lambda: FrameEnv(length=2), lambda: FrameEnv(length=5)],
+                         autoreset_mode=AutoresetMode.SAME_STEP)  # fmt: skip
+    wrapped = VectorFocalRewardWrapper(envs, client_for(service), target="cow", delta=True)
+    wrapped.reset(seed=0)
+    infos = [wrapped.step(np.zeros(2, np.int64))[-1] for _ in range(3)]
+    wrapped.close()
+    step = 10 / 255
+    # sub-env 0's 2nd step ends its episode on brightness 30; the obs returned is 70 (episode 1)
+    assert [len(frames) for frames in service.sent_frames] == [2, 2, 3, 2]
+    assert infos[1]["focal_reward"][0] == pytest.approx(30 / 255 + 0.03, abs=1e-6)
+    assert infos[1]["intrinsic_reward"][0] == pytest.approx(step, abs=1e-6)  # 30 - 20
+    assert infos[2]["intrinsic_reward"] == pytest.approx([step, step], abs=1e-6)  # 80 - 70
+
+
+def test_vector_wrapper_next_step_truncation_gives_the_reset_step_no_reward():
+    """NEXT_STEP autoreset spends one step on resetting a sub-env that ended, truncated as
+    well as terminated: that step is no transition and earns no intrinsic reward."""
+    service = FakeService()
+    envs = SyncVectorEnv([lambda: gym.wrappers.TimeLimit(FrameEnv(length=10), 2)] * 2)
+    wrapped = VectorFocalRewardWrapper(envs, client_for(service), target="cow")
+    wrapped.reset(seed=0)
+    steps = [wrapped.step(np.zeros(2, np.int64)) for _ in range(3)]
+    wrapped.close()
+    assert steps[1][3].tolist() == [True, True] and not steps[1][2].any()  # truncated
+    assert steps[1][-1]["intrinsic_reward"] == pytest.approx([30 / 255 + 0.03] * 2, abs=1e-6)
+    assert steps[2][-1]["intrinsic_reward"].tolist() == [0.0, 0.0]  # the reset step
+    assert steps[2][1].tolist() == [0.0, 0.0]
+
+
+def test_sb3_wrapper_terminal_observation_gets_its_own_map():
+    """SB3 keeps the last observation of an episode in ``info["terminal_observation"]`` (PPO
+    bootstraps from it): it gets the map of that frame, not of the reset frame returned."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from reward_client.sb3 import FocalRewardVecEnv
+
+    service = FakeService()
+    venv = DummyVecEnv([lambda: FrameEnv(length=2), lambda: FrameEnv(length=5)])
+    wrapped = FocalRewardVecEnv(venv, client_for(service), target="cow")
+    wrapped.reset()
+    results = [wrapped.step(np.zeros(2, np.int64)) for _ in range(2)]
+    wrapped.close()
+    obs, _, dones, infos = results[1]
+    assert dones.tolist() == [True, False] and "terminal_observation" not in infos[1]
+    terminal = infos[0]["terminal_observation"]
+    assert int(terminal["observation"].max()) == 30
+    np.testing.assert_allclose(terminal["confidence_map"], 30 / 255 + 0.03, atol=1e-6)
+    np.testing.assert_allclose(obs["confidence_map"][0], 70 / 255 + 0.03, atol=1e-6)
+
+
 # --------------------------------------------------------------------------- timings
 
 
