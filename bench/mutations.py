@@ -37,6 +37,12 @@ BREAKER = "client/reward_client/_breaker.py"
 WRAPPERS_UNIT = "tests/client/test_wrappers_unit.py"
 SB3 = "client/reward_client/sb3.py"
 GYM = "client/reward_client/gym.py"
+CODECS = "reward_service/api/codecs.py"
+FRAME_LIMITS = "tests/contract/test_frame_limits.py"
+GUARD = "reward_service/api/guard.py"
+HOSTILE_CONNECTIONS = "tests/reliability/test_hostile_connections.py"
+APP = "reward_service/app.py"
+TEXT_CACHE = "reward_service/text_cache.py"
 
 
 @dataclass(frozen=True)
@@ -161,6 +167,41 @@ MUTATIONS = (
         "            infos[i][TERMINAL] = with_map(infos[i][TERMINAL], score.maps[count + k])",
         "            infos[i][TERMINAL] = with_map(infos[i][TERMINAL], score.maps[i])",
         (WRAPPERS_UNIT, "-k", "terminal"),
+    ),
+    Mutation(
+        "raw-block request pixels counted as N·W",
+        CODECS,
+        "check_request_pixels(shape[0] * shape[1] * shape[2], max_request_pixels)",
+        "check_request_pixels(shape[0] * shape[2], max_request_pixels)",
+        (FRAME_LIMITS,),
+    ),
+    Mutation(
+        "JPEG header: height and width swapped",
+        CODECS,
+        'height, width = struct.unpack(">HH", data[offset + 5 : offset + 9])',
+        'width, height = struct.unpack(">HH", data[offset + 5 : offset + 9])',
+        (FRAME_LIMITS,),
+    ),
+    Mutation(
+        "declared Content-Length over max_body_bytes not refused early",
+        GUARD,
+        "if declared.isdigit() and int(declared) > self.max_body_bytes:",
+        "if False:",
+        (HOSTILE_CONNECTIONS, "-k", "declared"),  # a real server: in process the body is whole
+    ),
+    Mutation(
+        "CORS allows any origin",
+        APP,
+        "allow_origins=settings.auth.cors_origins,",
+        'allow_origins=["*"],',
+        ("tests/reliability/test_auth.py", "-k", "cors"),
+    ),
+    Mutation(
+        "disk bound evicts the newest file too",
+        TEXT_CACHE,
+        "while self._disk_bytes > self._max_disk_bytes and len(self._disk) > 1:",
+        "while self._disk_bytes > self._max_disk_bytes and self._disk:",
+        ("tests/test_text_cache.py", "-k", "disk_bound"),
     ),
 )
 
