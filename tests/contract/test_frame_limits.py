@@ -41,4 +41,5 @@ def test_rewards_non_square_jpeg_over_the_image_limit_names_its_height_and_width
     limit = HEIGHT * WIDTH - 1
     response = run_app(call, limits={"max_image_pixels": limit})
     error = assert_error(response, 413, "payload_too_large", f"{HEIGHT}×{WIDTH} pixels")
-    assert error["details"] == {"field": "frames[0]", "height": HEIGHT, "width": WIDTH, "max": limit}
+    want = {"field": "frames[0]", "height": HEIGHT, "width": WIDTH, "max": limit}
+    assert error["details"] == want
