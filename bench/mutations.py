@@ -43,6 +43,7 @@ GUARD = "reward_service/api/guard.py"
 HOSTILE_CONNECTIONS = "tests/reliability/test_hostile_connections.py"
 APP = "reward_service/app.py"
 TEXT_CACHE = "reward_service/text_cache.py"
+BATCHING = "reward_service/batching.py"
 
 
 @dataclass(frozen=True)
@@ -202,6 +203,20 @@ MUTATIONS = (
         "while self._disk_bytes > self._max_disk_bytes and len(self._disk) > 1:",
         "while self._disk_bytes > self._max_disk_bytes and self._disk:",
         ("tests/test_text_cache.py", "-k", "disk_bound"),
+    ),
+    Mutation(
+        "cohort heuristic expects only the last batch's size",
+        BATCHING,
+        "self._expected_items = max(1, self._peak_in_flight)",
+        "self._expected_items = max(1, len(batch))",
+        ("tests/test_batching.py", "-k", "cohort"),
+    ),
+    Mutation(
+        "batcher never waits for company (max_wait ignored)",
+        BATCHING,
+        "if wait > 0 and self._should_wait():",
+        "if False:",
+        ("tests/test_batching.py", "-k", "max_wait"),
     ),
 )
 

@@ -83,6 +83,8 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         on_batch: optional callback ``(units, seconds)`` after each batch, for metrics.
         executor: where ``process`` runs (default: a thread of its own). Pass the executor that
             owns the model when other model work must share its one thread.
+        clock: seconds for waits, deadlines and timings (a fake one in tests, so they need no
+            sleeping and no wall-clock thresholds); the shutdown drain stays on real time.
 
     Example:
         >>> async def demo():
@@ -106,6 +108,7 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         on_batch: Callable[[int, float], None] | None = None,
         retry_after_s: float = 1.0,
         executor: Executor | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if max_batch_size < 1:
             raise ValueError("max_batch_size must be >= 1")
@@ -114,6 +117,7 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         if max_queue_size < max_batch_size:
             raise ValueError("max_queue_size must be >= max_batch_size")
         self._process = process
+        self._clock = clock
         self.max_batch_size = max_batch_size
         self.max_wait_s = max_wait_ms / 1000.0
         self.max_queue_size = max_queue_size
@@ -192,7 +196,7 @@ class MicroBatcher(Generic[ItemT, ResultT]):
                 retry_after_s=self._retry_after_s,
             )
         loop = asyncio.get_running_loop()
-        now = time.monotonic()
+        now = self._clock()
         deadline = now + timeout_s if timeout_s is not None else float("inf")
         pending: _Pending[ItemT, ResultT] = _Pending(
             item, size, loop.create_future(), now, deadline
@@ -216,7 +220,7 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         """Pop the next batch: oldest first, up to max_batch_size units (at least one item)."""
         batch: list[_Pending[ItemT, ResultT]] = []
         units = 0
-        now = time.monotonic()
+        now = self._clock()
         while self._queue:
             pending = self._queue[0]
             if pending.future.done():  # caller gone (cancelled): drop silently
@@ -266,12 +270,12 @@ class MicroBatcher(Generic[ItemT, ResultT]):
             # The batch may wait max_wait from when it could first have started: items that
             # queued behind the previous batch wait for the rest of their cohort too.
             flush_at = max(self._queue[0].enqueued, self._idle_since) + self.max_wait_s
-            wait = flush_at - time.monotonic()
+            wait = flush_at - self._clock()
             if wait > 0 and self._should_wait():
                 self._wakeup.clear()
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._wakeup.wait(), timeout=wait)
-                if self._should_wait() and flush_at > time.monotonic():
+                if self._should_wait() and flush_at > self._clock():
                     continue
             batch = self._take_batch()
             if batch:
@@ -281,7 +285,7 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         self, loop: asyncio.AbstractEventLoop, batch: list[_Pending[ItemT, ResultT]]
     ) -> None:
         units = sum(p.size for p in batch)
-        started = time.monotonic()
+        started = self._clock()
         self._peak_in_flight = self._in_flight
         try:
             results = await loop.run_in_executor(
@@ -302,7 +306,7 @@ class MicroBatcher(Generic[ItemT, ResultT]):
                     pending.future.set_exception(error)
             return
         finally:
-            finished = self._idle_since = time.monotonic()
+            finished = self._idle_since = self._clock()
             elapsed = finished - started
             self.stats.busy_seconds += elapsed
             self.stats.last_batch_units = units

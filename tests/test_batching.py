@@ -52,6 +52,27 @@ class Recorder:
         return [item for batch in self.batches for item in batch]
 
 
+class FakeClock:
+    """The batcher's clock, moved only by the test (or by ``process``, to play its duration).
+
+    The batcher still waits on the event loop for real, ``flush_at - clock()`` seconds at a
+    time, and decides again when that wait ends: a wait this clock has not reached never
+    flushes however long the machine takes, and one it has passed flushes at the next check.
+    So a test checks "not before max_wait" and "at max_wait" without timing anything.
+    """
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+async def settle(seconds: float = 0.25) -> None:
+    """Let the batcher re-check (several of its real waits) with the fake clock held still."""
+    await asyncio.sleep(seconds)
+
+
 def run(scenario: Callable[[], Awaitable[T]]) -> T:
     return asyncio.run(scenario())  # type: ignore[arg-type]
 
@@ -111,54 +132,76 @@ def test_batcher_flushes_on_size_without_waiting():
 
 
 def test_batcher_flushes_lone_item_after_max_wait():
-    recorder = Recorder()
+    recorder, clock = Recorder(), FakeClock()
 
-    async def scenario() -> tuple[float, BatchTiming]:
-        batcher = await started(MicroBatcher(recorder, max_batch_size=8, max_wait_ms=100))
+    async def scenario() -> BatchTiming:
+        batcher = await started(
+            MicroBatcher(recorder, max_batch_size=8, max_wait_ms=50, clock=clock)
+        )
         try:
-            begin = time.monotonic()
-            result, timing = await batcher.submit("alone")
+            submitted_at = clock.now
+            task = asyncio.create_task(batcher.submit("alone"))
+            await asyncio.sleep(0)  # it is queued at submitted_at
+            clock.now = submitted_at + 0.045
+            await settle()
+            assert recorder.batches == [] and not task.done()  # still waiting for company
+            clock.now = submitted_at + 0.05  # max_wait, exactly
+            result, timing = await asyncio.wait_for(task, timeout=LONG_WAIT_S / 20)
             assert result == "alone"
-            return time.monotonic() - begin, timing
+            return timing
         finally:
             await batcher.stop()
 
-    elapsed, timing = run(scenario)
-    # it waited max_wait for company (lower bounds hold under any load), then ran alone
-    assert elapsed >= 0.09
-    assert 0.09 <= timing.queue_s <= elapsed
-    assert timing.batch_units == 1
+    timing = run(scenario)
+    # it waited max_wait for company, then ran alone
+    assert timing.queue_s == pytest.approx(0.05) and timing.batch_units == 1
 
 
 def test_batcher_lone_caller_pays_max_wait_only_before_the_first_batch():
     """After one batch the batcher knows a single caller is active and stops waiting for more."""
-    recorder = Recorder()
+    recorder, clock = Recorder(), FakeClock()
 
     async def scenario() -> list[BatchTiming]:
-        batcher = await started(MicroBatcher(recorder, max_batch_size=8, max_wait_ms=1500))
+        batcher = await started(
+            MicroBatcher(recorder, max_batch_size=8, max_wait_ms=50, clock=clock)
+        )
         try:
-            return [(await batcher.submit(i))[1] for i in range(3)]
+            first = asyncio.create_task(batcher.submit(0))
+            await settle()
+            assert not first.done()  # nothing known yet: the first batch waits max_wait
+            clock.now += 0.05
+            timings = [(await asyncio.wait_for(first, timeout=LONG_WAIT_S / 20))[1]]
+            # the clock stands still from here: a later caller that waited would never finish
+            for i in (1, 2):
+                submitted = batcher.submit(i)
+                timings.append((await asyncio.wait_for(submitted, timeout=LONG_WAIT_S / 20))[1])
+            return timings
         finally:
             await batcher.stop()
 
     timings = run(scenario)
-    assert timings[0].queue_s >= 1.4  # nothing known yet: the first batch waits max_wait
-    # the later ones skip the wait: a small fraction of max_wait even on a loaded machine
-    assert all(timing.queue_s < timings[0].queue_s / 3 for timing in timings[1:])
+    assert timings[0].queue_s == pytest.approx(0.05)
+    assert [timing.queue_s for timing in timings[1:]] == [0.0, 0.0]
     assert recorder.batches == [[0], [1], [2]]
 
 
-def test_batcher_merges_a_cohort_split_by_a_long_batch():
+@pytest.mark.parametrize(("running", "queued"), [(4, 2), (2, 4)])
+def test_batcher_merges_a_cohort_split_by_a_long_batch(running: int, queued: int):
     """Callers that queued behind a running batch wait for the ones in it to come back.
 
-    4 callers are in a batch that runs longer than max_wait while 2 more queue behind it. The
-    next batch then expects all 6 (the most that were waiting at once) and gathers them, instead
-    of running the 2 alone and leaving the callers split into a large and a small cohort.
+    ``running`` callers are in a batch that runs longer than max_wait while ``queued`` more
+    queue behind it. The next batch then expects all of them (the most that were waiting at
+    once) and gathers them, instead of leaving the callers split into two cohorts. 2 running
+    and 4 queued is the split that shows it: expecting only the last batch's size (2) would run
+    the 4 at once; 4 and 2 merge either way (the 2 are fewer than 4).
     """
-    recorder = Recorder()
+    recorder, clock = Recorder(), FakeClock()
+    everyone = running + queued
 
     async def scenario() -> None:
-        batcher = await started(MicroBatcher(recorder, max_batch_size=16, max_wait_ms=150))
+        batcher = await started(
+            MicroBatcher(recorder, max_batch_size=16, max_wait_ms=50, clock=clock)
+        )
 
         async def caller(name: str, rounds: int) -> None:
             for round_ in range(rounds):
@@ -166,18 +209,23 @@ def test_batcher_merges_a_cohort_split_by_a_long_batch():
 
         try:
             recorder.hold.clear()
-            first = [asyncio.create_task(caller(f"a{i}-", 2)) for i in range(4)]
-            await wait_entered(recorder)  # the 4 are in a batch, held there
-            late = [asyncio.create_task(caller(f"b{i}-", 1)) for i in range(2)]
-            await asyncio.sleep(0.3)  # longer than max_wait: the 2 have waited long enough alone
+            first = [asyncio.create_task(caller(f"a{i}-", 2)) for i in range(running)]
+            await settle()
+            clock.now += 0.05  # nothing known yet: the first batch waited max_wait
+            await wait_entered(recorder)  # the first callers are in a batch, held there
+            late = [asyncio.create_task(caller(f"b{i}-", 1)) for i in range(queued)]
+            await settle()
+            clock.now += 1.0  # the batch ran far longer than max_wait
             recorder.hold.set()
-            await asyncio.wait_for(asyncio.gather(*first, *late), timeout=10)
+            # the clock stands still from here: the merged batch must not need max_wait
+            await asyncio.wait_for(asyncio.gather(*first, *late), timeout=LONG_WAIT_S / 20)
         finally:
             await batcher.stop()
 
     run(scenario)
-    assert [len(batch) for batch in recorder.batches] == [4, 6]
-    assert sorted(recorder.batches[1]) == ["a0-1", "a1-1", "a2-1", "a3-1", "b0-0", "b1-0"]
+    assert [len(batch) for batch in recorder.batches] == [running, everyone]
+    want = [f"a{i}-1" for i in range(running)] + [f"b{i}-0" for i in range(queued)]
+    assert sorted(recorder.batches[1]) == want
 
 
 def test_batcher_size_of_units_respected():
@@ -440,35 +488,39 @@ def test_batcher_constructor_validation(kwargs):
 
 
 def test_batcher_timing_and_stats_are_sane():
-    recorder = Recorder(delay_s=0.05)
+    """Each batch plays 50 ms on the fake clock: the timings and counters add up exactly."""
+    clock = FakeClock()
     observed: list[tuple[int, float]] = []
+
+    def process(items: list[str]) -> list[str]:
+        clock.now += 0.05  # the model's time, as the batcher's clock sees it
+        return items
 
     async def scenario() -> list[BatchTiming]:
         batcher = await started(
             MicroBatcher(
-                recorder,
+                process,
                 max_batch_size=3,
-                max_wait_ms=20,
+                max_wait_ms=0,
                 size_of=len,
                 on_batch=lambda units, seconds: observed.append((units, seconds)),
+                clock=clock,
             )
         )
         try:
             outcomes = await asyncio.gather(*(batcher.submit("ab") for _ in range(3)))
             stats = batcher.stats
             assert (stats.batches, stats.items, stats.units) == (3, 3, 6)
-            assert stats.busy_seconds >= 0.15 - 0.01
+            assert stats.busy_seconds == pytest.approx(0.15)
             assert stats.last_batch_units == 2
             return [timing for _, timing in outcomes]
         finally:
             await batcher.stop()
 
     timings = run(scenario)
-    for timing in timings:
-        assert timing.queue_s >= 0.0
-        assert timing.model_s >= 0.05 - 0.005  # the 50 ms sleep in process, once per batch
-        assert timing.batch_units == 2
-    # the third item waited for the first two batches to run
-    assert timings[2].queue_s >= timings[0].queue_s + 0.09
-    assert len(observed) == 3
-    assert all(units == 2 and seconds >= 0.045 for units, seconds in observed)
+    # one item per batch (2 + 2 units > 3): each waited for the batches before it
+    assert [timing.queue_s for timing in timings] == pytest.approx([0.0, 0.05, 0.10])
+    assert [timing.model_s for timing in timings] == pytest.approx([0.05] * 3)
+    assert {timing.batch_units for timing in timings} == {2}
+    assert [units for units, _ in observed] == [2, 2, 2]
+    assert [seconds for _, seconds in observed] == pytest.approx([0.05] * 3)
