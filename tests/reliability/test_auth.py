@@ -121,6 +121,26 @@ def test_auth_off_by_default_and_cors_off_by_default(engine, tmp_path):
     assert "access-control-allow-origin" not in responses[0].headers
 
 
+def test_auth_cors_allows_a_configured_origin_and_no_other(engine, tmp_path):
+    allowed, other = "http://inspector.example", "http://evil.example"
+    preflight = {"Origin": allowed, "Access-Control-Request-Method": "POST"}
+    responses = call(
+        engine,
+        settings(tmp_path, cors_origins=[allowed]),
+        [
+            ("GET", "/v1/model", {"headers": {"Origin": allowed}}),
+            ("GET", "/v1/model", {"headers": {"Origin": other}}),
+            ("OPTIONS", "/v1/rewards", {"headers": preflight}),
+            ("OPTIONS", "/v1/rewards", {"headers": {**preflight, "Origin": other}}),
+        ],
+    )
+    assert [r.status_code for r in responses] == [200, 200, 200, 400]
+    assert responses[0].headers["access-control-allow-origin"] == allowed
+    assert "access-control-allow-origin" not in responses[1].headers
+    assert responses[2].headers["access-control-allow-origin"] == allowed
+    assert "access-control-allow-origin" not in responses[3].headers
+
+
 def test_auth_missing_keys_file_is_a_settings_error(tmp_path):
     with pytest.raises(ValueError, match="api_keys_file"):
         Settings(checkpoint="synthetic:0", auth={"api_keys_file": tmp_path / "missing"})
