@@ -240,3 +240,18 @@ def test_text_cache_disk_bound_evicts_least_recently_used(tmp_path: Path) -> Non
     restarted = TextFeatureCache(encoder, NAMESPACE, cache_dir=tmp_path, max_disk_bytes=file_bytes)
     assert restarted.disk_bytes == file_bytes
     assert restarted.cached("wolf") and not restarted.cached("cow")
+
+
+def test_text_cache_disk_bound_below_one_file_keeps_the_newest(tmp_path: Path) -> None:
+    """A bound smaller than one file still keeps the newest file (the docstring's promise):
+    evicting it too would leave every word to be recomputed after each restart."""
+    encoder = CountingEncoder()
+    cache = TextFeatureCache(encoder, NAMESPACE, cache_dir=tmp_path, max_disk_bytes=1)
+    cache.feature("cow")
+    cache.feature("pig")
+    files = npy_files(tmp_path)
+    assert len(files) == 1 and cache.disk_bytes == files[0].stat().st_size > 1
+    restarted = TextFeatureCache(CountingEncoder(), NAMESPACE, cache_dir=tmp_path)
+    assert restarted.cached("pig") and not restarted.cached("cow")  # nothing in its memory
+    np.testing.assert_array_equal(restarted.feature("pig"), word_vector("pig").astype(np.float32))
+    assert restarted.stats.computed == 0  # read back from the one file left
