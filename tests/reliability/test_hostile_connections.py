@@ -154,9 +154,12 @@ def test_hostile_connection_flood_is_refused_503_and_kept_clients_answer(
     refused = [error for status, error in statuses if status == 503]
     timed_out = [status for status, _ in statuses if status == 408]
     assert len(refused) + len(timed_out) == flood
-    # the normal client's connection holds one slot, the rest of the cap went to the flood (a
-    # few more may be accepted once the first ones are closed, if accepting lags on a busy box)
-    assert MAX_CONNECTIONS - 1 <= len(timed_out) < 2 * MAX_CONNECTIONS, len(timed_out)
+    # The normal client's connection holds one slot, the rest of the cap went to the flood's
+    # first connections: they are admitted, then time out. How many later ones are admitted as
+    # those close depends on how fast this box opens sockets, so it is not counted; that the
+    # cap held at every moment is the descriptor count below.
+    assert all(status == 408 for status, _ in statuses[: MAX_CONNECTIONS - 1]), statuses
+    assert refused, "a flood four times the cap was never refused"
     assert all(error["code"] == "overloaded" for error in refused)
     assert fds_during < fds_before + MAX_CONNECTIONS + 8  # refused sockets are closed at once
     print(
@@ -213,6 +216,41 @@ def test_hostile_trickled_body_gets_408_and_stalled_uploads_share_a_budget(
         f"{rss_peak:.0f} -> {rss_after:.0f} MiB; normal request median "
         f"{statistics.median(beside) * 1000:.1f} ms beside"
     )
+
+
+def read_response(sock: socket.socket) -> bytes:
+    """One HTTP response (head and its Content-Length of body), whether or not the server then
+    closes the connection."""
+    data = b""
+    while b"\r\n\r\n" not in data:
+        chunk = sock.recv(65536)
+        assert chunk, f"the server closed the connection mid-answer: {data!r}"
+        data += chunk
+    head, _, body = data.partition(b"\r\n\r\n")
+    length = next(
+        int(line.split(b":", 1)[1])
+        for line in head.split(b"\r\n")
+        if line.lower().startswith(b"content-length:")
+    )
+    while len(body) < length:
+        chunk = sock.recv(65536)
+        assert chunk, f"the server closed the connection mid-body: {data!r}"
+        body += chunk
+    return head + b"\r\n\r\n" + body
+
+
+def test_hostile_declared_oversized_body_is_refused_413_before_any_byte_of_it(
+    server: ServerProcess,
+) -> None:
+    """Headers declaring a body over ``max_body_bytes``, then nothing: the declared length alone
+    is refused (413), without waiting for a body that never comes (which would be a 408 after
+    the body deadline). In process the body arrives with the headers, so only a socket shows it.
+    """
+    sock = connect(server)
+    sock.sendall(body_head(MAX_BODY + 1))
+    status, error = status_and_error(read_response(sock))
+    assert (status, error["code"]) == (413, "payload_too_large"), (status, error)
+    assert error["details"] == {"bytes": MAX_BODY + 1, "max": MAX_BODY}
 
 
 def test_hostile_malformed_request_flood_logs_once(server: ServerProcess) -> None:
