@@ -44,6 +44,7 @@ HOSTILE_CONNECTIONS = "tests/reliability/test_hostile_connections.py"
 APP = "reward_service/app.py"
 TEXT_CACHE = "reward_service/text_cache.py"
 BATCHING = "reward_service/batching.py"
+INSPECTOR_JS = "reward_service/static/inspector/inspector.js"
 
 
 @dataclass(frozen=True)
@@ -90,6 +91,13 @@ MUTATIONS = (
         "    if denoise:",
         "    if False:",
         ("tests/test_focal.py", CONTRACT_OPTIONS, "-k", "asgi"),
+    ),
+    Mutation(
+        "prompt denoising thresholds the mean over patches, not the max",
+        CONFIDENCE,
+        "max_prob = probs.flatten(1, 2).amax(dim=1)",
+        "max_prob = probs.flatten(1, 2).mean(dim=1)",
+        ("tests/test_focal.py", "-k", "denoise"),
     ),
     Mutation(
         "softmax without MineCLIP's logit scale",
@@ -217,6 +225,13 @@ MUTATIONS = (
         "if wait > 0 and self._should_wait():",
         "if False:",
         ("tests/test_batching.py", "-k", "max_wait"),
+    ),
+    Mutation(
+        "inspector overlay colour map reversed (colour bar unchanged)",
+        INSPECTOR_JS,
+        "context.fillStyle = colour((p - low) / span);",
+        "context.fillStyle = colour(1 - (p - low) / span);",
+        ("tests/browser/test_inspector.py", "-k", "scores_an_episode"),  # Chromium
     ),
 )
 

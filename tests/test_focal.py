@@ -229,6 +229,15 @@ def test_score_vocabulary_denoise_suppresses_unlikely_words_to_exact_zero(vocab_
     assert torch.all(scores.logits[0, ..., 1:] == -50.0)
 
 
+def test_score_vocabulary_denoise_keeps_a_word_likely_in_one_patch_only(vocab_features):
+    """The threshold is on a word's *maximum* over the image's patches: word 1 fills one patch
+    of four (p ≈ 1 there, mean ≈ 0.25 < 0.5), so it stays; word 2 is nowhere and goes."""
+    patches = torch.stack([_unit(1), _unit(0), _unit(0), _unit(0)]).reshape(1, 2, 2, 4)
+    scores = score_vocabulary(patches, vocab_features, 100.0, denoise=0.5)
+    assert scores.suppressed.tolist() == [[False, False, True]]
+    assert scores.probs[0, 0, 0, 1] > 0.99 and torch.all(scores.probs[..., 2] == 0.0)
+
+
 def test_score_vocabulary_denoise_all_suppressed_gives_uniform(vocab_features):
     # a patch orthogonal to every word: all logits 0 → p = 1/3 < 0.5 → all suppressed
     patches = _unit(3).expand(1, 2, 2, 4)
