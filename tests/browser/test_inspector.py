@@ -206,6 +206,42 @@ def check_gif_export(page) -> None:  # type: ignore[no-untyped-def]
     assert any((captions[0] != band).any() for band in captions[1:])  # each frame its own text
 
 
+INFERNO_RGB = cv2.cvtColor(
+    cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_INFERNO),
+    cv2.COLOR_BGR2RGB,
+)[:, 0].astype(np.int64)  # [256, 3]: the server's colour map (/v1/visualize), not the page's copy
+
+
+def set_control(page, selector: str, value: str) -> None:  # type: ignore[no-untyped-def]
+    if selector == "#scale":
+        page.select_option(selector, value)
+        return
+    page.eval_on_selector(
+        selector, "(o, v) => { o.value = v; o.dispatchEvent(new Event('input')); }", value
+    )
+
+
+def check_overlay_colours(page, server: ServerProcess, frame: int) -> None:  # type: ignore[no-untyped-def]
+    """At opacity 1 and absolute scale each patch of the overlay is painted with the colour map
+    at that patch's probability (from the API): not merely "some pixels changed", so a colour
+    map drawn reversed (or a patch drawn with another's value) shows. The controls are put back.
+    """
+    set_control(page, "#scale", "absolute")
+    set_control(page, "#opacity", "1")
+    view = canvas_pixels(page, "#view").astype(np.int64)
+    set_control(page, "#opacity", "0.6")
+    set_control(page, "#scale", "auto")
+    probs = np.asarray(api_top_words(server, FRAMES[frame], "cow")["map"])  # [rows, cols]
+    cell = view.shape[0] // probs.shape[0]
+    centres = view[cell // 2 :: cell, cell // 2 :: cell]  # [rows, cols, 3]: one pixel a patch
+    assert centres.shape[:2] == probs.shape
+    index = np.floor(np.clip(probs, 0.0, 1.0) * 255 + 0.5).astype(int)  # as colour() rounds
+    # the colour at that index or a neighbour (a probability on a rounding edge), within 2 levels
+    candidates = np.stack([INFERNO_RGB[np.clip(index + k, 0, 255)] for k in (-1, 0, 1)])
+    error = np.abs(candidates - centres[None]).max(axis=-1).min(axis=0)  # [rows, cols]
+    assert (error <= 2).all(), (error.max(), probs[error > 2][:4], centres[error > 2][:4])
+
+
 def test_inspector_scores_an_episode_and_shows_it(browser, server: ServerProcess) -> None:
     external: list[str] = []
     page = offline_page(browser, external)
@@ -271,6 +307,7 @@ def test_inspector_scores_an_episode_and_shows_it(browser, server: ServerProcess
     assert (absolute != auto).any(axis=-1).mean() > 0.2
     assert page.inner_text("#colorbar-low").startswith("auto ")
     assert page.inner_text("#colorbar-high") != "1"
+    check_overlay_colours(page, server, 3)
 
     # hovering a patch names its probability of the target and lists its top competing words
     box = page.locator("#view").bounding_box()
