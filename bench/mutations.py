@@ -44,6 +44,7 @@ HOSTILE_CONNECTIONS = "tests/reliability/test_hostile_connections.py"
 APP = "reward_service/app.py"
 TEXT_CACHE = "reward_service/text_cache.py"
 BATCHING = "reward_service/batching.py"
+OPENCLIP = "reward_service/backends/openclip.py"
 INSPECTOR_JS = "reward_service/static/inspector/inspector.js"
 
 
@@ -225,6 +226,13 @@ MUTATIONS = (
         "if wait > 0 and self._should_wait():",
         "if False:",
         ("tests/test_batching.py", "-k", "max_wait"),
+    ),
+    Mutation(
+        "OpenCLIP position embeddings resized bilinear instead of bicubic",
+        OPENCLIP,
+        'resized = F.interpolate(image, size=grid, mode="bicubic", align_corners=False)',
+        'resized = F.interpolate(image, size=grid, mode="bilinear", align_corners=False)',
+        ("tests/test_openclip_backend.py", "-k", "position_embedding"),
     ),
     Mutation(
         "inspector overlay colour map reversed (colour bar unchanged)",

@@ -150,6 +150,27 @@ def test_openclip_position_embedding_resize() -> None:
     assert bool((grid[0, 1:] >= grid[0, :-1]).all()) and grid[0, -1] > grid[0, 0]
 
 
+def test_openclip_position_embedding_resize_is_bicubic_on_a_curved_pattern() -> None:
+    """A ramp and a constant survive any interpolation; a curved pattern (a different bowl per
+    channel) does not: the patch grid must equal open_clip's bicubic resize of the [1, D, h0,
+    w0] layout, and differ from a bilinear one (so the pattern can tell them apart)."""
+    rows, cols, width = torch.meshgrid(
+        torch.arange(3.0), torch.arange(4.0), torch.arange(1.0, 4.0), indexing="ij"
+    )  # [3, 4, D=3] each
+    bowl = (rows - 1.0) ** 2 * width + (cols - 1.5) ** 3 / width  # [h0, w0, D]
+    positional = torch.cat([torch.full((1, 3), -1.0), bowl.reshape(12, 3)])  # CLS + 3×4 grid
+    resized = resize_position_embedding(positional, (3, 4), (5, 7))
+    image = bowl.permute(2, 0, 1)[None]  # [1, D, 3, 4]
+
+    def expected(mode: str) -> torch.Tensor:
+        out = torch.nn.functional.interpolate(image, size=(5, 7), mode=mode, align_corners=False)
+        return out[0].permute(1, 2, 0).reshape(35, 3)  # [h·w, D]
+
+    assert torch.equal(resized[0], positional[0])
+    torch.testing.assert_close(resized[1:], expected("bicubic"), rtol=0, atol=1e-6)
+    assert (expected("bicubic") - expected("bilinear")).abs().max() > 0.05
+
+
 def test_openclip_dense_features_equal_a_self_only_attention_mask(tiny) -> None:
     """The reference's cross-check: the value path is the last block with each token attending
     only to itself."""
