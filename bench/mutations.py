@@ -44,6 +44,9 @@ HOSTILE_CONNECTIONS = "tests/reliability/test_hostile_connections.py"
 APP = "reward_service/app.py"
 TEXT_CACHE = "reward_service/text_cache.py"
 BATCHING = "reward_service/batching.py"
+LLM = "reward_service/targets/llm.py"
+OBSERVE = "reward_service/api/observe.py"
+API_GUARDS = "tests/test_api_guards.py"
 OPENCLIP = "reward_service/backends/openclip.py"
 INSPECTOR_JS = "reward_service/static/inspector/inspector.js"
 
@@ -198,6 +201,27 @@ MUTATIONS = (
         "if declared.isdigit() and int(declared) > self.max_body_bytes:",
         "if False:",
         (HOSTILE_CONNECTIONS, "-k", "declared"),  # a real server: in process the body is whole
+    ),
+    Mutation(
+        "body budget never given back",
+        GUARD,
+        "            self.budget.give_back(held)",
+        "            pass",
+        (API_GUARDS, "-k", "budget"),
+    ),
+    Mutation(
+        "LLM circuit never half-opens (a new full streak after open_s)",
+        LLM,
+        "self._streak = self.failures - 1  # half open",
+        "self._streak = 0  # half open",
+        (API_GUARDS, "-k", "circuit"),
+    ),
+    Mutation(
+        "request-id validation loosened to anything but CR/LF",
+        OBSERVE,
+        'REQUEST_ID = re.compile(r"[A-Za-z0-9._-]{1,64}")',
+        'REQUEST_ID = re.compile(r"[^\\r\\n]{1,64}")',
+        (API_GUARDS, "-k", "request_id"),
     ),
     Mutation(
         "CORS allows any origin",
