@@ -47,6 +47,8 @@ BATCHING = "reward_service/batching.py"
 LLM = "reward_service/targets/llm.py"
 OBSERVE = "reward_service/api/observe.py"
 API_GUARDS = "tests/test_api_guards.py"
+PACKED = "reward_service/models/packed.py"
+MINECLIP = "reward_service/models/mineclip.py"
 OPENCLIP = "reward_service/backends/openclip.py"
 INSPECTOR_JS = "reward_service/static/inspector/inspector.js"
 
@@ -257,6 +259,27 @@ MUTATIONS = (
         'resized = F.interpolate(image, size=grid, mode="bicubic", align_corners=False)',
         'resized = F.interpolate(image, size=grid, mode="bilinear", align_corners=False)',
         ("tests/test_openclip_backend.py", "-k", "position_embedding"),
+    ),
+    Mutation(
+        "packing decided for any dtype on CPU",
+        PACKED,
+        'return device.type == "cpu" and dtype == torch.bfloat16 and _packed_ops_work()',
+        'return device.type == "cpu" and _packed_ops_work()',
+        ("tests/test_packed.py",),
+    ),
+    Mutation(
+        "packing probe lets oneDNN's refusal of this CPU escape",
+        PACKED,
+        "    except (RuntimeError, AttributeError) as exc:",
+        "    except AttributeError as exc:",
+        ("tests/test_packed.py",),
+    ),
+    Mutation(
+        "bf16 towers packed whether or not packing is supported",
+        MINECLIP,
+        "        if packing_supported(self.logit_scale.device, dtype):",
+        "        if True:",
+        ("tests/test_packed.py",),
     ),
     Mutation(
         "inspector overlay colour map reversed (colour bar unchanged)",

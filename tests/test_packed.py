@@ -16,6 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from reward_service.models import mineclip, packed
 from reward_service.models.config import TINY
 from reward_service.models.layers import (
     QuickGELU,
@@ -28,8 +29,33 @@ from reward_service.models.packed import PackedLinear, pack_linears, packing_sup
 from reward_service.models.synthetic import synthetic_model
 
 CPU = torch.device("cpu")
+# oneDNN's bf16 kernels need AVX-512 (avx512bw); avx512_bf16 / amx_bf16 make them native
+BF16_FLAGS = ("avx512bw", "avx512_bf16", "amx_bf16")
+
+
+def cpu_flags() -> set[str]:
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            return next((set(line.split(":", 1)[1].split()) for line in cpuinfo
+                         if line.startswith("flags")), set())  # fmt: skip
+    except OSError:
+        return set()
+
+
+def packing_skip_reason() -> str:
+    """Said in CI's summary (``-ra``) each time the packed path goes untested on a machine."""
+    present = sorted(cpu_flags() & set(BF16_FLAGS)) or ["none"]
+    return (
+        f"HARDWARE: no oneDNN bf16 packing on this machine (of the CPU flags "
+        f"{'/'.join(BF16_FLAGS)} it has {', '.join(present)}; torch mkldnn "
+        f"{torch.backends.mkldnn.is_available()}): "
+        "the packed bf16 path is untested here; the packing decision and the unpacked "
+        "fallback are tested on every machine"
+    )
+
+
 needs_packing = pytest.mark.skipif(
-    not packing_supported(CPU, torch.bfloat16), reason="this torch build has no oneDNN packing"
+    not packing_supported(CPU, torch.bfloat16), reason=packing_skip_reason()
 )
 # One bf16 rounding of values of order 1 (8 significant bits); accumulation is float32 in both.
 BF16_ATOL = 2e-2
@@ -165,3 +191,75 @@ def test_bf16_image_towers_match_a_plain_bf16_cast_of_the_float32_towers(model: 
     fast_error = (fast(pixels)[1] - ref_patches).abs().max()
     plain_error = (plain(pixels)[1] - ref_patches).abs().max()
     assert fast_error <= 2 * plain_error  # no worse than the cast it replaces
+
+
+# --------------------------------------------------------------------------- on every machine
+
+
+@pytest.mark.parametrize("probe", [True, False])
+def test_packing_decision_is_bf16_on_cpu_where_the_probe_passes(monkeypatch, probe: bool) -> None:
+    """Packing is for bfloat16 on CPU only, and only where the ops ran (whatever this CPU is:
+    the probe's answer is set here, so both decisions are checked on every machine)."""
+    monkeypatch.setattr(packed, "_packed_ops_work", lambda: probe)
+    assert packing_supported(CPU, torch.bfloat16) is probe
+    assert packing_supported(CPU, torch.float32) is False
+    assert packing_supported(CPU, torch.float16) is False
+    assert packing_supported(torch.device("meta"), torch.bfloat16) is False
+
+
+@torch.no_grad()
+def test_packing_probe_says_whether_the_packed_op_runs_on_this_cpu() -> None:
+    """The real probe against the real op, here: where it says yes a packed layer gives what
+    ``F.linear`` gives; where it says no the op refuses this CPU (or is missing)."""
+    weight = torch.eye(8, dtype=torch.bfloat16)
+    x = torch.arange(16, dtype=torch.bfloat16).reshape(2, 8)
+    try:
+        runs = torch.equal(PackedLinear(weight, None)(x), x)
+    except (RuntimeError, AttributeError):
+        runs = False
+    assert packed._packed_ops_work.__wrapped__() is runs
+
+
+class RefusingOps:
+    """``torch.ops.mkldnn`` as oneDNN behaves on a CPU without AVX-512 bf16."""
+
+    def _reorder_linear_weight(self, weight: torch.Tensor, rows: int) -> torch.Tensor:
+        raise RuntimeError("onednn: bf16 path needs a cpu with avx512bw, avx512vl, avx512dq")
+
+    def _linear_pointwise(self, *args: object) -> torch.Tensor:
+        raise AssertionError("not reached")
+
+
+class WrongOps(RefusingOps):
+    """Ops that run but give another result: not to be trusted either."""
+
+    def _reorder_linear_weight(self, weight: torch.Tensor, rows: int) -> torch.Tensor:
+        return weight
+
+    def _linear_pointwise(self, x: torch.Tensor, *args: object) -> torch.Tensor:
+        return x * 2
+
+
+@pytest.mark.parametrize("ops", [RefusingOps(), WrongOps()], ids=["refusing", "wrong"])
+def test_packing_probe_falls_back_when_the_ops_refuse_or_disagree(monkeypatch, ops) -> None:
+    monkeypatch.setattr(packed, "_MKLDNN", ops)
+    monkeypatch.setattr(torch.backends.mkldnn, "is_available", lambda: True)
+    assert packed._packed_ops_work.__wrapped__() is False
+
+
+@torch.no_grad()
+def test_bf16_image_towers_fall_back_to_folded_unpacked_bf16(model: MineCLIP, monkeypatch) -> None:
+    """Where packing is unsupported the bf16 towers keep plain ``nn.Linear`` layers in bf16,
+    with QuickGELU folded, and still score like the float32 ones (the path of every CPU
+    without AVX-512 bf16, forced here on any machine)."""
+    monkeypatch.setattr(mineclip, "packing_supported", lambda device, dtype: False)
+    towers = model.image_towers(torch.bfloat16)
+    assert not any(isinstance(m, PackedLinear) for m in towers.modules())
+    linears = [m for m in towers.modules() if isinstance(m, nn.Linear)]
+    assert linears and all(m.weight.dtype == torch.bfloat16 for m in linears)
+    assert all(isinstance(b.mlp.gelu, nn.SiLU) for b in towers.vision.blocks)
+    torch.manual_seed(6)
+    pixels = torch.randn(2, 3, 160, 256)
+    cls, _ = towers(pixels)
+    ref_cls, _ = model.image_towers(torch.float32)(pixels)
+    assert F.cosine_similarity(cls, ref_cls, dim=-1).min() > 0.999
