@@ -209,6 +209,13 @@ DEFAULT_OPTIONS = {"kernel": "gaussian"}
 def test_rewards_options_match_engine(
     api: Api, engine: RewardEngine, options: dict[str, Any]
 ) -> None:
+    """Plumbing: every option reaches the engine over JSON and msgpack, and each one changes the
+    reward. Not a check of the math: both sides run the same engine code, so a reward-math bug
+    passes here by construction. The math is checked independently against the official
+    implementation's outputs in ``tests/golden/test_golden_engine.py`` (kernels, every focal
+    variant, prompt denoising, the video reward; slow, full-size model) and by hand-computed
+    values in ``tests/test_focal.py`` (fast); ``bench/mutations.py`` keeps those honest.
+    """
     batch = frames(2)
     body = {"frames": [raw_frame(f) for f in batch], "target": "cow", "options": options}
     got = rewards_json(api.post("/v1/rewards", json=body))
