@@ -308,17 +308,20 @@ def test_batcher_oversized_item_accepted_when_queue_empty():
 
 
 def test_batcher_deadline_passed_while_queued_is_never_processed():
-    recorder = Recorder()
+    recorder, clock = Recorder(), FakeClock()
     recorder.hold.clear()
 
     async def scenario() -> None:
-        batcher = await started(MicroBatcher(recorder, max_batch_size=1, max_wait_ms=0))
+        batcher = await started(
+            MicroBatcher(recorder, max_batch_size=1, max_wait_ms=0, clock=clock)
+        )
         try:
             first = asyncio.create_task(batcher.submit("running"))
             await wait_entered(recorder)
             late = asyncio.create_task(batcher.submit("late", timeout_s=0.05))
             patient = asyncio.create_task(batcher.submit("patient", timeout_s=30))
-            await asyncio.sleep(0.2)
+            await asyncio.sleep(0)  # both queued
+            clock.now += 0.1  # past the late one's deadline, far from the patient one's
             recorder.hold.set()
             with pytest.raises(OverloadedError, match="deadline"):
                 await late
