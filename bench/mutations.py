@@ -219,6 +219,13 @@ MUTATIONS = (
         (API_GUARDS, "-k", "circuit"),
     ),
     Mutation(
+        "LLM resolver queues for a call slot instead of using the rules",
+        LLM,
+        "if not self._slots.acquire(blocking=False):",
+        "if not self._slots.acquire():",
+        ("tests/reliability/test_hostile_llm.py", "-k", "cost_other"),  # a real server
+    ),
+    Mutation(
         "request-id validation loosened to anything but CR/LF",
         OBSERVE,
         'REQUEST_ID = re.compile(r"[A-Za-z0-9._-]{1,64}")',

@@ -2,9 +2,12 @@
 
 The "LLM" here is a real loopback HTTP server that accepts the chat-completion request and then
 trickles its answer a byte at a time for ever, so httpx's per-read timeout never fires: only the
-resolver's own deadline ends a call. Against it: instruction resolution falls back to the rules
-within the deadline, image decoding and explicit-target requests beside it keep their usual
-latency, and once the circuit opens the LLM is not called at all.
+resolver's own deadline ends a call (the half-open test shows it), or the test hanging up the
+calls it holds (:meth:`TricklingLLM.release`). Against it: while the calls hang, instructions
+that find every call slot busy are answered by the rules and image decoding beside them is
+answered too, and once the circuit opens the LLM is not called at all. These are relations
+between events (what finished while the LLM calls were still held), not timings, so they hold
+on a machine of any speed or load; latencies are printed for the README only.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from tests.servers import ServerProcess
 
 pytestmark = pytest.mark.slow
 
-LLM_TIMEOUT_S = 3.0
+LLM_TIMEOUT_S = 120.0  # far beyond the test: the hanging calls end when the test releases them
 LLM_SLOTS = 2
 CIRCUIT_FAILURES = LLM_SLOTS  # the first wave of hanging calls opens the circuit
 INSTRUCTIONS = [
@@ -40,11 +43,13 @@ INSTRUCTIONS = [
         start=2,
     )
 ]
+HANG_GUARD_S = 60.0
 EXPECTED = {"beef": "cow", "wool": "sheep", "porkchop": "pig", "log": "tree"}
 
 
 class TricklingLLM:
-    """Accepts chat requests and answers one header byte every 0.2 s, never finishing."""
+    """Accepts chat requests and answers one header byte every 0.2 s, never finishing, until
+    :meth:`release` hangs up the connections held so far (later ones trickle again)."""
 
     def __init__(self) -> None:
         self.listener = socket.create_server(("127.0.0.1", 0))
@@ -79,6 +84,12 @@ class TricklingLLM:
             conn.sendall(b"HTTP/1.1 200 OK\r\nX-Slow: ")
             while not self.stop.wait(0.2):
                 conn.sendall(b"z")
+
+    def release(self) -> None:
+        """Hang up every connection accepted so far: those LLM calls fail at once."""
+        for conn in self._open:
+            with contextlib.suppress(OSError):
+                conn.shutdown(socket.SHUT_RDWR)
 
     def close(self) -> None:
         self.stop.set()
@@ -139,24 +150,37 @@ def test_hostile_llm_hangs_cost_other_requests_nothing(
             assert response.status_code == 200, response.text
             return time.perf_counter() - started, response.json()
 
+    def wait_for(condition, what: str) -> None:  # type: ignore[no-untyped-def]
+        deadline = time.monotonic() + HANG_GUARD_S  # a hang guard, not a measurement
+        while not condition():
+            assert time.monotonic() < deadline, f"not {what} after {HANG_GUARD_S} s"
+            time.sleep(0.01)
+
     with normal, contextlib.ExitStack() as stack:
         before = statistics.median(decode_request() for _ in range(5))
         # clients made up front: making one is CPU work that would slow the requests beside
         attackers = [stack.enter_context(server.http(timeout=60)) for _ in INSTRUCTIONS]
+        start = llm.connections
         with ThreadPoolExecutor(len(INSTRUCTIONS)) as pool:
             attack = [
                 pool.submit(resolve, t, c) for t, c in zip(INSTRUCTIONS, attackers, strict=True)
             ]
-            time.sleep(0.3)  # the first calls are hanging on the LLM now
+            wait_for(lambda: llm.connections - start == LLM_SLOTS, "every call slot in use")
+            # the instructions that found every slot busy are answered without waiting for a
+            # slot: all but the LLM_SLOTS hanging ones finish while those still hang
+            others = len(INSTRUCTIONS) - LLM_SLOTS
+            wait_for(lambda: sum(f.done() for f in attack) == others, "the others answered")
             beside = [decode_request() for _ in range(5)]
+            # decoding never waited for the LLM: answered while its calls still hang
+            hanging = [f for f in attack if not f.done()]
+            assert len(hanging) == LLM_SLOTS
+            llm.release()  # the held calls fail: rules, and the circuit opens
             resolved = [future.result() for future in attack]
-        calls_during_attack = llm.connections
+        calls_during_attack = llm.connections - start
         # the circuit is open: new instructions go straight to the rules, the LLM sees nothing
         after = [resolve(f"hunt a cow number {n}", normal) for n in range(5)]
-    assert llm.connections == calls_during_attack
+    assert llm.connections - start == calls_during_attack
 
-    # decoding and explicit targets never waited for the LLM
-    assert max(beside) < LLM_TIMEOUT_S / 2
     for (_, answer), text in zip(resolved, INSTRUCTIONS, strict=True):
         assert answer["source"] == "rules"
         assert answer["target"] == EXPECTED[text.split()[2]]
@@ -164,18 +188,20 @@ def test_hostile_llm_hangs_cost_other_requests_nothing(
         "target": "cow", "object_centric": True, "source": "rules", "resolver": "rules-minecraft"
     }  # fmt: skip
     assert all(answer == expected_after for _, answer in after), after
-    slowest_resolution = max(seconds for seconds, _ in resolved)
-    # each caller waited about one deadline at most, not for the calls queued ahead of it
-    assert slowest_resolution < 2 * LLM_TIMEOUT_S
     # one call per slot; the other instructions found every slot busy and used the rules
     assert calls_during_attack == LLM_SLOTS
-    assert max(seconds for seconds, _ in after) < LLM_TIMEOUT_S / 2
+    slowest_other = max(
+        seconds
+        for future, (seconds, _) in zip(attack, resolved, strict=True)
+        if future not in hanging
+    )
     print(
-        f"\nhanging LLM ({len(INSTRUCTIONS)} concurrent instructions, {LLM_SLOTS} call slots, "
-        f"{LLM_TIMEOUT_S:g} s deadline): {calls_during_attack} LLM calls, slowest resolution "
-        f"{slowest_resolution:.2f} s (rules); PNG request median {before * 1000:.0f} ms before, "
-        f"{statistics.median(beside) * 1000:.0f} ms beside (max {max(beside) * 1000:.0f} ms); "
-        f"circuit open: {max(s for s, _ in after) * 1000:.0f} ms per instruction, 0 LLM calls"
+        f"\nhanging LLM ({len(INSTRUCTIONS)} concurrent instructions, {LLM_SLOTS} call slots): "
+        f"{calls_during_attack} LLM calls, the others answered by the rules in at most "
+        f"{slowest_other:.2f} s while those hung; PNG request median {before * 1000:.0f} ms "
+        f"before, {statistics.median(beside) * 1000:.0f} ms beside (max "
+        f"{max(beside) * 1000:.0f} ms); circuit open: {max(s for s, _ in after) * 1000:.0f} ms "
+        "per instruction, 0 LLM calls"
     )
 
 
