@@ -1,9 +1,11 @@
 """Standing mutations: each must make the tests named with it fail (run by hand).
 
-A test that still passes with its feature broken proves nothing. This script breaks the reward
-math in a few well-known ways, one at a time, in a *copy* of the working tree (the tree itself is
-never touched, so it is safe while others work in it), runs the tests that should notice, and
-reports every mutation that survived. Not part of CI: each mutation costs a pytest run.
+A test that still passes with its feature broken proves nothing. This script breaks features
+one at a time — the reward math in a few well-known ways, and the features a mutation audit found
+whose tests passed with them broken (issue 29) — in a *copy* of the working tree (the tree itself
+is never touched, so it is safe while others work in it), runs the tests that should notice, and
+reports every mutation that survived. Not part of CI: each mutation costs a pytest run, and a few
+run a real server or Chromium (the browser mutation needs ``/usr/bin/chromium``).
 
 Usage (from the repository root)::
 
