@@ -124,8 +124,8 @@ MUTATIONS = (
     Mutation(
         "video reward: default negatives dropped",
         ENGINE,
-        "negatives = negative_prompts() if negatives is None else negatives",
-        "negatives = () if negatives is None else negatives",
+        "            negatives = self._video_backend().negative_prompts",
+        "            negatives = ()",
         ("tests/test_engine.py", "-k", "mineclip"),
     ),
     # ---- issue 29: features whose tests passed with them broken
