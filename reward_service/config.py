@@ -133,6 +133,7 @@ class LimitSettings(BaseModel):
             max_request_pixels=request,
             max_new_words_per_request=self.max_new_words_per_request,
             max_new_prompts_per_request=self.max_new_prompts_per_request,
+            max_jpeg_scans=self.max_jpeg_scans,
         )
 
 
@@ -147,6 +148,7 @@ class RequestLimits:
     max_request_pixels: int
     max_new_words_per_request: int
     max_new_prompts_per_request: int
+    max_jpeg_scans: int  # enforced, not advertised: a client cannot split a JPEG's scans
 
 
 class ConnectionSettings(BaseModel):

@@ -409,6 +409,25 @@ def test_wrapper_outage_line_counts_exactly_the_steps_marked_missing(caplog, vec
     assert len(lines) == 1 and f": {marked} steps had no intrinsic reward" in lines[0], lines
 
 
+def test_scorer_breaker_closes_after_a_good_probe_so_a_new_outage_costs_a_full_budget():
+    service, clock = FakeService(), FakeClock()
+    client = client_for(service)
+    scorer = FocalScorer(client, TaskList(client, 1, target="cow"), GRID, degrade=True,
+                         breaker_cooldown_s=30.0, clock=clock)  # fmt: skip
+    frame = [np.full(SHAPE, 50, np.uint8)]
+    service.down = True
+    assert scorer.score(frame, [0]).missing  # outage: one whole budget, breaker open
+    service.down = False
+    clock.now += 31.0
+    assert not scorer.score(frame, [0]).missing  # the probe succeeds
+    assert not scorer.breaker.is_open
+    service.down = True
+    before = service.rewards_requests()
+    second = scorer.score(frame, [0])  # closed again: a normal call, not a single probe
+    assert second.missing and second.missing_s == 0.0
+    assert service.rewards_requests() - before == BUDGET.max_attempts
+
+
 def test_scorer_without_degrade_raises_every_time_with_a_full_budget():
     service = FakeService()
     service.down = True
@@ -443,6 +462,54 @@ def test_wrapper_degraded_reset_then_delta_step_earns_zero_then_the_change():
     wrapped.close()
     assert info1["focal_reward"] > 0.05 and info1["intrinsic_reward"] == 0.0 and reward1 == 0.0
     assert info2["intrinsic_reward"] == pytest.approx(10 / 255, abs=1e-6)  # 30 - 20 brightness
+
+
+@pytest.mark.parametrize("kind", ["single", "vector", "sb3"])
+def test_every_wrapper_says_reward_missing_and_earns_zero_while_the_service_is_down(kind):
+    """Degraded, a step without an answer is flagged in ``info`` and earns no intrinsic reward
+    (only the env's own reward, here the action 1); with the service back the flag is down."""
+    service = FakeService()
+    client = client_for(service)
+    degraded = {"degrade": True, "breaker_cooldown_s": 0.0}
+    if kind == "single":
+        wrapper: Any = FocalRewardWrapper(FrameEnv(length=10), client, target="cow", **degraded)
+    elif kind == "vector":
+        envs = SyncVectorEnv([lambda: FrameEnv(length=10)] * 2)
+        wrapper = VectorFocalRewardWrapper(envs, client, target="cow", **degraded)
+    else:
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        from reward_client.sb3 import FocalRewardVecEnv
+
+        envs = DummyVecEnv([lambda: FrameEnv(length=10)] * 2)
+        wrapper = FocalRewardVecEnv(envs, client, target="cow", **degraded)
+
+    def step() -> tuple[list[bool], list[float], list[float]]:
+        """(reward_missing, intrinsic_reward, total reward) per sub-env, for action 1."""
+        if kind == "single":
+            _, total, _, _, info = wrapper.step(1)
+            return [info["reward_missing"]], [info["intrinsic_reward"]], [total]
+        if kind == "vector":
+            _, totals, _, _, info = wrapper.step(np.ones(2, np.int64))
+            return list(info["reward_missing"]), list(info["intrinsic_reward"]), list(totals)
+        wrapper.step_async(np.ones(2, np.int64))
+        _, totals, _, infos = wrapper.step_wait()
+        missing = [info["reward_missing"] for info in infos]
+        return missing, [info["intrinsic_reward"] for info in infos], list(totals)
+
+    service.down = True
+    wrapper.reset(seed=0) if kind != "sb3" else wrapper.reset()
+    down = [step() for _ in range(2)]
+    service.down = False
+    step()  # SB3 rewards the source state: its first step back still rewards a missing frame
+    up = step()
+    wrapper.close()
+    for missing, intrinsic, total in down:
+        assert all(flag is True or flag == np.True_ for flag in missing), missing
+        assert intrinsic == [0.0] * len(intrinsic) and total == pytest.approx([1.0] * len(total))
+    missing, intrinsic, total = up
+    assert not any(missing) and all(value > 0.05 for value in intrinsic)
+    assert total == pytest.approx([1.0 + 5.0 * value for value in intrinsic])
 
 
 # --------------------------------------------------------------------------- large requests
@@ -576,6 +643,60 @@ def test_vector_wrapper_autoreset_disabled_reset_mask_starts_new_baselines():
     # Sub-env 0: new episode (brightness 70 → 80), sub-env 1: its 4th frame (30 → 40).
     assert info["intrinsic_reward"] == pytest.approx([step, step], abs=1e-6)
     assert info["focal_reward"][0] == pytest.approx(80 / 255 + 0.03, abs=1e-6)
+
+
+def test_vector_wrapper_same_step_rewards_the_true_last_frame_and_rebases_on_the_reset_one():
+    """SAME_STEP autoreset returns the next episode's first frame at the terminal step: the
+    reward is the last frame's (in ``final_obs``), the next delta starts from the reset frame."""
+    service = FakeService()
+    envs = SyncVectorEnv([lambda: FrameEnv(length=2), lambda: FrameEnv(length=5)],
+                         autoreset_mode=AutoresetMode.SAME_STEP)  # fmt: skip
+    wrapped = VectorFocalRewardWrapper(envs, client_for(service), target="cow", delta=True)
+    wrapped.reset(seed=0)
+    infos = [wrapped.step(np.zeros(2, np.int64))[-1] for _ in range(3)]
+    wrapped.close()
+    step = 10 / 255
+    # sub-env 0's 2nd step ends its episode on brightness 30; the obs returned is 70 (episode 1)
+    assert [len(frames) for frames in service.sent_frames] == [2, 2, 3, 2]
+    assert infos[1]["focal_reward"][0] == pytest.approx(30 / 255 + 0.03, abs=1e-6)
+    assert infos[1]["intrinsic_reward"][0] == pytest.approx(step, abs=1e-6)  # 30 - 20
+    assert infos[2]["intrinsic_reward"] == pytest.approx([step, step], abs=1e-6)  # 80 - 70
+
+
+def test_vector_wrapper_next_step_truncation_gives_the_reset_step_no_reward():
+    """NEXT_STEP autoreset spends one step on resetting a sub-env that ended, truncated as
+    well as terminated: that step is no transition and earns no intrinsic reward."""
+    service = FakeService()
+    envs = SyncVectorEnv([lambda: gym.wrappers.TimeLimit(FrameEnv(length=10), 2)] * 2)
+    wrapped = VectorFocalRewardWrapper(envs, client_for(service), target="cow")
+    wrapped.reset(seed=0)
+    steps = [wrapped.step(np.zeros(2, np.int64)) for _ in range(3)]
+    wrapped.close()
+    assert steps[1][3].tolist() == [True, True] and not steps[1][2].any()  # truncated
+    assert steps[1][-1]["intrinsic_reward"] == pytest.approx([30 / 255 + 0.03] * 2, abs=1e-6)
+    assert steps[2][-1]["intrinsic_reward"].tolist() == [0.0, 0.0]  # the reset step
+    assert steps[2][1].tolist() == [0.0, 0.0]
+
+
+def test_sb3_wrapper_terminal_observation_gets_its_own_map():
+    """SB3 keeps the last observation of an episode in ``info["terminal_observation"]`` (PPO
+    bootstraps from it): it gets the map of that frame, not of the reset frame returned."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from reward_client.sb3 import FocalRewardVecEnv
+
+    service = FakeService()
+    venv = DummyVecEnv([lambda: FrameEnv(length=2), lambda: FrameEnv(length=5)])
+    wrapped = FocalRewardVecEnv(venv, client_for(service), target="cow")
+    wrapped.reset()
+    results = [wrapped.step(np.zeros(2, np.int64)) for _ in range(2)]
+    wrapped.close()
+    obs, _, dones, infos = results[1]
+    assert dones.tolist() == [True, False] and "terminal_observation" not in infos[1]
+    terminal = infos[0]["terminal_observation"]
+    assert int(terminal["observation"].max()) == 30
+    np.testing.assert_allclose(terminal["confidence_map"], 30 / 255 + 0.03, atol=1e-6)
+    np.testing.assert_allclose(obs["confidence_map"][0], 70 / 255 + 0.03, atol=1e-6)
 
 
 # --------------------------------------------------------------------------- timings
