@@ -465,7 +465,9 @@ def serve(settings: Settings, cache_dir: Path) -> Any:
     from reward_service.testing import ServerProcess
 
     args = ("--backend", settings.backend, "--checkpoint", settings.checkpoint)
-    if settings.input_size:
+    # one torch thread: on 2 shared cores a second OpenMP thread spins and made requests 6× slower
+    args += ("--torch-threads", "1")
+    if settings.input_size:  # a demo checkpoint knows its own
         args += ("--input-size", settings.input_size)
     # preset "attn" is the default, which an openclip backend accepts
     return ServerProcess(cache_dir, args=args, preset="attn").start(timeout_s=300)
@@ -481,7 +483,7 @@ def served_grid(url: str) -> tuple[tuple[int, int], dict[str, Any]]:
 def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, Settings]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", choices=sorted(TASKS), default="basic")
-    parser.add_argument("--steps", type=int, default=12_288, help="env steps per run")
+    parser.add_argument("--steps", type=int, default=6144, help="env steps per run")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--arms", nargs="+", choices=ARMS, default=list(ARMS))
     parser.add_argument("--coef", type=float, default=100.0, help="focal coefficient λ")
@@ -494,14 +496,19 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, Settings]:
     parser.add_argument("--n-envs", type=int, default=8)
     parser.add_argument("--backend", default="openclip:reward-service-tiny-vit")
     parser.add_argument("--checkpoint", default="synthetic:0")
-    parser.add_argument("--input-size", default="240x320")
+    parser.add_argument("--input-size", default=None, help="default: 240x320, a demo's own")
     parser.add_argument("--bins", type=int, default=12)
     parser.add_argument("--window", type=int, default=20, help="episodes in the threshold mean")
     parser.add_argument("--jobs", type=int, default=1, help="runs at once (processes)")
     parser.add_argument("--quick", action="store_true", help="smoke test: 1 seed, 16 steps")
     parser.add_argument("--out", type=Path, default=RESULTS / "learning.json")
     parser.add_argument("--note", action="append", default=[], help="a line for the README")
+    parser.add_argument(
+        "--combine", type=Path, nargs="+", help="merge these runs' reports into --out, run nothing"
+    )
     args = parser.parse_args(argv)
+    if args.input_size is None:
+        args.input_size = "" if args.checkpoint.startswith("demo:") else "240x320"
     if args.quick:  # one PPO update per run, on 2 envs: the plumbing, not the learning
         args.steps, args.seeds, args.n_envs, args.bins, args.window = 16, [0], 2, 2, 1
     settings = Settings(
@@ -526,8 +533,28 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, Settings]:
     return args, settings
 
 
+def combine(paths: list[Path]) -> tuple[Settings, list[dict[str, Any]], dict[str, Any], int]:
+    """One bench from runs of its arms made separately (the model arm once its checkpoint
+    existed): the settings must agree but for the arms (and the model's, where it did not run)."""
+    reports = [json.loads(path.read_text()) for path in paths]
+    model_keys = ("backend", "checkpoint", "input_size")
+    with_model = [r for r in reports if "model" in r["settings"]["arms"]] or reports[:1]
+    first = with_model[0]
+    for report in reports:
+        for key, value in report["settings"].items():
+            if key != "arms" and key not in model_keys and value != first["settings"][key]:
+                raise SystemExit(f"cannot combine: {key} is {value}, not {first['settings'][key]}")
+    arms = [a for a in ARMS if any(a in r["settings"]["arms"] for r in reports)]
+    fields = {**first["settings"], "arms": tuple(arms), "seeds": tuple(first["settings"]["seeds"])}
+    runs = [run for report in reports for run in report["runs"]]
+    return Settings(**fields), runs, first["model"], max(r["jobs"] for r in reports)
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args, settings = parse_args(argv)
+    if args.combine:
+        settings, runs, model, args.jobs = combine(args.combine)
+        return write(args, settings, runs, model)
     plan = [(arm, seed) for seed in settings.seeds for arm in settings.arms]
     with tempfile.TemporaryDirectory(prefix="bench-learning-") as tmp:
         server = serve(settings, Path(tmp))
@@ -554,6 +581,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 runs = [train(arm, seed, settings, grid, server.url) for arm, seed in plan]
         finally:
             server.stop()
+    return write(args, settings, runs, model)
+
+
+def write(
+    args: argparse.Namespace, settings: Settings, runs: list[dict[str, Any]], model: dict
+) -> dict[str, Any]:
+    """The report: settings, summary, outcome, every run; JSON and the plot beside it."""
     task = TASKS[settings.task]
     summary = summarise(runs, settings, args.window)
     report = {
