@@ -146,6 +146,29 @@ class TruthFocalVecEnv(VecEnvWrapper):
         return obs, total.astype(np.float32), dones, infos
 
 
+class TruthProbe(VecEnvWrapper):
+    """Model arm only, changes nothing: puts the ground-truth focal reward of each step's source
+    state beside the served one in ``info`` (``truth_focal``, ``focal_reward``), so the bench
+    reports how well the served reward tracks the truth on the frames the agent saw."""
+
+    def __init__(self, venv: VecEnv, truth: TruthFocalVecEnv) -> None:
+        super().__init__(venv)
+        self.truth = truth
+        self._source = np.zeros(venv.num_envs, np.float32)
+
+    def reset(self) -> Any:
+        obs = self.venv.reset()
+        self._source = self.truth.focal(obs)
+        return obs
+
+    def step_wait(self) -> Any:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        for i, info in enumerate(infos):
+            info["truth_focal"] = float(self._source[i])
+        self._source = self.truth.focal(obs)
+        return obs, rewards, dones, infos
+
+
 class PolicyView(VecEnvWrapper):
     """What PPO sees in every arm: the frame subsampled to 60×80 and grayscaled (uint8 [60, 80, 1]),
     no map; rewards times ``reward_scale``."""
@@ -183,6 +206,7 @@ class EpisodeLog(BaseCallback):
         self.episodes: list[tuple[int, float]] = []
         self.intrinsic: list[float] = []  # per env step: the focal term before coef (0 if none)
         self.served = 0  # env steps whose focal reward the service answered (model arm)
+        self.pairs: list[tuple[float, float]] = []  # (served, ground-truth) focal (model arm)
         self.started = time.perf_counter()
         self._next_print = 0
 
@@ -190,6 +214,8 @@ class EpisodeLog(BaseCallback):
         for info in self.locals["infos"]:
             self.intrinsic.append(float(info.get("intrinsic_reward", 0.0)))
             self.served += "focal_reward" in info and not info["reward_missing"]
+            if "truth_focal" in info:
+                self.pairs.append((info["focal_reward"], info["truth_focal"]))
             if "episode" in info:
                 self.episodes.append((int(self.num_timesteps), float(info["episode"]["r"])))
         if self.num_timesteps >= self._next_print:
@@ -234,6 +260,17 @@ def make_venv(task: Task, grid: tuple[int, int], n_envs: int, seed: int) -> VecE
     return VecMonitor(venv)  # below every reward wrapper: its returns are the extrinsic ones
 
 
+def truth_focal(venv: VecEnv, settings: Settings) -> TruthFocalVecEnv:
+    return TruthFocalVecEnv(
+        venv,
+        coef=settings.coef,
+        extrinsic_coef=settings.extrinsic_coef,
+        kernel=settings.kernel,
+        binarize=settings.binarize,
+        delta=settings.delta,
+    )
+
+
 def wrap_arm(venv: VecEnv, arm: str, settings: Settings, task: Task, url: str | None) -> VecEnv:
     """The arm's reward on top of the labelled env, then the policy's view (the same for all)."""
     if arm == "model":
@@ -253,15 +290,9 @@ def wrap_arm(venv: VecEnv, arm: str, settings: Settings, task: Task, url: str | 
             binarize=settings.binarize,
             argmax_mask=settings.argmax_mask,
         )
+        venv = TruthProbe(venv, truth_focal(venv, settings))
     elif arm == "truth":
-        venv = TruthFocalVecEnv(
-            venv,
-            coef=settings.coef,
-            extrinsic_coef=settings.extrinsic_coef,
-            kernel=settings.kernel,
-            binarize=settings.binarize,
-            delta=settings.delta,
-        )
+        venv = truth_focal(venv, settings)
     elif arm != "extrinsic":
         raise ValueError(f"unknown arm {arm!r}; expected one of {', '.join(ARMS)}")
     return PolicyView(venv, settings.reward_scale)
@@ -344,7 +375,30 @@ def train(
         "intrinsic_mean": float(np.mean(log.intrinsic)),
         "intrinsic_nonzero": float(np.mean(np.asarray(log.intrinsic) != 0.0)),
         "served_steps": log.served,
+        "served_vs_truth": agreement(log.pairs),
         "episodes": log.episodes,
+    }
+
+
+def ranks(values: np.ndarray) -> np.ndarray:
+    """Ranks from 1, ties given their mean rank (binarised maps give many equal rewards)."""
+    _, inverse, counts = np.unique(values, return_inverse=True, return_counts=True)
+    return (np.cumsum(counts) - (counts - 1) / 2)[inverse]
+
+
+def agreement(pairs: list[tuple[float, float]]) -> dict[str, float] | None:
+    """Spearman's ρ between the served and the ground-truth focal rewards of the same frames,
+    and the served reward's mean where the truth is 0 and where it is not (``None``: no pairs)."""
+    if len(pairs) < 2:
+        return None
+    served, truth = np.array(pairs, np.float64).T
+    rho = np.corrcoef(ranks(served), ranks(truth))[0, 1] if served.std() and truth.std() else np.nan
+    on, off = served[truth > 0], served[truth == 0]
+    return {
+        "spearman": float(rho),
+        "served_mean_where_truth_positive": float(on.mean()) if on.size else float("nan"),
+        "served_mean_where_truth_zero": float(off.mean()) if off.size else float("nan"),
+        "truth_positive_share": float(on.size / served.size),
     }
 
 
