@@ -4,7 +4,8 @@ python -m bench.report                      # print the Markdown
 python -m bench.report --readme README.md   # replace the text between the perf markers
 
 ``bench/results/bench.json`` (``python -m bench.run``) fills the MineCLIP section,
-``openclip_backends.json`` beside it (``python -m bench.openclip_backends``) the backends'.
+``openclip_backends.json`` beside it (``python -m bench.openclip_backends``) the backends', and
+``learning.json`` (``python -m bench.learning``) the learning experiment's.
 """
 
 # ruff: noqa: E501  (the Markdown table rows of the template are long lines by nature)
@@ -20,6 +21,7 @@ from bench.run import DENSE_GFLOP_PER_FRAME, RESULTS
 
 START, END = "<!-- perf:start -->", "<!-- perf:end -->"
 OPENCLIP_START, OPENCLIP_END = "<!-- perf-openclip:start -->", "<!-- perf-openclip:end -->"
+LEARNING_START, LEARNING_END = "<!-- learning:start -->", "<!-- learning:end -->"
 
 
 def fps(value: float) -> str:
@@ -197,6 +199,62 @@ sending {batch} frames per request (% = share of the in-process engine measured 
 """
 
 
+def plus_minus(stat: dict | None, digits: int = 0) -> str:
+    return "n/a" if stat is None else f"{stat['mean']:.{digits}f} ± {stat['sd']:.{digits}f}"
+
+
+def render_learning(report: dict, source: str) -> str:
+    """The learning experiment's section from ``bench.learning``'s report."""
+    settings, summary, model = report["settings"], report["summary"], report["model"]
+    rows = []
+    for arm, row in summary["arms"].items():
+        mine = [run for run in report["runs"] if run["arm"] == arm]
+        focal = sum(run["intrinsic_mean"] for run in mine) / len(mine)
+        rhos = [run["served_vs_truth"]["spearman"] for run in mine if run.get("served_vs_truth")]
+        rho = f"{sum(rhos) / len(rhos):.2f}" if rhos else "–"
+        rows.append(
+            f"| {arm} | {plus_minus(row['final_return'], 1)} "
+            f"| {plus_minus(row['steps_to_threshold'])} ({row['reached']}) "
+            f"| {plus_minus(row['steps_per_s'], 1)} | {focal:.4f} | {rho} |"
+        )
+    weights = (
+        "**synthetic (untrained) weights: noise**" if model["synthetic"] else "trained weights"
+    )
+    binarize = settings["binarize"]
+    shaping = ", ".join(
+        [f"kernel `{settings['kernel']}`"]
+        + [f"maps binarised at {binarize}" if binarize else "no binarisation"]
+        + (["the argmax mask (model arm)"] if settings["argmax_mask"] else [])
+        + ["delta" if settings["delta"] else "no delta"]
+    )
+    seeds = ", ".join(str(s) for s in settings["seeds"])
+    notes = "".join(f"\n- {note}" for note in report.get("notes", []))
+    return f"""{LEARNING_START}
+One run of `python -m bench.learning` (rendered by `python -m bench.report --readme README.md`;
+raw numbers: [`{source}/learning.json`]({source}/learning.json)). PPO on `{report["env_id"]}`
+(frame skip {report["frame_skip"]}, {settings["n_envs"]} envs), target "{report["target"]}",
+seeds {seeds}, {settings["steps"]} env steps per run. Reward: extrinsic ×
+{settings["extrinsic_coef"]:g} + {settings["coef"]:g} × focal ({shaping}), everything ×
+{settings["reward_scale"]:g} for PPO. The model arm's focal reward comes from the running service
+(`{model["name"]}`, `--checkpoint {settings["checkpoint"]}`, {weights}, grid
+{model["grid"][0]}×{model["grid"][1]}); the truth arm's from the target's labels-buffer mask
+scored on the same grid by the same kernel. The policy sees {report["policy_input"]} in every
+arm. Returns are the extrinsic ones; "steps to threshold": the env step at which the mean of
+{summary["window"]} consecutive episodes first reaches {summary["threshold"]:g} (mean ± sd over
+the seeds that reached it). ρ: Spearman's rank correlation of the served focal reward with the
+ground-truth one on the frames the model arm saw.
+
+![PPO learning curves per arm]({source}/learning.png)
+
+| arm | final return (last {summary["window"]} episodes) | env steps to threshold (seeds) | env steps/s | mean focal term | ρ served vs truth |
+| --- | --- | --- | --- | --- | --- |
+{chr(10).join(rows)}
+
+{report["outcome"]}
+{notes}
+"""
+
+
 class Section(NamedTuple):
     """A generated README section: its markers, the bench run it renders and how to make one."""
 
@@ -215,6 +273,9 @@ SECTIONS = (
         OPENCLIP_END,
         render_openclip,
         "python -m bench.openclip_backends",
+    ),
+    Section(
+        "learning.json", LEARNING_START, LEARNING_END, render_learning, "python -m bench.learning"
     ),
 )
 
