@@ -454,31 +454,52 @@ def summarise(runs: list[dict[str, Any]], settings: Settings, window: int) -> di
     }
 
 
+def mean_text(stat: dict[str, float] | None, digits: int = 0) -> str:
+    return "n/a" if stat is None else f"{stat['mean']:.{digits}f}"
+
+
 def outcome(summary: dict[str, Any]) -> str:
-    """One sentence per focal arm: does it beat extrinsic-only, by more than the seeds' spread?"""
+    """One sentence per focal arm against extrinsic-only: faster to the threshold, and a higher
+    final return, each beyond the seeds' spread (the larger of the two sds) or not."""
     arms = summary["arms"]
-    base = arms.get("extrinsic", {}).get("final_return")
-    if base is None:
+    if "extrinsic" not in arms:
         return "No extrinsic-only arm ran: nothing to compare with."
+    base = arms["extrinsic"]
+
+    def versus(mine: dict | None, theirs: dict | None, lower_is_better: bool, words: str) -> str:
+        if mine is None or theirs is None:
+            return "not comparable"
+        gap = mine["mean"] - theirs["mean"]
+        gap = -gap if lower_is_better else gap
+        spread = max(mine["sd"], theirs["sd"])
+        better, worse = words.split("/")
+        beyond = "beyond the seeds' spread"
+        return (
+            f"{better} {beyond}"
+            if gap > spread
+            else f"{worse} {beyond}"
+            if -gap > spread
+            else ("within the seeds' spread")
+        )
+
     sentences = []
     for arm in ("model", "truth"):
-        final = arms.get(arm, {}).get("final_return")
-        if final is None:
+        if arm not in arms:
             continue
-        gap = final["mean"] - base["mean"]
-        spread = max(final["sd"], base["sd"])
-        verdict = (
-            "beats extrinsic-only by more than the seeds' spread"
-            if gap > spread
-            else "does worse than extrinsic-only by more than the seeds' spread"
-            if -gap > spread
-            else "does **not** beat extrinsic-only beyond the seeds' spread"
+        row = arms[arm]
+        faster = versus(
+            row["steps_to_threshold"], base["steps_to_threshold"], True, "faster/slower"
+        )
+        final = versus(row["final_return"], base["final_return"], False, "higher/lower")
+        steps, base_steps = (
+            mean_text(row["steps_to_threshold"]),
+            mean_text(base["steps_to_threshold"]),
         )
         sentences.append(
-            f"The {arm} arm {verdict}: final return {final['mean']:.1f} against "
-            f"{base['mean']:.1f} (difference {gap:+.1f}, larger sd {spread:.1f}); it reached the "
-            f"threshold in {arms[arm]['reached']} seeds, extrinsic-only in "
-            f"{arms['extrinsic']['reached']}."
+            f"**{arm}** against extrinsic-only: reached the threshold in {row['reached']} seeds "
+            f"(extrinsic-only {base['reached']}) after {steps} vs {base_steps} env steps on "
+            f"average ({faster}); final return {mean_text(row['final_return'], 1)} vs "
+            f"{mean_text(base['final_return'], 1)} ({final})."
         )
     return " ".join(sentences)
 
