@@ -438,6 +438,7 @@ def summarise(runs: list[dict[str, Any]], settings: Settings, window: int) -> di
         reached = [steps_to(r["episodes"], task.threshold, window) for r in mine]
         last = [np.mean([x for _, x in r["episodes"][-window:]]) for r in mine if r["episodes"]]
         arms[arm] = {
+            "seeds": [r["seed"] for r in mine],
             "return_mean": np.nanmean(curves, axis=0).tolist(),
             "return_sd": np.nanstd(curves, axis=0).tolist(),
             "final_return": mean_sd([float(x) for x in last]),
@@ -610,17 +611,19 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, Settings]:
 
 def combine(paths: list[Path]) -> tuple[Settings, list[dict[str, Any]], dict[str, Any], int]:
     """One bench from runs of its arms made separately (the model arm once its checkpoint
-    existed): the settings must agree but for the arms (and the model's, where it did not run)."""
+    existed): the settings must agree but for the arms, the seeds (each arm's are recorded in
+    its summary) and the model's where it did not run."""
     reports = [json.loads(path.read_text()) for path in paths]
     model_keys = ("backend", "checkpoint", "input_size")
     with_model = [r for r in reports if "model" in r["settings"]["arms"]] or reports[:1]
     first = with_model[0]
     for report in reports:
         for key, value in report["settings"].items():
-            if key != "arms" and key not in model_keys and value != first["settings"][key]:
+            if key not in ("arms", "seeds", *model_keys) and value != first["settings"][key]:
                 raise SystemExit(f"cannot combine: {key} is {value}, not {first['settings'][key]}")
     arms = [a for a in ARMS if any(a in r["settings"]["arms"] for r in reports)]
-    fields = {**first["settings"], "arms": tuple(arms), "seeds": tuple(first["settings"]["seeds"])}
+    seeds = sorted({seed for report in reports for seed in report["settings"]["seeds"]})
+    fields = {**first["settings"], "arms": tuple(arms), "seeds": tuple(seeds)}
     runs = [run for report in reports for run in report["runs"]]
     return Settings(**fields), runs, first["model"], max(r["jobs"] for r in reports)
 

@@ -213,7 +213,8 @@ def render_learning(report: dict, source: str) -> str:
         rhos = [run["served_vs_truth"]["spearman"] for run in mine if run.get("served_vs_truth")]
         rho = f"{sum(rhos) / len(rhos):.2f}" if rhos else "–"
         rows.append(
-            f"| {arm} | {plus_minus(row['final_return'], 1)} "
+            f"| {arm} | {', '.join(str(seed) for seed in row['seeds'])} "
+            f"| {plus_minus(row['final_return'], 1)} "
             f"| {plus_minus(row['steps_to_threshold'])} ({row['reached']}) "
             f"| {plus_minus(row['steps_per_s'], 1)} | {focal:.4f} | {rho} |"
         )
@@ -233,7 +234,7 @@ def render_learning(report: dict, source: str) -> str:
 One run of `python -m bench.learning` (rendered by `python -m bench.report --readme README.md`;
 raw numbers: [`{source}/learning.json`]({source}/learning.json)). PPO on `{report["env_id"]}`
 (frame skip {report["frame_skip"]}, {settings["n_envs"]} envs), target "{report["target"]}",
-seeds {seeds}, {settings["steps"]} env steps per run. Reward: extrinsic ×
+seeds {seeds} (the table says which each arm ran), {settings["steps"]} env steps per run. Reward: extrinsic ×
 {settings["extrinsic_coef"]:g} + {settings["coef"]:g} × focal ({shaping}), everything ×
 {settings["reward_scale"]:g} for PPO. The model arm's focal reward comes from the running service
 (`{model["name"]}`, `--checkpoint {settings["checkpoint"]}`, {weights}, grid
@@ -246,8 +247,8 @@ ground-truth one on the frames the model arm saw.
 
 ![PPO learning curves per arm]({source}/learning.png)
 
-| arm | final return (last {summary["window"]} episodes) | env steps to threshold (seeds) | env steps/s | mean focal term | ρ served vs truth |
-| --- | --- | --- | --- | --- | --- |
+| arm | seeds | final return (last {summary["window"]} episodes) | env steps to threshold (seeds reaching it) | env steps/s | mean focal term | ρ served vs truth |
+| --- | --- | --- | --- | --- | --- | --- |
 {chr(10).join(rows)}
 
 {report["outcome"]}
