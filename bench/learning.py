@@ -516,13 +516,15 @@ def plot(report: dict[str, Any], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     for arm, row in summary["arms"].items():
         mean, sd = np.array(row["return_mean"], float), np.array(row["return_sd"], float)
-        ax.plot(x, mean, label=f"{arm} ({LABELS[arm]})")
+        synthetic = arm == "model" and report["model"]["synthetic"]
+        label = LABELS[arm] + (" (synthetic)" if synthetic else "")
+        seeds = len(row["seeds"])
+        ax.plot(x, mean, label=f"{arm}: {label}, {seeds} seed{'s' * (seeds != 1)}")
         ax.fill_between(x, mean - sd, mean + sd, alpha=0.2)
     ax.axhline(summary["threshold"], color="gray", linestyle=":", label="threshold")
     ax.set_xlabel("env steps")
     ax.set_ylabel("extrinsic episode return")
-    seeds = len(settings["seeds"])
-    ax.set_title(f"PPO on {TASKS[settings['task']].env_id}, mean ± sd over {seeds} seeds")
+    ax.set_title(f"PPO on {TASKS[settings['task']].env_id}, mean ± sd over each arm's seeds")
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -531,8 +533,8 @@ def plot(report: dict[str, Any], path: Path) -> None:
 
 LABELS = {
     "extrinsic": "task reward only",
-    "model": "+ focal reward of the served model",
-    "truth": "+ focal reward of the ground-truth mask",
+    "model": "+ focal of the served model",
+    "truth": "+ focal of the ground-truth mask",
 }
 
 

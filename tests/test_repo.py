@@ -125,7 +125,7 @@ def test_repo_lint_format_and_types_are_clean(command):
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
 
 
-README_SECTIONS = ("bench.json", "openclip_backends.json")
+README_SECTIONS = ("bench.json", "openclip_backends.json", "learning.json")
 
 
 @pytest.mark.parametrize("results", README_SECTIONS)
