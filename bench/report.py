@@ -212,6 +212,7 @@ def render_learning(report: dict, source: str) -> str:
         focal = sum(run["intrinsic_mean"] for run in mine) / len(mine)
         rhos = [run["served_vs_truth"]["spearman"] for run in mine if run.get("served_vs_truth")]
         rho = f"{sum(rhos) / len(rhos):.2f}" if rhos else "–"
+        rho = "undefined (constant reward)" if rho == "nan" else rho
         rows.append(
             f"| {arm} | {', '.join(str(seed) for seed in row['seeds'])} "
             f"| {plus_minus(row['final_return'], 1)} "
@@ -239,7 +240,8 @@ seeds {seeds} (the table says which each arm ran), {settings["steps"]} env steps
 {settings["reward_scale"]:g} for PPO. The model arm's focal reward comes from the running service
 (`{model["name"]}`, `--checkpoint {settings["checkpoint"]}`, {weights}, grid
 {model["grid"][0]}×{model["grid"][1]}); the truth arm's from the target's labels-buffer mask
-scored on the same grid by the same kernel. The policy sees {report["policy_input"]} in every
+scored by the same kernel on the grid of its own invocation's server (the notes say where the
+arms ran in different invocations). The policy sees {report["policy_input"]} in every
 arm. Returns are the extrinsic ones; "steps to threshold": the env step at which the mean of
 {summary["window"]} consecutive episodes first reaches {summary["threshold"]:g} (mean ± sd over
 the seeds that reached it). ρ: Spearman's rank correlation of the served focal reward with the
