@@ -117,16 +117,21 @@ def patch_fractions(mask: np.ndarray, grid: tuple[int, int]) -> np.ndarray:
     return np.clip(fractions, 0.0, 1.0).astype(np.float32)
 
 
+def check_members(path: Path, members: list[str]) -> None:
+    """:class:`InvalidInputError` naming what an ``.npz`` lacks to be a labelled episode."""
+    missing = [name for name in MEMBERS if name not in members]
+    if missing:
+        raise InvalidInputError(
+            f"{path}: not a labelled episode (no {', '.join(missing)}; "
+            "record one with `reward-service record-vizdoom`)"
+        )
+
+
 def load_labelled(path: Path) -> LabelledEpisode:
     """Read one episode; :class:`InvalidInputError` naming what is missing if it is not one."""
     try:
         with np.load(path, allow_pickle=False) as archive:
-            missing = [name for name in MEMBERS if name not in archive.files]
-            if missing:
-                raise InvalidInputError(
-                    f"{path}: not a labelled episode (no {', '.join(missing)}; "
-                    "record one with `reward-service record-vizdoom`)"
-                )
+            check_members(path, archive.files)
             frames, labels = archive["frames"], archive["labels"]
             objects, meta = json.loads(str(archive["objects"])), json.loads(str(archive["meta"]))
     except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
@@ -146,12 +151,7 @@ def read_objects(path: Path) -> tuple[list[list[dict[str, Any]]], dict[str, Any]
     of a whole folder before the work); :class:`InvalidInputError` if it is not an episode."""
     try:
         with np.load(path, allow_pickle=False) as archive:
-            missing = [name for name in MEMBERS if name not in archive.files]
-            if missing:
-                raise InvalidInputError(
-                    f"{path}: not a labelled episode (no {', '.join(missing)}; "
-                    "record one with `reward-service record-vizdoom`)"
-                )
+            check_members(path, archive.files)
             return json.loads(str(archive["objects"])), json.loads(str(archive["meta"]))
     except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
         raise InvalidInputError(f"{path}: cannot read a labelled episode ({exc})") from exc
