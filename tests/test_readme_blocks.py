@@ -92,6 +92,10 @@ BLOCKS: dict[str, Runs | NotRun] = {
     " RL trainer process                                reward-service (one per GPU": NotRun(
         "a diagram"
     ),
+    "--checkpoint demo:vizdoom --port 8000\n": NotRun(
+        "a foreground server; tests/test_grounding.py builds the same backend from demo:vizdoom "
+        "and checks what /v1/model reports of it"
+    ),
     "--checkpoint demo:vizdoom\n": NotRun(
         "a foreground server; tests/test_grounding.py builds the same backend from demo:vizdoom "
         "and checks what /v1/model reports of it"
