@@ -506,7 +506,11 @@ def outcome(summary: dict[str, Any]) -> str:
 
 
 def plot(report: dict[str, Any], path: Path) -> None:
-    import matplotlib
+    try:
+        import matplotlib
+    except ImportError:  # the bench extra; the JSON holds every figure the plot shows
+        print(f"matplotlib not installed (pip install -e '.[bench]'): no {path.name}")
+        return
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

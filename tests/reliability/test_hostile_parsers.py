@@ -73,10 +73,13 @@ def test_hostile_nested_msgpack_refused_before_objects_are_built(cache_dir: Path
     # Built, the lists cost ~1.1 GB; refused from the headers, the body itself (17 MB, held
     # twice at most while it is read) is the peak.
     assert peak < 100, peak
-    # The refusal costs about as much as a normal request (the body's upload and a bounded
-    # walk), not the seconds that building 16.7 million lists holds the GIL for.
+    # Building the 16.7 million lists held the GIL for about a thousand normal requests' time
+    # (11 s against ~11 ms), and requests beside it waited as long. Refused from the headers, the
+    # attack costs its 17 MB upload and a bounded walk (tens of normal requests' time on a loaded
+    # machine) and the requests beside it stay within a few: both far below a hundred.
     for result in results.values():
-        assert result.attack_s < 10 * result.unloaded_s, result.summary()
+        assert result.attack_s < 100 * result.unloaded_s, result.summary()
+        assert max(result.normal_s) < 100 * result.unloaded_s, result.summary()
 
 
 def progressive_jpeg(side: int = 1600) -> bytes:

@@ -160,7 +160,8 @@ def test_hostile_lists_refused_before_parsing(cache_dir: Path):
     for route, response in others.items():
         assert response.status_code == 413, (route, response.text[:300])
         assert "values" in response.json()["error"]["message"], route
-    assert "max_array_len" in results["msgpack"].attack.json()["error"]["message"]
+    # refused by the header walk's object bound (api/msgpack_scan.py), before msgpack builds any
+    assert "objects" in results["msgpack"].attack.json()["error"]["message"]
     # 2000 bad items: only the first few errors come back, and the message says how many more
     assert invalid.status_code == 422, invalid.text[:300]
     error = invalid.json()["error"]
