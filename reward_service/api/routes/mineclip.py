@@ -9,7 +9,7 @@ from fastapi import APIRouter, Request, Response
 from ...options import MAX_VIDEO_WINDOWS
 from ..codecs import decode_embedding_windows, embedding_windows_from_lists
 from ..convert import mineclip_rewards_payload, reply
-from ..deps import ServiceDep, SettingsDep, parse_json, parse_msgpack, validate
+from ..deps import ServiceDep, parse_json, parse_msgpack, validate
 from ..errors import ERROR_RESPONSES
 from ..schemas import (
     MineclipRewardsRequest,
@@ -35,9 +35,7 @@ MSGPACK_NOTE = (
     responses=ERROR_RESPONSES,
     openapi_extra=json_request_body("MineclipRewardsRequest", MSGPACK_NOTE),
 )
-async def mineclip_rewards(
-    request: Request, service: ServiceDep, settings: SettingsDep
-) -> Response:
+async def mineclip_rewards(request: Request, service: ServiceDep) -> Response:
     body = await request.body()  # size and media type already checked by the RequestGuard
     model = service.model
     if body_format(request) == "msgpack":
