@@ -59,3 +59,50 @@ def test_demo_vizdoom_loads_as_a_local_checkpoint_at_its_training_size():
 def test_an_unknown_demo_checkpoint_is_a_clear_error():
     with pytest.raises(CheckpointError, match="demo:vizdoom"):
         load_openclip(TINY_ARCH, "demo:minecraft")
+
+
+def test_colour_jitter_off_draws_nothing_so_older_seeds_replay():
+    import numpy as np
+
+    from reward_service.grounding.train import _jitter_gains
+
+    rng, twin = np.random.default_rng(0), np.random.default_rng(0)
+    assert _jitter_gains(rng, 4, 0.0) is None
+    assert rng.random() == twin.random()  # no draw was spent on jitter
+
+
+def test_colour_jitter_scales_each_frame_within_its_bounds():
+    import numpy as np
+
+    from reward_service.grounding.train import _jitter_gains
+
+    gains = _jitter_gains(np.random.default_rng(1), 512, 0.3)
+    assert gains is not None and gains.shape == (512, 3)
+    assert gains.min() >= 0.7 * 0.85 and gains.max() <= 1.3 * 1.15
+    assert gains.std() > 0.1  # frames differ
+    assert np.abs(gains[:, 0] - gains[:, 1]).max() > 0.05  # channels differ: a colour shift
+
+
+def test_colour_jitter_reaches_the_image_tower():
+    """The drawn gains change the patch features the loss sees (and no gains change nothing)."""
+    import dataclasses
+
+    import numpy as np
+
+    from reward_service.backends.openclip import OpenCLIPBackend
+    from reward_service.frames import frames_to_tensor
+    from reward_service.grounding.train import _image_features
+
+    table = load_words(FIXTURE / "words.json")
+    data = load_patch_targets(episode_files(FIXTURE, "train"), table, (9, 12))
+    data = dataclasses.replace(data, frames=frames_to_tensor(data.frames, INPUT_SIZE).numpy())
+    loaded = load_openclip(TINY_ARCH, "synthetic:0")
+    backend = OpenCLIPBackend(loaded, "cpu", "float32", INPUT_SIZE)
+    indices, flip = np.arange(2), np.zeros(2, bool)
+    with torch.no_grad():
+        _, plain = _image_features(loaded.model, backend, data, indices, flip)
+        _, same = _image_features(loaded.model, backend, data, indices, flip, np.ones((2, 3)))
+        dim = np.full((2, 3), 0.6)
+        _, darker = _image_features(loaded.model, backend, data, indices, flip, dim)
+    torch.testing.assert_close(same, plain)
+    assert (darker - plain).abs().max() > 1e-3

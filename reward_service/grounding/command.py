@@ -38,6 +38,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--batch", type=int, default=defaults.batch, help="frames per step")
     parser.add_argument("--lr", type=float, default=defaults.lr)
+    parser.add_argument(
+        "--color-jitter", type=float, default=defaults.color_jitter,
+        help="random brightness ± this share, per channel ± half of it (held-out maps have "
+        "other lighting and textures); 0 turns it off",
+    )  # fmt: skip
     parser.add_argument("--max-frames-per-episode", type=int, default=None)
     parser.add_argument("--threads", type=int, default=defaults.threads, help="torch threads")
     parser.add_argument("--train-split", default=defaults.split)
@@ -70,7 +75,8 @@ def run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
     config = TrainConfig(
         episodes=str(args.episodes), seed=args.seed, arch=args.arch,
         input_size=parse_input_size(args.input_size), steps=args.steps, minutes=args.minutes,
-        batch=args.batch, lr=args.lr, max_frames_per_episode=args.max_frames_per_episode,
+        batch=args.batch, lr=args.lr, color_jitter=args.color_jitter,
+        max_frames_per_episode=args.max_frames_per_episode,
         threads=args.threads, split=args.train_split,
     )  # fmt: skip
     table = load_words(_words_file(args.episodes))

@@ -23,6 +23,7 @@ class TrainConfig:
     weight_decay: float = 0.01
     templates_per_step: int = 4
     contrastive_weight: float = 0.5
+    color_jitter: float = 0.0  # ± share of brightness (half of it per channel); 0 = off
     max_frames_per_episode: int | None = None
     threads: int = 2
     split: str = "train"

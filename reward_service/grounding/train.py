@@ -119,8 +119,9 @@ def train(config: TrainConfig, words_table: WordTable, *, progress: bool = True)
             break
         templates = rng.choice(len(backend.prompt_templates), config.templates_per_step, False)
         flip = rng.random(len(indices)) < 0.5
+        gains = _jitter_gains(rng, len(indices), config.color_jitter)
         words = _word_features(model, backend, vocabulary, templates)  # [V, E]
-        cls, patches = _image_features(model, backend, data, indices, flip)
+        cls, patches = _image_features(model, backend, data, indices, flip, gains)
         fractions = torch.from_numpy(data.fractions[indices].astype(np.float32))
         fractions = torch.where(
             torch.from_numpy(flip)[:, None, None, None], fractions.flip(2), fractions
@@ -224,12 +225,30 @@ def _word_features(
     return ensemble_mean(embeddings.reshape(len(vocabulary), len(chosen), -1))
 
 
+def _jitter_gains(rng: np.random.Generator, count: int, jitter: float) -> np.ndarray | None:
+    """Per-frame colour gains [B, 3]: a brightness factor in 1 ± ``jitter`` times a channel
+    factor in 1 ± ``jitter``/2, or None (and no draw, so jitter 0 replays older runs)."""
+    if jitter <= 0:
+        return None
+    brightness = rng.uniform(1 - jitter, 1 + jitter, (count, 1))
+    return brightness * rng.uniform(1 - jitter / 2, 1 + jitter / 2, (count, 3))
+
+
 def _image_features(
-    model: Any, backend: OpenCLIPBackend, data: PatchTargets, indices: np.ndarray, flip: np.ndarray
+    model: Any,
+    backend: OpenCLIPBackend,
+    data: PatchTargets,
+    indices: np.ndarray,
+    flip: np.ndarray,
+    gains: np.ndarray | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """(CLS [B, E], unit patches [B, rows, cols, E]) of the batch, flipped where drawn."""
+    """(CLS [B, E], unit patches [B, rows, cols, E]) of the batch, flipped where drawn and
+    colour-scaled by ``gains`` [B, 3] (clipped to the uint8 range)."""
     frames = torch.from_numpy(data.frames[indices])  # uint8 [B, H, W, 3]
     frames = torch.where(torch.from_numpy(flip)[:, None, None, None], frames.flip(2), frames)
+    if gains is not None:
+        scale = torch.from_numpy(gains.astype(np.float32))[:, None, None, :]
+        frames = (frames.float() * scale).clamp(0, 255)  # float [B, H, W, 3], pixels() takes it
     visual = model.visual
     positional = resize_position_embedding(
         visual.positional_embedding, tuple(visual.grid_size), backend.grid
