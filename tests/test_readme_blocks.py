@@ -37,12 +37,15 @@ class NotRun:
 
 
 BLOCKS: dict[str, Runs | NotRun] = {
-    'pip install torch==2.13.0 && pip install -e ".[test]"': NotRun(
+    'pip install torch==2.13.0 && pip install -e ".[test,openclip]"': NotRun(
         "installs packages and starts a foreground server; .ci/run installs the same way in a "
-        "fresh venv, and the quickstart's try-it block below runs that serve line"
+        "fresh venv, and the quickstart's first-run block below runs that serve line"
     ),
     "python -m pytest -q\n": Runs(
         "tests/test_repo.py::test_repo_ci_runs_exactly_the_readme_test_command"  # CI runs it
+    ),
+    "--checkpoint demo:vizdoom --port 8000 &": Runs(
+        "tests/test_readme_blocks.py::test_readme_quickstart_demo_block_maps_the_medkit"
     ),
     "--model-preset tiny --port 8000 &": Runs(
         "tests/test_readme_blocks.py::test_readme_quickstart_try_it_block_runs_as_pasted"
@@ -208,3 +211,39 @@ def test_readme_visualize_block_writes_an_overlay_png(tiny_engine, tiny_cache_di
         code, _, stderr = run_shell(script, REPO, user_env(tiny_cache_dir), tmp_path)
     assert code == 0, stderr[-2000:]
     assert (tmp_path / "overlay.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow  # the block starts a server
+def test_readme_quickstart_demo_block_maps_the_medkit(tmp_path):
+    """The first run as pasted writes the overlay, and its comment holds: the demo model's
+    medkit map of that frame is brightest on the medkit, by the ground truth of the labelled
+    episode the frame comes from (``tests/data/frames/vizdoom``), computed in process on the
+    same backend as the block's server."""
+    import cv2
+    import numpy as np
+
+    from reward_service.backends.openclip import TINY_ARCH, openclip_backend
+    from reward_service.engine import RewardEngine
+    from reward_service.labelled.episodes import load_labelled, patch_fractions
+    from reward_service.labelled.words import load_words
+
+    script = block("--checkpoint demo:vizdoom --port 8000 &").replace("8000", str(free_port()))
+    script = script.replace("/tmp/medkit.json", str(tmp_path / "medkit.json"))
+    script = script.replace("-o medkit.png", f"-o {tmp_path / 'medkit.png'}")
+    code, stdout, stderr = run_shell(script, REPO, user_env(tmp_path / "cache"), tmp_path)
+    assert code == 0, stderr[-2000:]
+    assert json.JSONDecoder().raw_decode(stdout)[0] == {"status": "ready"}
+    overlay = cv2.imread(str(tmp_path / "medkit.png"))
+    assert overlay is not None and overlay.shape[0] >= 240 and overlay.shape[1] >= 320
+
+    frame_path = REPO / re.search(r"tests/data/frames/vizdoom/\S+\.png", script).group(0)
+    episode = load_labelled(frame_path.parent.with_suffix(".npz"))
+    index = int(frame_path.stem)
+    frame = cv2.cvtColor(cv2.imread(str(frame_path)), cv2.COLOR_BGR2RGB)
+    assert np.array_equal(frame, episode.frames[index])  # the PNG is that frame of the episode
+    engine = RewardEngine(openclip_backend(f"openclip:{TINY_ARCH}", "demo:vizdoom"))
+    (medkit_map,) = engine.rewards(frame[None], targets="medkit").maps  # [rows, cols]
+    mask = episode.mask(index, load_words(None).classes_for("medkit"))
+    fractions = patch_fractions(mask, medkit_map.shape)
+    brightest = np.unravel_index(medkit_map.argmax(), medkit_map.shape)
+    assert fractions[brightest] > 0, (brightest, medkit_map.max())

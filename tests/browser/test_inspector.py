@@ -5,8 +5,9 @@ A real ``reward-service serve`` (tiny synthetic model) serves the page; Playwrig
 scores them over the public API, and the test reads what a person would see: the curve's points,
 the colour bar, the overlay's pixels as the scrubber moves, the top competing words of a hovered
 patch, the synthetic banner, the exported CSV (checked against the API's own answer) and the
-exported overlay GIF (one frame per episode frame, each the viewer's overlay of that frame). It
-also renders ``docs/inspector.png``, the README's screenshot.
+exported overlay GIF (one frame per episode frame, each the viewer's overlay of that frame). The
+docs' screenshot of the page (``docs/inspector.png``, the demo model on ViZDoom frames) is
+rendered by ``bench/demo_figures.py``, which ``test_demo_figures.py`` runs.
 
 Without Chromium or Playwright the module is skipped, except in CI (``CI`` set), where it fails.
 """
@@ -36,7 +37,6 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 CHROMIUM = os.environ.get("CHROMIUM", "/usr/bin/chromium")
 FRAMES = sorted((REPO / "tests/data/frames/cow_hunt").glob("1*.png"))[:6]
-SCREENSHOT = REPO / "docs/inspector.png"
 API_KEY = "inspector-test-key"
 MAX_FRAMES_PER_REQUEST = 4
 READY_TIMEOUT_S = 600.0  # the warm-up of a cold text cache, on a loaded CI machine
@@ -409,16 +409,14 @@ def test_inspector_scores_an_episode_and_shows_it(browser, server: ServerProcess
     page.mouse.move(0, 0)  # no tooltip over the frames read below
     check_gif_export(page)
 
-    # a screenshot of the whole page on the shipped frames: not blank, and the README's picture
+    # a screenshot of the whole page on the shipped frames: not blank
     scrub_to(page, 2)  # auto scale: the untrained tiny model's maps are faint
     page.mouse.move(box["x"] + box["width"] * 0.5 + 4, box["y"] + box["height"] * 0.5 + 4)
-    check_tooltip(page, server, 2, 5, 8)  # the picture shows the hover's words
+    check_tooltip(page, server, 2, 5, 8)  # the screenshot shows the hover's words
     shot = page.screenshot(full_page=True)
     image = cv2.imdecode(np.frombuffer(shot, np.uint8), cv2.IMREAD_COLOR)
     assert image is not None and image.shape[0] > 400 and image.std() > 20
     assert len(np.unique(image.reshape(-1, 3), axis=0)) > 500
-    SCREENSHOT.parent.mkdir(exist_ok=True)
-    SCREENSHOT.write_bytes(shot)
     assert external == []
     page.close()
 

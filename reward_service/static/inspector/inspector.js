@@ -307,8 +307,10 @@ async function scoreEpisode() {
     chooseScale(results);
     state.mineclip = state.frames.map(() => null);
     render();
-    setStatus("computing the MineCLIP video reward…");
-    state.mineclip = await videoRewards(request.instruction || request.target, results);
+    if (hasVideoReward()) {
+      setStatus("computing the MineCLIP video reward…");
+      state.mineclip = await videoRewards(request.instruction || request.target, results);
+    }
     setStatus(`scored ${results.length} frame(s) for target "${results[0].target}"`);
   } catch (error) {
     setStatus(error.message, true);
@@ -316,6 +318,11 @@ async function scoreEpisode() {
     $("score-button").disabled = false;
     render();
   }
+}
+
+// Only the MineCLIP backend serves /v1/mineclip-rewards (an OpenCLIP one answers 422).
+function hasVideoReward() {
+  return !state.model || state.model.backend === "mineclip";
 }
 
 // The video reward of frame i is MineCLIP's over the window ending at i; windows shorter than
@@ -633,6 +640,9 @@ async function start() {
   const m = state.model;
   $("model-info").textContent = `${m.name} · weights ${m.weights} · ${m.device}/${m.dtype} · grid ${m.grid.join("×")}`;
   $("synthetic-banner").hidden = !m.synthetic;
+  if (!hasVideoReward()) {
+    $("mineclip-note").textContent = `${m.name} has no video reward (MineCLIP has): this curve stays empty.`;
+  }
   await readOptionBounds();
   document.body.dataset.ready = "true";
   render();
