@@ -8,11 +8,12 @@ Example:
     ((10, 16), (160, 256))
 
 Gymnasium wrappers live in :mod:`reward_client.gym` (extra ``gym``), the Stable-Baselines3
-wrapper in :mod:`reward_client.sb3` (extra ``sb3``).
+wrapper in :mod:`reward_client.sb3` (extra ``sb3``); :class:`FocalConfig` holds their settings.
 """
 
 from ._base import RetryPolicy
 from ._client import AsyncRewardClient, RewardClient
+from ._config import FocalConfig
 from ._errors import (
     BadRequestError,
     NotObjectCentricError,
@@ -30,6 +31,7 @@ __all__ = [
     "AsyncRewardClient",
     "BadRequestError",
     "EmbeddingsResult",
+    "FocalConfig",
     "ModelSummary",
     "NotObjectCentricError",
     "PayloadTooLargeError",

@@ -43,7 +43,7 @@ class TaskList:
         env_indices: Sequence[int] | None = None,
     ) -> None:
         """Set the task of ``env_indices`` (all by default): one value for all, or one each."""
-        kind, value = _one_task(instruction, target)
+        kind, value = one_task(instruction, target)
         indices = list(range(self.num_envs)) if env_indices is None else list(env_indices)
         values = [value] * len(indices) if isinstance(value, str) else list(value)
         if len(values) != len(indices):
@@ -57,7 +57,7 @@ class TaskList:
     def set(self, env_index: int, *, instruction: str | None = None, target: str | None = None):
         """Give sub-env ``env_index`` a new task (takes effect at its next reward)."""
         self._check_index(env_index)
-        kind, value = _one_task(instruction, target)
+        kind, value = one_task(instruction, target)
         if not isinstance(value, str):
             raise TypeError(f"set_task takes one {kind} string")
         self.targets[env_index] = self._target(kind, value)
@@ -81,9 +81,10 @@ class TaskList:
         return str(resolution["target"])
 
 
-def _one_task(
+def one_task(
     instruction: str | Sequence[str] | None, target: str | Sequence[str] | None
 ) -> tuple[str, str | Sequence[str]]:
+    """("instruction" | "target", its value); ``ValueError`` unless exactly one is given."""
     if (instruction is None) == (target is None):
         raise ValueError("give exactly one of instruction or target")
     if target is not None:

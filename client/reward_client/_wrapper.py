@@ -1,5 +1,6 @@
 """What the Gymnasium and Stable-Baselines3 focal wrappers share besides the reward logic:
-building their parts from the constructor's arguments, tasks, the map space, timings, closing.
+building their parts from one :class:`~._config.FocalConfig`, tasks, the map space, timings,
+closing.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ._client import RewardClient
+from ._config import FocalConfig
 from ._focal import (
     MAP_KEY,
     ClientLike,
@@ -20,7 +22,6 @@ from ._focal import (
     model_grid,
     own_client,
 )
-from ._frames import FrameFormat
 from ._tasks import TaskList
 
 TASK_KEYS = ("instruction", "target")
@@ -41,7 +42,7 @@ def with_map(obs: Any, maps: np.ndarray) -> dict[str, Any]:
 
 
 class FocalParts:
-    """The pieces of one focal wrapper, built (and checked) from its constructor's arguments.
+    """The pieces of one focal wrapper, built (and checked) from its :class:`FocalConfig`.
 
     Everything that can be wrong — the frame layout against the observation space, the tasks,
     the grid — fails here, at construction.
@@ -52,38 +53,30 @@ class FocalParts:
         client: ClientLike,
         num_envs: int,
         observation_space: spaces.Space,
-        *,
-        instruction: str | Sequence[str] | None,
-        target: str | Sequence[str] | None,
-        delta: bool,
-        frame_format: FrameFormat,
-        grid: tuple[int, int] | None,
-        options: dict[str, Any],
-        degrade: bool,
-        breaker_cooldown_s: float,
-        close_client: bool,
+        config: FocalConfig,
     ) -> None:
-        frame_format.check_space(observation_space)
+        self.config = config
+        self.frames = config.frame_format()
+        self.frames.check_space(observation_space)
         self.client, self.client_config = own_client(client)
-        self.close_client = close_client or not isinstance(client, RewardClient)  # built here
+        self.close_client = config.close_client or not isinstance(client, RewardClient)  # ours
         try:
-            self.grid: tuple[int, int] = (
-                (int(grid[0]), int(grid[1])) if grid is not None else model_grid(self.client)
+            self.grid: tuple[int, int] = config.grid or model_grid(self.client)
+            tasks = TaskList(
+                self.client, num_envs, instruction=config.instruction, target=config.target
             )
-            tasks = TaskList(self.client, num_envs, instruction=instruction, target=target)
         except BaseException:
             self.close()
             raise
-        self.frames = frame_format
         self.scorer = FocalScorer(
             self.client,
             tasks,
             self.grid,
-            options=options,
-            degrade=degrade,
-            breaker_cooldown_s=breaker_cooldown_s,
+            options=config.request_options(),
+            degrade=config.degrade,
+            breaker_cooldown_s=config.breaker_cooldown_s,
         )
-        self.state = IntrinsicReward(num_envs, delta)
+        self.state = IntrinsicReward(num_envs, config.delta)
 
     def take_task_options(
         self, options: dict[str, Any] | None, env_indices: Sequence[int] | None = None
@@ -96,10 +89,12 @@ class FocalParts:
         self.scorer.tasks.set_all(**task, env_indices=env_indices)
         return rest or None
 
-    def timed(self, score: FocalScore, env_step_ms: float, in_info: bool) -> dict[str, Any]:
+    def timed(self, score: FocalScore, env_step_ms: float) -> dict[str, Any]:
         """Record the env's step time; this step's timings for ``info`` when asked."""
         self.scorer.timings.add({"env_step": env_step_ms})
-        return {"timings_ms": {"env_step": env_step_ms, **score.timings_ms}} if in_info else {}
+        if not self.config.timings_in_info:
+            return {}
+        return {"timings_ms": {"env_step": env_step_ms, **score.timings_ms}}
 
     def close(self) -> None:
         if self.close_client:

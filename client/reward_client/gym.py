@@ -25,6 +25,7 @@ Example (five lines in an existing loop)::
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -36,11 +37,17 @@ from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 from gymnasium.vector.utils import batch_space
 
 from ._client import RewardClient
+from ._config import FocalConfig
 from ._focal import ClientLike
 from ._frames import FrameFormat
 from ._wrapper import FocalParts, FocalWrapperMixin, with_map, with_map_space
 
-__all__ = ["FocalRewardWrapper", "MineCLIPRewardWrapper", "VectorFocalRewardWrapper"]
+__all__ = [
+    "FocalConfig",
+    "FocalRewardWrapper",
+    "MineCLIPRewardWrapper",
+    "VectorFocalRewardWrapper",
+]
 
 SUPPORTED_AUTORESET = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED)
 
@@ -53,88 +60,39 @@ class FocalRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs, FocalWrap
         client: a :class:`~reward_client.RewardClient`, a base URL, or a client configuration
             (``RewardClient.config()``, which is what the wrapper's spec records so Gymnasium
             can re-create it).
-        instruction / target: what to look for (exactly one); an instruction is resolved (and
-            checked to name an object) now. Change it with :meth:`set_task` or
-            ``reset(options={"target": ...})``.
-        coef: weight of the focal reward (COPL: 5 with extrinsic ×100).
-        extrinsic_coef: weight of the environment's reward.
-        delta: reward the change ``r_t − r_{t−1}`` instead of ``r_t``.
-        add_map_to_obs: put the map into a Dict observation.
-        frame_key: key of the frame in Dict observations.
-        float_frames / grayscale / stacked: accept [0, 1] float frames (×255), one-channel
-            frames (channel repeated) or frame stacks (the last frame scored); see
-            :class:`~reward_client._frames.FrameFormat`. Anything else non-RGB-uint8 is refused.
-        degrade: return 0 (``info["reward_missing"]``) when the service stays unavailable,
-            failing fast for ``breaker_cooldown_s`` between single-attempt probes.
-        grid: the map's (rows, columns); read from ``/v1/model`` when not given (give it only
-            to build the wrapper while the service is down; an answer of another grid raises).
-        timings_in_info: add this step's ``timings_ms`` to ``info``.
-        close_client: close the client when the wrapper closes (always, for one it built).
-        **options: reward options (kernel, argmax_mask, binarize, denoise, ...).
+        config: what to reward and how, a :class:`~reward_client.FocalConfig` (its fields are
+            documented there). One frozen value, because the three focal wrappers take the same
+            settings: each used to repeat them as its own keywords, and the copies drifted.
+        **keywords: any :class:`~reward_client.FocalConfig` field or reward option
+            (``target="cow"``, ``kernel="linear"``), overriding ``config``'s. Shortcuts, kept so
+            that existing calls work unchanged: they build the config through
+            :meth:`FocalConfig.build <reward_client.FocalConfig.build>`, the same checks.
+
+    Example (both lines build the same wrapper)::
+
+        env = FocalRewardWrapper(env, client, FocalConfig(target="cow", delta=True))
+        env = FocalRewardWrapper(env, client, target="cow", delta=True)
     """
 
     def __init__(
         self,
         env: gym.Env,
         client: ClientLike,
-        *,
-        instruction: str | None = None,
-        target: str | None = None,
-        coef: float = 5.0,
-        extrinsic_coef: float = 1.0,
-        delta: bool = False,
-        add_map_to_obs: bool = True,
-        frame_key: str | None = None,
-        float_frames: bool = False,
-        grayscale: bool = False,
-        stacked: bool = False,
-        degrade: bool = False,
-        breaker_cooldown_s: float = 5.0,
-        grid: tuple[int, int] | None = None,
-        timings_in_info: bool = False,
-        close_client: bool = True,
-        **options: Any,
+        config: FocalConfig | None = None,
+        **keywords: Any,
     ) -> None:
-        self.focal = FocalParts(
-            client,
-            1,
-            env.observation_space,
-            instruction=instruction,
-            target=target,
-            delta=delta,
-            frame_format=FrameFormat(frame_key, float_frames, grayscale, stacked),
-            grid=grid,
-            options=options,
-            degrade=degrade,
-            breaker_cooldown_s=breaker_cooldown_s,
-            close_client=close_client,
-        )
-        # The client's configuration, not the client (sockets cannot be deep-copied).
+        self.config = FocalConfig.build(config, **keywords)
+        self.focal = FocalParts(client, 1, env.observation_space, self.config)
+        # The client's configuration, not the client (sockets cannot be deep-copied); the grid
+        # read now, so the copy is built without asking /v1/model.
         gym.utils.RecordConstructorArgs.__init__(
             self,
             client=self.focal.client_config,
-            instruction=instruction,
-            target=target,
-            coef=coef,
-            extrinsic_coef=extrinsic_coef,
-            delta=delta,
-            add_map_to_obs=add_map_to_obs,
-            frame_key=frame_key,
-            float_frames=float_frames,
-            grayscale=grayscale,
-            stacked=stacked,
-            degrade=degrade,
-            breaker_cooldown_s=breaker_cooldown_s,
-            grid=self.focal.grid,
-            timings_in_info=timings_in_info,
-            close_client=close_client,
-            **options,
+            config=dataclasses.replace(self.config, grid=self.focal.grid),
         )
         gym.Wrapper.__init__(self, env)
         self.scorer = self.focal.scorer
-        self.coef, self.extrinsic_coef = coef, extrinsic_coef
-        self.add_map_to_obs, self.timings_in_info = add_map_to_obs, timings_in_info
-        if add_map_to_obs:
+        if self.config.add_map_to_obs:
             self.observation_space = with_map_space(env.observation_space, self.focal.grid)
 
     def reset(
@@ -144,7 +102,7 @@ class FocalRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs, FocalWrap
         obs, info = self.env.reset(seed=seed, options=options)
         score = self.scorer.score([self.focal.frames.frame(obs)], [0], step=False)
         self.focal.state.start(score.rewards, score.missing)
-        return (with_map(obs, score.maps[0]) if self.add_map_to_obs else obs), info
+        return (with_map(obs, score.maps[0]) if self.config.add_map_to_obs else obs), info
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         started = time.perf_counter()
@@ -160,10 +118,10 @@ class FocalRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs, FocalWrap
             "reward_missing": score.missing,
             "reward_missing_s": score.missing_s,
             "synthetic": score.synthetic,
-            **self.focal.timed(score, env_ms, self.timings_in_info),
+            **self.focal.timed(score, env_ms),
         }
-        total = self.extrinsic_coef * float(reward) + self.coef * intrinsic
-        obs = with_map(obs, score.maps[0]) if self.add_map_to_obs else obs
+        total = self.config.extrinsic_coef * float(reward) + self.config.coef * intrinsic
+        obs = with_map(obs, score.maps[0]) if self.config.add_map_to_obs else obs
         return obs, total, terminated, truncated, info
 
     def close(self) -> None:
@@ -176,59 +134,31 @@ class FocalRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs, FocalWrap
 class VectorFocalRewardWrapper(VectorWrapper, FocalWrapperMixin):
     """Vector-env wrapper: ONE request per step for all sub-envs, each with its own task.
 
-    Same arguments as :class:`FocalRewardWrapper`; ``instruction``/``target`` may be one string
-    for all sub-envs or a sequence with one per sub-env (multi-task training), and
-    ``reset(options={"target": ...})`` sets the task of the sub-envs it resets (one string, or
-    one per sub-env). All three autoreset modes are supported; with ``DISABLED``,
-    ``reset(options={"reset_mask": mask})`` starts new delta baselines where ``mask`` is set.
+    Same arguments as :class:`FocalRewardWrapper` (a :class:`~reward_client.FocalConfig`
+    and/or its keywords); ``instruction``/``target`` may be one string for all sub-envs or a
+    sequence with one per sub-env (multi-task training), and ``reset(options={"target": ...})``
+    sets the task of the sub-envs it resets (one string, or one per sub-env). All three
+    autoreset modes are supported; with ``DISABLED``, ``reset(options={"reset_mask": mask})``
+    starts new delta baselines where ``mask`` is set.
     """
 
     def __init__(
         self,
         env: VectorEnv,
         client: ClientLike,
-        *,
-        instruction: str | Sequence[str] | None = None,
-        target: str | Sequence[str] | None = None,
-        coef: float = 5.0,
-        extrinsic_coef: float = 1.0,
-        delta: bool = False,
-        add_map_to_obs: bool = True,
-        frame_key: str | None = None,
-        float_frames: bool = False,
-        grayscale: bool = False,
-        stacked: bool = False,
-        degrade: bool = False,
-        breaker_cooldown_s: float = 5.0,
-        grid: tuple[int, int] | None = None,
-        timings_in_info: bool = False,
-        close_client: bool = True,
-        **options: Any,
+        config: FocalConfig | None = None,
+        **keywords: Any,
     ) -> None:
         autoreset_mode = env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
         if autoreset_mode not in SUPPORTED_AUTORESET:
             raise ValueError(f"unsupported autoreset mode {autoreset_mode}")
-        self.focal = FocalParts(
-            client,
-            env.num_envs,
-            env.single_observation_space,
-            instruction=instruction,
-            target=target,
-            delta=delta,
-            frame_format=FrameFormat(frame_key, float_frames, grayscale, stacked),
-            grid=grid,
-            options=options,
-            degrade=degrade,
-            breaker_cooldown_s=breaker_cooldown_s,
-            close_client=close_client,
-        )
+        self.config = FocalConfig.build(config, **keywords)
+        self.focal = FocalParts(client, env.num_envs, env.single_observation_space, self.config)
         super().__init__(env)
         self.scorer = self.focal.scorer
         self.autoreset_mode = autoreset_mode
-        self.coef, self.extrinsic_coef = coef, extrinsic_coef
-        self.add_map_to_obs, self.timings_in_info = add_map_to_obs, timings_in_info
         self._resetting = np.zeros(env.num_envs, bool)
-        if add_map_to_obs:
+        if self.config.add_map_to_obs:
             self.single_observation_space = with_map_space(
                 env.single_observation_space, self.focal.grid
             )
@@ -251,7 +181,7 @@ class VectorFocalRewardWrapper(VectorWrapper, FocalWrapperMixin):
             self._resetting[:] = False
         else:
             self._resetting[np.asarray(mask, bool)] = False
-        return (with_map(obs, score.maps) if self.add_map_to_obs else obs), info
+        return (with_map(obs, score.maps) if self.config.add_map_to_obs else obs), info
 
     def step(self, actions: Any) -> Any:
         started = time.perf_counter()
@@ -283,11 +213,12 @@ class VectorFocalRewardWrapper(VectorWrapper, FocalWrapperMixin):
             "reward_missing": np.full(count, score.missing),
             "reward_missing_s": np.full(count, score.missing_s),
             "synthetic": np.full(count, score.synthetic),
-            **self.focal.timed(score, env_ms, self.timings_in_info),
+            **self.focal.timed(score, env_ms),
         }
-        total = self.extrinsic_coef * np.asarray(reward, np.float64) + self.coef * intrinsic
+        config = self.config
+        total = config.extrinsic_coef * np.asarray(reward, np.float64) + config.coef * intrinsic
         maps = score.maps[:count]
-        obs = with_map(obs, maps) if self.add_map_to_obs else obs
+        obs = with_map(obs, maps) if self.config.add_map_to_obs else obs
         return obs, total, terminated, truncated, info
 
     def close(self, **kwargs: Any) -> None:

@@ -23,11 +23,11 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
+from ._config import FocalConfig
 from ._focal import ClientLike, FocalScore
-from ._frames import FrameFormat
 from ._wrapper import FocalParts, FocalWrapperMixin, with_map, with_map_space
 
-__all__ = ["FocalRewardVecEnv"]
+__all__ = ["FocalConfig", "FocalRewardVecEnv"]
 
 TERMINAL = "terminal_observation"
 
@@ -35,54 +35,29 @@ TERMINAL = "terminal_observation"
 class FocalRewardVecEnv(VecEnvWrapper, FocalWrapperMixin):
     """Add ``coef · focal`` to an SB3 VecEnv's rewards (and the map to its observations).
 
-    Arguments as :class:`~reward_client.gym.VectorFocalRewardWrapper`.
+    Arguments as :class:`~reward_client.gym.VectorFocalRewardWrapper`: a
+    :class:`~reward_client.FocalConfig` and/or its fields as keywords, so the Gymnasium and SB3
+    wrappers cannot drift apart in what they take or in what they ask of the service.
 
-    Example:
-        >>> venv = FocalRewardVecEnv(DummyVecEnv(fns), client, target="cow")  # doctest: +SKIP
-        >>> model = PPO("MultiInputPolicy", venv)                              # doctest: +SKIP
+    Example::
+
+        venv = FocalRewardVecEnv(DummyVecEnv(fns), client, FocalConfig(target="cow"))
+        model = PPO("MultiInputPolicy", venv)
     """
 
     def __init__(
         self,
         venv: VecEnv,
         client: ClientLike,
-        *,
-        instruction: Any = None,
-        target: Any = None,
-        coef: float = 5.0,
-        extrinsic_coef: float = 1.0,
-        delta: bool = False,
-        add_map_to_obs: bool = True,
-        frame_key: str | None = None,
-        float_frames: bool = False,
-        grayscale: bool = False,
-        stacked: bool = False,
-        degrade: bool = False,
-        breaker_cooldown_s: float = 5.0,
-        grid: tuple[int, int] | None = None,
-        timings_in_info: bool = False,
-        close_client: bool = True,
-        **options: Any,
+        config: FocalConfig | None = None,
+        **keywords: Any,
     ) -> None:
-        self.focal = FocalParts(
-            client,
-            venv.num_envs,
-            venv.observation_space,
-            instruction=instruction,
-            target=target,
-            delta=delta,
-            frame_format=FrameFormat(frame_key, float_frames, grayscale, stacked),
-            grid=grid,
-            options={**options, "return_maps": add_map_to_obs},
-            degrade=degrade,
-            breaker_cooldown_s=breaker_cooldown_s,
-            close_client=close_client,
-        )
-        space = with_map_space(venv.observation_space, self.focal.grid) if add_map_to_obs else None
+        self.config = FocalConfig.build(config, **keywords)
+        self.focal = FocalParts(client, venv.num_envs, venv.observation_space, self.config)
+        maps = self.config.add_map_to_obs
+        space = with_map_space(venv.observation_space, self.focal.grid) if maps else None
         super().__init__(venv, observation_space=space)
         self.scorer = self.focal.scorer
-        self.coef, self.extrinsic_coef = coef, extrinsic_coef
-        self.add_map_to_obs, self.timings_in_info = add_map_to_obs, timings_in_info
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reward")
         self._frames: list[np.ndarray] | None = None  # the source frames of the next step
         self._source: FocalScore | None = None  # their score, when already known (map mode)
@@ -97,7 +72,7 @@ class FocalRewardVecEnv(VecEnvWrapper, FocalWrapperMixin):
         obs = self.venv.reset()
         self._frames = self.focal.frames.frames(obs, self.num_envs)
         self._episode_start[:] = True
-        if not self.add_map_to_obs:
+        if not self.config.add_map_to_obs:
             return obs
         self._source = self._score_all(self._frames)
         return with_map(obs, self._source.maps)
@@ -105,7 +80,7 @@ class FocalRewardVecEnv(VecEnvWrapper, FocalWrapperMixin):
     def step_async(self, actions: np.ndarray) -> None:
         if self._frames is None:
             raise RuntimeError("call reset() before step()")
-        if not self.add_map_to_obs:
+        if not self.config.add_map_to_obs:
             self._pending = self._executor.submit(self._score_all, self._frames)
         self._step_started = time.perf_counter()
         self.venv.step_async(actions)
@@ -123,9 +98,9 @@ class FocalRewardVecEnv(VecEnvWrapper, FocalWrapperMixin):
         intrinsic = state.step(source.rewards, source.missing)
         self._episode_start = np.asarray(dones, bool).copy()
         self._frames = self.focal.frames.frames(obs, self.num_envs)  # after autoreset: 1st frames
-        if self.add_map_to_obs:
+        if self.config.add_map_to_obs:
             obs = self._with_maps(obs, infos)
-        timed = self.focal.timed(source, env_ms, self.timings_in_info)
+        timed = self.focal.timed(source, env_ms)
         for i, info in enumerate(infos):
             info["focal_reward"] = float(source.rewards[i])
             info["intrinsic_reward"] = float(intrinsic[i])
@@ -134,7 +109,8 @@ class FocalRewardVecEnv(VecEnvWrapper, FocalWrapperMixin):
             info["reward_missing_s"] = source.missing_s
             info["synthetic"] = source.synthetic
             info.update(timed)
-        total = self.extrinsic_coef * np.asarray(rewards, np.float32) + self.coef * intrinsic
+        extrinsic = self.config.extrinsic_coef * np.asarray(rewards, np.float32)
+        total = extrinsic + self.config.coef * intrinsic
         return obs, total.astype(np.float32), dones, infos
 
     def _with_maps(self, obs: Any, infos: list[dict[str, Any]]) -> dict[str, Any]:

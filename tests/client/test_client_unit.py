@@ -520,6 +520,7 @@ def test_package_all_is_exactly_the_public_names():
         "AsyncRewardClient",
         "BadRequestError",
         "EmbeddingsResult",
+        "FocalConfig",
         "ModelSummary",
         "NotObjectCentricError",
         "PayloadTooLargeError",

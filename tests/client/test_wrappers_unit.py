@@ -22,7 +22,13 @@ import pytest
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
-from reward_client import NotObjectCentricError, PayloadTooLargeError, RetryPolicy, RewardClient
+from reward_client import (
+    FocalConfig,
+    NotObjectCentricError,
+    PayloadTooLargeError,
+    RetryPolicy,
+    RewardClient,
+)
 from reward_client._focal import FocalScorer, IntrinsicReward
 from reward_client._tasks import TaskList
 from reward_client.gym import FocalRewardWrapper, MineCLIPRewardWrapper, VectorFocalRewardWrapper
@@ -63,6 +69,7 @@ class FakeService:
         self.paths: list[str] = []
         self.sent_targets: list[list[str]] = []
         self.sent_frames: list[np.ndarray] = []
+        self.sent_options: list[dict[str, Any]] = []  # each rewards request's options
 
     def __call__(self, request: httpx.Request) -> httpx.Response:
         self.paths.append(request.url.path)
@@ -94,6 +101,7 @@ class FakeService:
             return httpx.Response(413, json={"error": error})
         self.sent_frames.append(frames.copy())
         self.sent_targets.append(list(targets))
+        self.sent_options.append(dict(payload["options"]))
         rewards = np.array([focal_of(f, t) for f, t in zip(frames, targets, strict=True)])
         maps = np.broadcast_to(rewards[:, None, None], (len(frames), *self.grid))
         answer = {
@@ -612,7 +620,7 @@ def test_wrapper_spec_records_the_client_config_and_deep_copies():
     assert spec is not None
     kwargs = spec.additional_wrappers[-1].kwargs
     assert kwargs["client"]["base_url"] == [URL] and kwargs["client"]["retry"] == BUDGET
-    assert kwargs["target"] == "cow" and kwargs["delta"] is True and kwargs["grid"] == GRID
+    assert kwargs["config"] == FocalConfig(target="cow", delta=True, grid=GRID)  # grid as read
     assert copy.deepcopy(spec).additional_wrappers[-1].kwargs == kwargs
 
 
