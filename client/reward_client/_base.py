@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import logging
 import random
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Generic
 
 import httpx
 import numpy as np
@@ -97,6 +97,51 @@ class RetryPolicy:
 # The implicit ``/v1/model`` read before a call's first frames: one attempt, so an unreachable
 # service costs the call's own retry budget only once.
 INFO_PROBE = RetryPolicy(max_attempts=1)
+
+
+class ReadModel:
+    """A step of a frames call (:meth:`ClientCore._exchange`): read ``/v1/model`` once, with
+    :data:`INFO_PROBE`, before planning the requests."""
+
+
+READ_MODEL = ReadModel()
+Step = Chunk | ReadModel
+
+
+class Steps(Generic[R]):
+    """Walks a client through :meth:`ClientCore._exchange`: ``next()`` is the step to perform
+    (``None`` once the call is done, its results in ``results``), then ``answer(value)`` or
+    ``fail(error)`` says how it went. The loop around it is each client's only part::
+
+        steps = Steps(self._exchange(prepared, parse))
+        while (step := steps.next()) is not None:
+            try:
+                steps.answer(perform(step))      # or ``await perform(step)``
+            except Exception as exc:
+                steps.fail(exc)
+        return steps.results
+    """
+
+    def __init__(self, exchange: Generator[Step, Any, list[R]]) -> None:
+        self._exchange = exchange
+        self._answer: Any = None
+        self._error: Exception | None = None
+        self.results: list[R] = []
+
+    def next(self) -> Step | None:
+        answer, error = self._answer, self._error
+        self._answer, self._error = None, None
+        try:
+            return self._exchange.send(answer) if error is None else self._exchange.throw(error)
+        except StopIteration as done:
+            self.results = done.value
+            return None
+
+    def answer(self, value: Any) -> None:
+        self._answer = value
+
+    def fail(self, error: Exception) -> None:
+        self._error = error
 
 
 class Attempts:
@@ -330,6 +375,34 @@ class ClientCore:
             "service's limits (limits.max_body_bytes, limits.max_image_pixels)"
         )
 
+    def _exchange(
+        self, prepared: PreparedFrames, parse: Callable[[Any], R]
+    ) -> Generator[Step, Any, list[R]]:
+        """A frames call as the steps its client performs, the same for every client.
+
+        Yields what to do next — :data:`READ_MODEL` (read ``/v1/model`` with one attempt) or
+        a :class:`~._batches.Chunk` to send with retries — and is sent the answer, or thrown
+        the error. Returns the parsed results in frame order. Every decision lives here: when
+        to read the model, how the call is planned, that a chunk refused as too large is split
+        and sent again; the clients only perform the steps, with or without ``await``
+        (:meth:`_send_chunks`, ``AsyncRewardClient._send_frames``).
+        """
+        if self._needs_info():
+            try:
+                yield READ_MODEL
+            except (RewardClientError, ValueError) as exc:
+                self._on_info_error(exc)
+        call: FramesCall[R] = self._plan(prepared)
+        while (chunk := call.next()) is not None:
+            try:
+                answer = yield chunk
+            except PayloadTooLargeError as exc:
+                call.too_large(chunk, exc)
+                continue
+            self._answered()
+            call.answered(parse(answer))
+        return call.results
+
     def _send_chunks(
         self,
         prepared: PreparedFrames,
@@ -337,24 +410,18 @@ class ClientCore:
         parse: Callable[[Any], R],
         retry: RetryPolicy | None,
     ) -> list[R]:
-        """A frames call as its requests, for the sync clients (the async twin drives the same
-        :class:`~._batches.FramesCall` with awaits): ``send(chunk, retry)`` sends one with
-        retries, ``parse`` reads its answer; one refused as too large is split and sent again."""
-        if self._needs_info():
+        """A frames call for the sync clients: :meth:`_exchange`'s steps performed with
+        ``send(chunk, retry)`` (one request, with retries) and :meth:`_probe_model`."""
+        steps = Steps(self._exchange(prepared, parse))
+        while (step := steps.next()) is not None:
             try:
-                self._probe_model()
-            except (RewardClientError, ValueError) as exc:
-                self._on_info_error(exc)
-        call: FramesCall[R] = self._plan(prepared)
-        while (chunk := call.next()) is not None:
-            try:
-                answer = send(chunk, retry)
-            except PayloadTooLargeError as exc:
-                call.too_large(chunk, exc)
-                continue
-            self._answered()
-            call.answered(parse(answer))
-        return call.results
+                if isinstance(step, Chunk):
+                    steps.answer(send(step, retry))
+                else:
+                    self._probe_model()  # kept by the client: the exchange needs no answer
+            except Exception as exc:  # the exchange decides which errors it handles
+                steps.fail(exc)
+        return steps.results
 
     def _warn_once(self, message: str) -> None:
         """Log a warning about the frames once per distinct message per client (at most

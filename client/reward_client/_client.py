@@ -10,9 +10,8 @@ from typing import Any
 import httpx
 import numpy as np
 
-from ._base import INFO_PROBE, Attempts, BaseClient, RetryPolicy
-from ._batches import Chunk, FramesCall, PreparedFrames, R
-from ._errors import PayloadTooLargeError, RewardClientError
+from ._base import INFO_PROBE, Attempts, BaseClient, RetryPolicy, Steps
+from ._batches import Chunk, PreparedFrames, R
 from ._server import ServerInfo
 from ._wire import EmbeddingsResult, RewardResult, joined_embeddings, joined_rewards
 
@@ -223,21 +222,17 @@ class AsyncRewardClient(BaseClient):
         parse: Callable[[httpx.Response], R],
         retry: RetryPolicy | None,
     ) -> list[R]:
-        if self._needs_info():
+        """:meth:`~._base.ClientCore._send_chunks` awaited: the same exchange's steps."""
+        steps = Steps(self._exchange(prepared, parse))
+        while (step := steps.next()) is not None:
             try:
-                await self.model(retry=INFO_PROBE)
-            except (RewardClientError, ValueError) as exc:
-                self._on_info_error(exc)
-        call: FramesCall[R] = self._plan(prepared)
-        while (chunk := call.next()) is not None:
-            try:
-                response = await self._request("POST", path, chunk.body, chunk.headers, retry)
-            except PayloadTooLargeError as exc:
-                call.too_large(chunk, exc)
-                continue
-            self._answered()
-            call.answered(parse(response))
-        return call.results
+                if isinstance(step, Chunk):
+                    steps.answer(await self._request("POST", path, step.body, step.headers, retry))
+                else:
+                    await self.model(retry=INFO_PROBE)  # kept: the exchange needs no answer
+            except Exception as exc:  # the exchange decides which errors it handles
+                steps.fail(exc)
+        return steps.results
 
     async def targets(self, instruction: str) -> dict[str, Any]:
         response = await self._request("POST", "/v1/targets", *_json({"instruction": instruction}))

@@ -18,7 +18,13 @@ import msgpack
 import numpy as np
 import pytest
 
-from reward_client import AsyncRewardClient, PayloadTooLargeError, RetryPolicy, RewardClient
+from reward_client import (
+    AsyncRewardClient,
+    PayloadTooLargeError,
+    RetryPolicy,
+    RewardClient,
+    UnavailableError,
+)
 from reward_client._resize import resize_frame
 
 MSGPACK = "application/msgpack"
@@ -113,6 +119,34 @@ def client_for(service: LimitedService, **kwargs: Any) -> RewardClient:
     return RewardClient(URL, transport=httpx.MockTransport(service), retry=FAST, **kwargs)
 
 
+class Caller:
+    """A sync or an async client over ``handler``, called alike (the async one on its own loop):
+    both drive a frames call through the same core, so every case here holds for both."""
+
+    def __init__(self, kind: str, handler: Any, **kwargs: Any) -> None:
+        transport = httpx.MockTransport(handler)
+        self.loop = asyncio.new_event_loop() if kind == "async" else None
+        client_type = AsyncRewardClient if self.loop else RewardClient
+        self.client: Any = client_type(URL, transport=transport, retry=FAST, **kwargs)
+
+    def rewards(self, *args: Any, **kwargs: Any) -> Any:
+        result = self.client.rewards(*args, **kwargs)
+        return self.loop.run_until_complete(result) if self.loop else result
+
+    def __enter__(self) -> Caller:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.loop is None:
+            self.client.close()
+            return
+        self.loop.run_until_complete(self.client.aclose())
+        self.loop.close()
+
+
+CLIENTS = ["sync", "async"]
+
+
 def ramp_frames(count: int, height: int = 64, width: int = 96) -> np.ndarray:
     """Frames that differ in brightness (frame i: base 8·i) and vary inside (a gradient)."""
     gradient = np.linspace(0, 40, width, dtype=np.float32)[None, :, None]
@@ -162,7 +196,8 @@ def test_client_reads_the_model_once_and_an_old_server_still_works():
     assert [b.shape for b in service.batches] == [frames.shape] * 2
 
 
-def test_client_does_not_ask_an_unreachable_service_for_its_model_before_every_call():
+@pytest.mark.parametrize("kind", CLIENTS)
+def test_client_does_not_ask_an_unreachable_service_for_its_model_before_every_call(kind):
     service = LimitedService()
     down = True
     paths: list[str] = []
@@ -173,15 +208,14 @@ def test_client_does_not_ask_an_unreachable_service_for_its_model_before_every_c
             raise httpx.ConnectError("refused")
         return service(request)
 
-    client = RewardClient(URL, transport=httpx.MockTransport(handler), retry=FAST)
-    for _ in range(3):
-        with pytest.raises(Exception, match="failed after 2 attempts"):
-            client.rewards(ramp_frames(1), target="cow")
-    assert paths.count("/v1/model") == 1  # tried once, then not during the outage
-    down = False
-    client.rewards(ramp_frames(1), target="cow")  # sent as is: the model is not known yet
-    client.rewards(ramp_frames(1), target="cow")  # the service answered: read it, downsize
-    client.close()
+    with Caller(kind, handler) as client:
+        for _ in range(3):
+            with pytest.raises(UnavailableError, match="failed after 2 attempts"):
+                client.rewards(ramp_frames(1), target="cow")
+        assert paths.count("/v1/model") == 1  # tried once, then not during the outage
+        down = False
+        client.rewards(ramp_frames(1), target="cow")  # sent as is: the model is not known yet
+        client.rewards(ramp_frames(1), target="cow")  # the service answered: read it, downsize
     assert paths.count("/v1/model") == 2
     assert [b.shape[1:3] for b in service.batches] == [(64, 96), INPUT]
 
@@ -189,6 +223,7 @@ def test_client_does_not_ask_an_unreachable_service_for_its_model_before_every_c
 # --------------------------------------------------------------------------- splitting
 
 
+@pytest.mark.parametrize("kind", CLIENTS)
 @pytest.mark.parametrize(
     ("limits", "sizes"),
     [
@@ -198,11 +233,11 @@ def test_client_does_not_ask_an_unreachable_service_for_its_model_before_every_c
     ],
     ids=["frames", "pixels", "body"],
 )
-def test_client_splits_a_call_within_the_advertised_limits_without_a_refusal(limits, sizes):
+def test_client_splits_a_call_within_the_advertised_limits_without_a_refusal(limits, sizes, kind):
     service = LimitedService(limits)
     frames = ramp_frames(7)
     targets = [f"t{i}" for i in range(7)]
-    with client_for(service) as client:
+    with Caller(kind, service) as client:
         result = client.rewards(frames, targets=targets)
     assert [len(b) for b in service.batches] == sizes  # planned: nothing was refused
     assert len(service.bodies) == len(sizes)
@@ -223,10 +258,11 @@ def test_client_splits_json_bodies_by_their_base64_size():
     assert max(service.bodies) <= limit and len(result.rewards) == 5
 
 
-def test_client_splits_in_halves_what_the_service_refuses_unannounced(caplog):
+@pytest.mark.parametrize("kind", CLIENTS)
+def test_client_splits_in_halves_what_the_service_refuses_unannounced(caplog, kind):
     service = LimitedService(advertise=False)
     service.limits = {"max_frames_per_request": 2}  # enforced, not advertised
-    with client_for(service) as client, caplog.at_level(logging.WARNING, "reward_client"):
+    with Caller(kind, service) as client, caplog.at_level(logging.WARNING, "reward_client"):
         first = client.rewards(ramp_frames(5), target="cow")
         client.rewards(ramp_frames(5), target="cow")
     assert [len(b) for b in service.batches] == [2, 1, 2] * 2
@@ -246,11 +282,11 @@ def test_single_frame_over_the_limits_with_downsizing_off_names_the_option():
     assert service.bodies == []  # the advertised limit says it: nothing was uploaded
 
 
-def test_single_frame_the_service_refuses_unannounced_keeps_its_answer_and_adds_the_fix():
+@pytest.mark.parametrize("kind", CLIENTS)
+def test_single_frame_the_service_refuses_unannounced_keeps_its_answer_and_adds_the_fix(kind):
     service = LimitedService(advertise=False)
     service.limits = {"max_body_bytes": 4096}  # enforced, not advertised
-    client = client_for(service)
-    with client, pytest.raises(PayloadTooLargeError) as caught:
+    with Caller(kind, service) as client, pytest.raises(PayloadTooLargeError) as caught:
         client.rewards(ramp_frames(2), target="cow")
     assert caught.value.status == 413 and len(service.bodies) == 2  # 2 refused, then 1 refused
     assert caught.value.message.startswith("body of")  # the service's own message first
