@@ -14,6 +14,10 @@ terminal step's reward comes from ``info["final_obs"]`` (the true last frame), n
 frame, while the returned observation's map is the reset frame's. Either way: one HTTP request per
 vector step for all sub-envs. ``DISABLED`` mode: ``reset(options={"reset_mask": ...})``.
 
+Every focal wrapper takes its settings as one :class:`~reward_client.FocalConfig` or as the
+same names in keywords (which build one); the maps are asked of the service only with
+``add_map_to_obs``.
+
 Example (five lines in an existing loop)::
 
     from reward_client import RewardClient
