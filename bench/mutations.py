@@ -179,6 +179,20 @@ MUTATIONS = (
         (WRAPPERS_UNIT, "-k", "truncation"),
     ),
     Mutation(
+        "focal wrappers: maps asked for whatever add_map_to_obs says (issue 25's drift)",
+        "client/reward_client/_config.py",
+        '"return_maps": self.add_map_to_obs}',
+        '"return_maps": True}',
+        ("tests/client/test_focal_config.py", "-k", "maps_exactly"),
+    ),
+    Mutation(
+        "clients: a request refused as too large is not split (the sync and async core)",
+        "client/reward_client/_base.py",
+        "                call.too_large(chunk, exc)\n",
+        "                raise\n",
+        ("tests/client/test_large_frames.py", "-k", "halves"),
+    ),
+    Mutation(
         "SB3 wrapper: terminal_observation keeps no map of its own",
         SB3,
         "            infos[i][TERMINAL] = with_map(infos[i][TERMINAL], score.maps[count + k])",

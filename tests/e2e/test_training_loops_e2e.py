@@ -116,7 +116,7 @@ def test_focal_wrapper_passes_env_checker_and_is_recreated_from_its_spec(
     assert type(again) is FocalRewardWrapper and again.spec is not None and wrapped.spec is not None
     recorded = wrapped.spec.additional_wrappers[-1].kwargs
     assert again.spec.additional_wrappers[-1].kwargs == recorded
-    assert recorded["client"]["base_url"] == [server_url] and recorded["grid"] == (10, 16)
+    assert recorded["client"]["base_url"] == [server_url] and recorded["config"].grid == (10, 16)
     np.testing.assert_array_equal(first["observation"], second["observation"])
     _, maps = reference(reference_engine, [first["observation"]], ["cow"])
     np.testing.assert_allclose(first["confidence_map"], maps[0], atol=ATOL)
