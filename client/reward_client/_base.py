@@ -17,12 +17,22 @@ import logging
 import random
 from collections.abc import Callable, Generator, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any, Generic
+from typing import Any
 
 import httpx
 import numpy as np
 
-from ._batches import Chunk, Encoder, FramesCall, PreparedFrames, R, frames_per_request
+from ._batches import (
+    READ_MODEL,
+    Chunk,
+    Encoder,
+    FramesCall,
+    PreparedFrames,
+    R,
+    Step,
+    Steps,
+    frames_per_request,
+)
 from ._errors import (
     BadRequestError,
     PayloadTooLargeError,
@@ -97,51 +107,6 @@ class RetryPolicy:
 # The implicit ``/v1/model`` read before a call's first frames: one attempt, so an unreachable
 # service costs the call's own retry budget only once.
 INFO_PROBE = RetryPolicy(max_attempts=1)
-
-
-class ReadModel:
-    """A step of a frames call (:meth:`ClientCore._exchange`): read ``/v1/model`` once, with
-    :data:`INFO_PROBE`, before planning the requests."""
-
-
-READ_MODEL = ReadModel()
-Step = Chunk | ReadModel
-
-
-class Steps(Generic[R]):
-    """Walks a client through :meth:`ClientCore._exchange`: ``next()`` is the step to perform
-    (``None`` once the call is done, its results in ``results``), then ``answer(value)`` or
-    ``fail(error)`` says how it went. The loop around it is each client's only part::
-
-        steps = Steps(self._exchange(prepared, parse))
-        while (step := steps.next()) is not None:
-            try:
-                steps.answer(perform(step))      # or ``await perform(step)``
-            except Exception as exc:
-                steps.fail(exc)
-        return steps.results
-    """
-
-    def __init__(self, exchange: Generator[Step, Any, list[R]]) -> None:
-        self._exchange = exchange
-        self._answer: Any = None
-        self._error: Exception | None = None
-        self.results: list[R] = []
-
-    def next(self) -> Step | None:
-        answer, error = self._answer, self._error
-        self._answer, self._error = None, None
-        try:
-            return self._exchange.send(answer) if error is None else self._exchange.throw(error)
-        except StopIteration as done:
-            self.results = done.value
-            return None
-
-    def answer(self, value: Any) -> None:
-        self._answer = value
-
-    def fail(self, error: Exception) -> None:
-        self._error = error
 
 
 class Attempts:

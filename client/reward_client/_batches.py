@@ -7,14 +7,15 @@ depend on how frames are batched, so the chunks' results are joined in frame ord
 the service still refuses as too large (limits not advertised, or changed) is split in halves;
 a single frame over the limits raises :class:`~._errors.PayloadTooLargeError` saying what to do.
 
-The sync and async HTTP clients and the Ray handle client drive the same :class:`FramesCall`;
-only their sending differs (a handle call takes the chunk's arrays as they are: no body).
+The sync and async HTTP clients and the Ray handle client drive the same :class:`FramesCall`,
+through the same steps (:class:`Steps`); only their sending differs (a handle call takes the
+chunk's arrays as they are: no body; the async client awaits).
 """
 
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
@@ -184,3 +185,49 @@ class FramesCall(Generic[R]):
     def _halve(self, start: int, stop: int) -> None:
         middle = (start + stop) // 2
         self.pending.extendleft([(middle, stop), (start, middle)])
+
+
+class ReadModel:
+    """A step of a frames call (``ClientCore._exchange``): read ``/v1/model`` once, with one
+    attempt, before planning the requests."""
+
+
+READ_MODEL = ReadModel()
+Step = Chunk | ReadModel
+
+
+class Steps(Generic[R]):
+    """Walks a client through a frames call (``ClientCore._exchange`` in :mod:`._base`):
+    ``next()`` is the step to perform (``None`` once the call is done, its results in
+    ``results``), then ``answer(value)`` or ``fail(error)`` says how it went. The loop around it
+    is each client's only part::
+
+        steps = Steps(self._exchange(prepared, parse))
+        while (step := steps.next()) is not None:
+            try:
+                steps.answer(perform(step))      # or ``await perform(step)``
+            except Exception as exc:
+                steps.fail(exc)
+        return steps.results
+    """
+
+    def __init__(self, exchange: Generator[Step, Any, list[R]]) -> None:
+        self._exchange = exchange
+        self._answer: Any = None
+        self._error: Exception | None = None
+        self.results: list[R] = []
+
+    def next(self) -> Step | None:
+        answer, error = self._answer, self._error
+        self._answer, self._error = None, None
+        try:
+            return self._exchange.send(answer) if error is None else self._exchange.throw(error)
+        except StopIteration as done:
+            self.results = done.value
+            return None
+
+    def answer(self, value: Any) -> None:
+        self._answer = value
+
+    def fail(self, error: Exception) -> None:
+        self._error = error

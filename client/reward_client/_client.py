@@ -10,8 +10,8 @@ from typing import Any
 import httpx
 import numpy as np
 
-from ._base import INFO_PROBE, Attempts, BaseClient, RetryPolicy, Steps
-from ._batches import Chunk, PreparedFrames, R
+from ._base import INFO_PROBE, Attempts, BaseClient, RetryPolicy
+from ._batches import Chunk, PreparedFrames, R, Steps
 from ._server import ServerInfo
 from ._wire import EmbeddingsResult, RewardResult, joined_embeddings, joined_rewards
 
