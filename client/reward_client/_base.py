@@ -15,14 +15,24 @@ from __future__ import annotations
 
 import logging
 import random
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import httpx
 import numpy as np
 
-from ._batches import Chunk, Encoder, FramesCall, PreparedFrames, R, frames_per_request
+from ._batches import (
+    READ_MODEL,
+    Chunk,
+    Encoder,
+    FramesCall,
+    PreparedFrames,
+    R,
+    Step,
+    Steps,
+    frames_per_request,
+)
 from ._errors import (
     BadRequestError,
     PayloadTooLargeError,
@@ -330,6 +340,34 @@ class ClientCore:
             "service's limits (limits.max_body_bytes, limits.max_image_pixels)"
         )
 
+    def _exchange(
+        self, prepared: PreparedFrames, parse: Callable[[Any], R]
+    ) -> Generator[Step, Any, list[R]]:
+        """A frames call as the steps its client performs, the same for every client.
+
+        Yields what to do next — :data:`READ_MODEL` (read ``/v1/model`` with one attempt) or
+        a :class:`~._batches.Chunk` to send with retries — and is sent the answer, or thrown
+        the error. Returns the parsed results in frame order. Every decision lives here: when
+        to read the model, how the call is planned, that a chunk refused as too large is split
+        and sent again; the clients only perform the steps, with or without ``await``
+        (:meth:`_send_chunks`, ``AsyncRewardClient._send_frames``).
+        """
+        if self._needs_info():
+            try:
+                yield READ_MODEL
+            except (RewardClientError, ValueError) as exc:
+                self._on_info_error(exc)
+        call: FramesCall[R] = self._plan(prepared)
+        while (chunk := call.next()) is not None:
+            try:
+                answer = yield chunk
+            except PayloadTooLargeError as exc:
+                call.too_large(chunk, exc)
+                continue
+            self._answered()
+            call.answered(parse(answer))
+        return call.results
+
     def _send_chunks(
         self,
         prepared: PreparedFrames,
@@ -337,24 +375,18 @@ class ClientCore:
         parse: Callable[[Any], R],
         retry: RetryPolicy | None,
     ) -> list[R]:
-        """A frames call as its requests, for the sync clients (the async twin drives the same
-        :class:`~._batches.FramesCall` with awaits): ``send(chunk, retry)`` sends one with
-        retries, ``parse`` reads its answer; one refused as too large is split and sent again."""
-        if self._needs_info():
+        """A frames call for the sync clients: :meth:`_exchange`'s steps performed with
+        ``send(chunk, retry)`` (one request, with retries) and :meth:`_probe_model`."""
+        steps = Steps(self._exchange(prepared, parse))
+        while (step := steps.next()) is not None:
             try:
-                self._probe_model()
-            except (RewardClientError, ValueError) as exc:
-                self._on_info_error(exc)
-        call: FramesCall[R] = self._plan(prepared)
-        while (chunk := call.next()) is not None:
-            try:
-                answer = send(chunk, retry)
-            except PayloadTooLargeError as exc:
-                call.too_large(chunk, exc)
-                continue
-            self._answered()
-            call.answered(parse(answer))
-        return call.results
+                if isinstance(step, Chunk):
+                    steps.answer(send(step, retry))
+                else:
+                    self._probe_model()  # kept by the client: the exchange needs no answer
+            except Exception as exc:  # the exchange decides which errors it handles
+                steps.fail(exc)
+        return steps.results
 
     def _warn_once(self, message: str) -> None:
         """Log a warning about the frames once per distinct message per client (at most
