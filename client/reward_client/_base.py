@@ -17,7 +17,7 @@ import logging
 import random
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import httpx
 import numpy as np
@@ -53,6 +53,7 @@ DEFAULT_TIMEOUT = httpx.Timeout(60.0, connect=5.0)
 MAX_WARNINGS_LOGGED = 32
 """Distinct frame warnings one client logs (each once); later ones are only in the results."""
 PER_FRAME_TASKS = ("instructions", "targets")
+ResultT = TypeVar("ResultT", RewardResult, EmbeddingsResult)
 OPTION_NAMES = frozenset(
     {
         "kernel",
@@ -364,6 +365,14 @@ class ClientCore:
         self._warned.add(message)
         log.warning("reward service %s: %s", self._where(), message)
 
+    def _noted(self, result: ResultT) -> ResultT:
+        """``result``, its synthetic weights and frame warnings logged (once each): what every
+        transport does with an answer."""
+        self._warn_synthetic(result.model)
+        for message in result.warnings:
+            self._warn_once(message)
+        return result
+
     def _warn_synthetic(self, model: ModelSummary) -> None:
         if model.synthetic and not self._warned_synthetic:
             self._warned_synthetic = True  # once per client: a run can't miss it, nor drown in it
@@ -493,19 +502,12 @@ class BaseClient(ClientCore):
         return self._frames_call(frames, {}, encode)
 
     def _rewards_result(self, response: httpx.Response) -> RewardResult:
-        result = decode_rewards_response(response.content, response.headers.get("content-type", ""))
-        self._warn_synthetic(result.model)
-        for message in result.warnings:
-            self._warn_once(message)
-        return result
+        content_type = response.headers.get("content-type", "")
+        return self._noted(decode_rewards_response(response.content, content_type))
 
     def _embeddings_result(self, response: httpx.Response) -> EmbeddingsResult:
         content_type = response.headers.get("content-type", "")
-        result = decode_embeddings_response(response.content, content_type)
-        self._warn_synthetic(result.model)
-        for message in result.warnings:
-            self._warn_once(message)
-        return result
+        return self._noted(decode_embeddings_response(response.content, content_type))
 
     @staticmethod
     def _mineclip_call(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import base64
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -163,18 +163,38 @@ def _block(value: Any) -> np.ndarray | None:
     return np.frombuffer(value["data"], dtype="<f4").reshape(value["shape"]).astype(np.float32)
 
 
-def _top_words(value: dict[str, Any], binary: bool) -> TopWords:
-    if binary:
-        indices = value["indices"]
-        return TopWords(
-            words=tuple(value["words"]),
-            indices=np.frombuffer(indices["data"], dtype="<u2").reshape(indices["shape"]),
-            probs=_block(value["probs"]),  # type: ignore[arg-type]
-        )
+def _uint16_block(value: Any) -> np.ndarray:
+    return np.frombuffer(value["data"], dtype="<u2").reshape(value["shape"])
+
+
+def _floats(value: Any) -> np.ndarray | None:
+    return None if value is None else np.asarray(value, dtype=np.float32)
+
+
+def _indices(value: Any) -> np.ndarray:
+    return np.asarray(value, dtype=np.uint16)
+
+
+@dataclass(frozen=True)
+class ArrayForm:
+    """How an answer carries its arrays, and how to read them back (``None`` stays ``None``):
+    msgpack's byte blocks (:data:`BLOCKS`), or JSON's nested lists and a Ray handle's numpy
+    arrays (:data:`VALUES`). The server builds every transport's answer with one conversion
+    (``reward_service/api/convert.py``); these decoders read every one."""
+
+    floats: Callable[[Any], np.ndarray | None]
+    indices: Callable[[Any], np.ndarray]
+
+
+BLOCKS = ArrayForm(_block, _uint16_block)
+VALUES = ArrayForm(_floats, _indices)
+
+
+def _top_words(value: dict[str, Any], form: ArrayForm) -> TopWords:
     return TopWords(
         words=tuple(value["words"]),
-        indices=np.asarray(value["indices"], dtype=np.uint16),
-        probs=np.asarray(value["probs"], dtype=np.float32),
+        indices=form.indices(value["indices"]),
+        probs=form.floats(value["probs"]),  # type: ignore[arg-type]
     )
 
 
@@ -187,23 +207,36 @@ def _summary(value: dict[str, Any]) -> ModelSummary:
     )
 
 
+def rewards_from_columns(data: dict[str, Any], form: ArrayForm) -> RewardResult:
+    """A rewards answer of columns (msgpack's, or a Ray handle's) → :class:`RewardResult`."""
+    top = data.get("top_words")
+    return RewardResult(
+        rewards=form.floats(data["rewards"]),  # type: ignore[arg-type]
+        maps=form.floats(data.get("maps")),
+        targets=list(data["targets"]),
+        embeddings=form.floats(data.get("embeddings")),
+        model=_summary(data["model"]),
+        timings_ms=dict(data.get("timings_ms", {})),
+        top_words=[_top_words(t, form) for t in top] if top is not None else None,
+        warnings=tuple(data.get("warnings") or ()),
+    )
+
+
+def embeddings_from_answer(data: dict[str, Any], form: ArrayForm) -> EmbeddingsResult:
+    """An embeddings answer (any transport's) → :class:`EmbeddingsResult`."""
+    embeddings = form.floats(data["embeddings"])
+    assert embeddings is not None
+    return EmbeddingsResult(
+        embeddings,
+        _summary(data["model"]),
+        dict(data.get("timings_ms", {})),
+        warnings=tuple(data.get("warnings") or ()),
+    )
+
+
 def decode_rewards_response(content: bytes, content_type: str) -> RewardResult:
     if content_type.startswith(MSGPACK):
-        data = msgpack.unpackb(content, raw=False)
-        return RewardResult(
-            rewards=_block(data["rewards"]),  # type: ignore[arg-type]
-            maps=_block(data.get("maps")),
-            targets=list(data["targets"]),
-            embeddings=_block(data.get("embeddings")),
-            model=_summary(data["model"]),
-            timings_ms=data.get("timings_ms", {}),
-            top_words=(
-                [_top_words(t, binary=True) for t in data["top_words"]]
-                if data.get("top_words") is not None
-                else None
-            ),
-            warnings=tuple(data.get("warnings") or ()),
-        )
+        return rewards_from_columns(msgpack.unpackb(content, raw=False), BLOCKS)
     data = json.loads(content)
     results = data["results"]
     maps = [r["map"] for r in results]
@@ -221,7 +254,7 @@ def decode_rewards_response(content: bytes, content_type: str) -> RewardResult:
         model=_summary(data["model"]),
         timings_ms=data.get("timings_ms", {}),
         top_words=(
-            [_top_words(t, binary=False) for t in top]
+            [_top_words(t, VALUES) for t in top]
             if results and all(t is not None for t in top)
             else None
         ),
@@ -231,18 +264,8 @@ def decode_rewards_response(content: bytes, content_type: str) -> RewardResult:
 
 def decode_embeddings_response(content: bytes, content_type: str) -> EmbeddingsResult:
     if content_type.startswith(MSGPACK):
-        data = msgpack.unpackb(content, raw=False)
-        embeddings = _block(data["embeddings"])
-    else:
-        data = json.loads(content)
-        embeddings = np.asarray(data["embeddings"], dtype=np.float32)
-    assert embeddings is not None
-    return EmbeddingsResult(
-        embeddings,
-        _summary(data["model"]),
-        data.get("timings_ms", {}),
-        warnings=tuple(data.get("warnings") or ()),
-    )
+        return embeddings_from_answer(msgpack.unpackb(content, raw=False), BLOCKS)
+    return embeddings_from_answer(json.loads(content), VALUES)
 
 
 def _summed_timings(parts: Sequence[RewardResult | EmbeddingsResult]) -> dict[str, float]:

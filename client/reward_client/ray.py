@@ -38,12 +38,13 @@ from ._batches import Chunk
 from ._errors import RewardClientError, UnavailableError, error_from_response
 from ._server import RequestLimits, ServerInfo
 from ._wire import (
+    VALUES,
     EmbeddingsResult,
-    ModelSummary,
     RewardResult,
-    TopWords,
+    embeddings_from_answer,
     joined_embeddings,
     joined_rewards,
+    rewards_from_columns,
 )
 
 log = logging.getLogger("reward_client")
@@ -227,55 +228,13 @@ class RayRewardClient(ClientCore):
         raise attempts.give_up()
 
     def _result(self, answer: dict[str, Any]) -> RewardResult:
-        result = RewardResult(
-            rewards=np.asarray(answer["rewards"], dtype=np.float32),
-            maps=_optional(answer.get("maps")),
-            targets=list(answer["targets"]),
-            embeddings=_optional(answer.get("embeddings")),
-            model=_summary(answer["model"]),
-            timings_ms=dict(answer.get("timings_ms", {})),
-            top_words=_top_words(answer.get("top_words")),
-        )
-        self._warn_synthetic(result.model)
-        return result
+        """The replica's answer: the msgpack reply's fields, numpy arrays for its blocks."""
+        return self._noted(rewards_from_columns(answer, VALUES))
 
     def _embeddings(self, answer: dict[str, Any]) -> EmbeddingsResult:
-        result = EmbeddingsResult(
-            embeddings=np.asarray(answer["embeddings"], dtype=np.float32),
-            model=_summary(answer["model"]),
-            timings_ms=dict(answer.get("timings_ms", {})),
-        )
-        self._warn_synthetic(result.model)
-        return result
+        return self._noted(embeddings_from_answer(answer, VALUES))
 
 
 # A 503 answer through a handle carries no Retry-After header: wait about what the service's
 # own 503s ask for before trying again.
 BUSY_RETRY_AFTER_S = 1.0
-
-
-def _summary(stamp: dict[str, Any]) -> ModelSummary:
-    return ModelSummary(
-        name=stamp["name"],
-        fingerprint=stamp["fingerprint"],
-        weights=stamp["weights"],
-        synthetic=bool(stamp["synthetic"]),
-    )
-
-
-def _optional(value: Any) -> np.ndarray | None:
-    return None if value is None else np.asarray(value, dtype=np.float32)
-
-
-def _top_words(value: Any) -> list[TopWords] | None:
-    """The replica's per-frame top words (``top_words=k``): words, indices and probs arrays."""
-    if value is None:
-        return None
-    return [
-        TopWords(
-            words=tuple(t["words"]),
-            indices=np.asarray(t["indices"], dtype=np.uint16),
-            probs=np.asarray(t["probs"], dtype=np.float32),
-        )
-        for t in value
-    ]

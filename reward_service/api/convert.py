@@ -2,14 +2,17 @@
 
 Every scoring response says which weights produced it (``model``), warns when they are synthetic
 (``warning``) and carries the ``X-Reward-Weights`` header, so even a proxy log shows untrained
-weights. JSON carries arrays as nested lists; msgpack as float32 blocks
-(:func:`~reward_service.api.codecs.float32_field`).
+weights. One function per response builds it for every transport, in a :class:`WireForm`:
+JSON carries arrays as nested lists (per frame), msgpack as float32 blocks
+(:func:`~reward_service.api.codecs.float32_field`), a Ray handle's reply
+(``reward_service.ray``) as numpy arrays; the fields are the same in all three.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -26,7 +29,6 @@ from .schemas import (
     ModelInfoResponse,
     RequestLimitsModel,
     RewardOptionsModel,
-    RewardsTask,
     TargetsResponse,
 )
 
@@ -60,84 +62,118 @@ def model_headers(model: ModelInfo) -> dict[str, str]:
     return {"X-Reward-Weights": model.weights}
 
 
-def top_words_json(top: TopWords) -> dict[str, Any]:
+@dataclass(frozen=True)
+class WireForm:
+    """How one transport carries a reply's arrays: the conversions below build every transport's
+    reply with one function per response, so a field cannot reach one transport and miss another.
+
+    Attributes:
+        name: ``json``, ``msgpack`` or ``handle`` (a Ray handle's reply).
+        floats: a float array → its wire value (nested lists, a float32 block, a float32 array).
+        indices: small int indices → theirs (nested lists, a uint16 block, a uint16 array).
+        per_frame: results as one object per frame (JSON's ``results``) instead of columns.
+    """
+
+    name: str
+    floats: Callable[[np.ndarray], Any]
+    indices: Callable[[np.ndarray], Any]
+    per_frame: bool = False
+
+
+def _lists(array: np.ndarray) -> Any:
+    return array.tolist()
+
+
+JSON = WireForm("json", _lists, _lists, per_frame=True)
+MSGPACK = WireForm("msgpack", float32_field, uint16_field)
+# Through Ray's object store numpy arrays travel as they are: no bytes, no lists.
+HANDLE = WireForm(
+    "handle", partial(np.asarray, dtype=np.float32), partial(np.asarray, dtype=np.uint16)
+)
+
+# JSON's per-frame field of each column, in the order a ``results`` entry lists them.
+FRAME_FIELDS = {
+    "rewards": "reward",
+    "targets": "target",
+    "maps": "map",
+    "embeddings": "embedding",
+    "top_words": "top_words",
+}
+
+
+def top_words_payload(top: TopWords, form: WireForm) -> dict[str, Any]:
     """One frame's ``TopWordsModel``: its words, [rows][cols][k] indices and probabilities."""
-    return {"words": list(top.words), "indices": top.indices.tolist(), "probs": top.probs.tolist()}
-
-
-def top_words_msgpack(top: TopWords) -> dict[str, Any]:
-    """One frame's top words with its indices and probabilities as blocks (uint16, float32)."""
     return {
         "words": list(top.words),
-        "indices": uint16_field(top.indices),
-        "probs": float32_field(top.probs),
+        "indices": form.indices(top.indices),
+        "probs": form.floats(top.probs),
     }
 
 
-def rewards_json(
-    result: RewardResult, task: RewardsTask, model: ModelInfo, timings: dict[str, float]
+def stamped(
+    body: dict[str, Any],
+    model: ModelInfo,
+    timings: dict[str, float] | None = None,
+    warnings: list[str] | None = None,
 ) -> dict[str, Any]:
-    """``RewardsResponse`` as JSON: one entry per frame, in frame order."""
-    maps = result.maps.tolist() if task.options.return_maps else None
-    embeddings = result.embeddings.tolist() if result.embeddings is not None else None
+    """``body`` with the fields of every model response: ``model``, ``warning``, and
+    ``timings_ms`` / ``warnings`` where the response has them (frames: ``[]`` when there is
+    nothing to say)."""
+    payload = {**body, "model": model_stamp(model), "warning": synthetic_warning(model)}
+    if timings is not None:
+        payload["timings_ms"] = timings
+    if warnings is not None:
+        payload["warnings"] = warnings
+    return payload
+
+
+def rewards_payload(
+    result: RewardResult,
+    return_maps: bool,
+    model: ModelInfo,
+    timings: dict[str, float],
+    warnings: list[str],
+    form: WireForm,
+) -> dict[str, Any]:
+    """``RewardsResponse``: columns in frame order (msgpack, handle; top words per frame: each
+    frame's k may differ when its vocabulary has fewer than k words), or one ``results`` entry
+    per frame (JSON)."""
     top = result.top_words
+    columns: dict[str, Any] = {
+        "rewards": form.floats(result.rewards),
+        "maps": form.floats(result.maps) if return_maps else None,
+        "embeddings": form.floats(result.embeddings) if result.embeddings is not None else None,
+        "top_words": [top_words_payload(t, form) for t in top] if top is not None else None,
+        "targets": list(result.targets),
+    }
+    if not form.per_frame:
+        return stamped(columns, model, timings, warnings)
     results = [
         {
-            "reward": float(result.rewards[i]),
-            "target": result.targets[i],
-            "map": maps[i] if maps is not None else None,
-            "embedding": embeddings[i] if embeddings is not None else None,
-            "top_words": top_words_json(top[i]) if top is not None else None,
+            field: columns[name][i] if columns[name] is not None else None
+            for name, field in FRAME_FIELDS.items()
         }
         for i in range(len(result.targets))
     ]
-    return {
-        "results": results,
-        "model": model_stamp(model),
-        "warning": synthetic_warning(model),
-        "timings_ms": timings,
-    }
-
-
-def rewards_msgpack(
-    result: RewardResult, task: RewardsTask, model: ModelInfo, timings: dict[str, float]
-) -> dict[str, Any]:
-    """The msgpack rewards response: columns as float32 blocks with their shapes (top words
-    per frame: each frame's k may differ when its vocabulary has fewer than k words)."""
-    top = result.top_words
-    return {
-        "rewards": float32_field(result.rewards),
-        "maps": float32_field(result.maps) if task.options.return_maps else None,
-        "embeddings": float32_field(result.embeddings),
-        "top_words": [top_words_msgpack(t) for t in top] if top is not None else None,
-        "targets": result.targets,
-        "model": model_stamp(model),
-        "warning": synthetic_warning(model),
-        "timings_ms": timings,
-    }
+    return stamped({"results": results}, model, timings, warnings)
 
 
 def embeddings_payload(
-    embeddings: np.ndarray, model: ModelInfo, timings: dict[str, float], *, binary: bool
+    embeddings: np.ndarray,
+    model: ModelInfo,
+    timings: dict[str, float],
+    warnings: list[str],
+    form: WireForm,
 ) -> dict[str, Any]:
-    """``EmbeddingsResponse``: [N, E] as nested lists (JSON) or one float32 block (msgpack)."""
-    return {
-        "embeddings": float32_field(embeddings) if binary else embeddings.tolist(),
-        "model": model_stamp(model),
-        "warning": synthetic_warning(model),
-        "timings_ms": timings,
-    }
+    """``EmbeddingsResponse``: [N, E] as the form carries floats."""
+    return stamped({"embeddings": form.floats(embeddings)}, model, timings, warnings)
 
 
 def mineclip_rewards_payload(
-    rewards: np.ndarray, model: ModelInfo, *, binary: bool
+    rewards: np.ndarray, model: ModelInfo, form: WireForm
 ) -> dict[str, Any]:
-    """``MineclipRewardsResponse``: the rewards as a list (JSON) or a float32 block (msgpack)."""
-    return {
-        "rewards": float32_field(rewards) if binary else [float(r) for r in rewards],
-        "model": model_stamp(model),
-        "warning": synthetic_warning(model),
-    }
+    """``MineclipRewardsResponse``: the rewards [B] as the form carries floats."""
+    return stamped({"rewards": form.floats(rewards)}, model)
 
 
 def model_info_response(info: ServiceInfo) -> ModelInfoResponse:
@@ -164,24 +200,15 @@ def targets_response(resolution: Resolution) -> TargetsResponse:
 
 
 def reply(
-    request: Request,
-    json_payload: Callable[[], dict[str, Any]],
-    msgpack_payload: Callable[[], dict[str, Any]],
-    model: ModelInfo,
-    *,
-    warnings: list[str] | None = None,
+    request: Request, payload: Callable[[WireForm], dict[str, Any]], model: ModelInfo
 ) -> Response:
     """Answer in the format the caller's ``Accept`` asks for, with the model headers.
 
-    ``json_payload`` / ``msgpack_payload`` are called with no arguments; only the chosen one
-    is built. ``warnings`` (responses about frames: ``[]`` when there is nothing to say) is the
-    payload's ``warnings`` field in both formats.
+    ``payload`` (one of the conversions above, its other arguments bound) is built once, in
+    the chosen form.
     """
     headers = model_headers(model)
-    binary = wants_msgpack(request.headers.get("accept"))
-    payload = msgpack_payload() if binary else json_payload()
-    if warnings is not None:
-        payload["warnings"] = warnings
-    if binary:
-        return Response(pack_msgpack(payload), media_type=MEDIA_MSGPACK, headers=headers)
-    return JSONResponse(payload, headers=headers)
+    if wants_msgpack(request.headers.get("accept")):
+        body = pack_msgpack(payload(MSGPACK))
+        return Response(body, media_type=MEDIA_MSGPACK, headers=headers)
+    return JSONResponse(payload(JSON), headers=headers)

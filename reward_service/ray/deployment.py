@@ -4,8 +4,10 @@ HTTP through Serve's proxy reaches the replica's app unchanged (``@serve.ingress
 contract, the error envelope and ``/metrics`` are those of ``reward-service serve``. Beside the
 ingress, :class:`RewardDeployment` has handle-callable methods for Ray-native callers
 (``reward_client.ray.RayRewardClient``): ``rewards`` takes a numpy frame array (it travels through
-Ray's object store, no JSON, no base64) and goes through the same service path — the same limits,
-task validation, batcher and scoring — as ``POST /v1/rewards``.
+Ray's object store, no JSON, no base64) and goes through the route's own path — the same
+decoding and limits, task validation, batcher and scoring as ``POST /v1/rewards``
+(``api/routes/rewards.py`` ``rewards_by_handle``) — and its reply is the msgpack reply's fields
+from the same conversion (``api/convert.py``), numpy arrays in place of the byte blocks.
 
 Handle methods never raise a domain error: they return the HTTP error envelope with its status
 (``{"status": 422, "error": {...}}``), so a Ray client maps it onto the same exception tree as an
@@ -25,7 +27,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Awaitable
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 import httpx
@@ -33,17 +35,15 @@ import numpy as np
 import torch
 from ray import serve
 
-from ..api.codecs import decode_frames
-from ..api.convert import model_stamp, reward_options
-from ..api.deps import validate
 from ..api.errors import STATUS_BY_CODE, error_envelope
 from ..api.metrics import HANDLE_METHOD, Metrics
 from ..api.observe import CLIENT_CLOSED, HANDLE_SCOPE_KEY
-from ..api.schemas import RewardsTask
+from ..api.routes.embeddings import embeddings_by_handle
+from ..api.routes.rewards import rewards_by_handle
 from ..app import build_engine, create_app
 from ..config import Settings
 from ..engine import RewardEngine
-from ..errors import InvalidInputError, NotReadyError, RewardServiceError
+from ..errors import NotReadyError, RewardServiceError
 from ..service import RewardService
 
 log = logging.getLogger("reward_service.ray")
@@ -94,7 +94,6 @@ class RewardDeployment:
         loop = asyncio.get_running_loop()
         engine = await loop.run_in_executor(None, load_warm_engine, self.settings)
         self.fastapi = create_app(self.settings, engine=engine, warm_up=False)
-        self.limits = self.settings.limits.for_input(engine.backend.input_size)
         self.metrics: Metrics = self.fastapi.state.metrics
         # In-process requests to this replica's own app for the rarely called handle methods
         # (targets, model, the video reward): the routes answer them, not a copy of the routes.
@@ -130,70 +129,28 @@ class RewardDeployment:
             options: the wire options (``kernel``, ``argmax_mask``, ``return_maps``, ...).
 
         Returns:
-            ``{"rewards": float32 [N], "maps": float32 [N, rows, cols] | None, "targets",
-            "embeddings": float32 [N, E] | None, "model", "timings_ms"}``, or an error answer.
+            The msgpack reply's fields, numpy arrays for its blocks (``rewards`` float32 [N],
+            ``maps``, ``embeddings``, ``top_words``, ``targets``, ``model``, ``warning``,
+            ``timings_ms``, ``warnings``: ``api.convert.rewards_payload``), or an error answer.
         """
-        return await self._observed("/v1/rewards", self._rewards(frames, task, options))
-
-    async def _rewards(
-        self, frames: np.ndarray, task: dict[str, Any], options: dict[str, Any] | None
-    ) -> dict[str, Any]:
-        try:
-            service = self._service()
-            parsed = validate(RewardsTask, {**task, "options": options or {}})
-            decoded = self._decode(frames)
-            outcome = await service.rewards(
-                decoded,
-                targets=parsed.target if parsed.target is not None else parsed.targets,
-                instructions=(
-                    parsed.instruction if parsed.instruction is not None else parsed.instructions
-                ),
-                options=reward_options(parsed.options),
-                return_embeddings=parsed.options.return_embeddings,
-                top_words=parsed.options.top_words,
-            )
-        except RewardServiceError as exc:
-            return error_answer(exc)
-        result = outcome.result
-        return {
-            "rewards": np.asarray(result.rewards, dtype=np.float32),
-            "maps": np.asarray(result.maps, dtype=np.float32)
-            if parsed.options.return_maps
-            else None,
-            "targets": list(result.targets),
-            "embeddings": (
-                np.asarray(result.embeddings, dtype=np.float32)
-                if result.embeddings is not None
-                else None
-            ),
-            "top_words": (
-                [
-                    {"words": list(t.words), "indices": t.indices, "probs": t.probs}
-                    for t in result.top_words
-                ]
-                if result.top_words is not None
-                else None
-            ),
-            "model": model_stamp(service.model),
-            "timings_ms": outcome.timings_ms,
-        }
+        answer = self._answered(rewards_by_handle, frames, task, options)
+        return await self._observed("/v1/rewards", answer)
 
     async def embeddings(self, frames: np.ndarray) -> dict[str, Any]:
         """CLS embeddings of uint8 frames [N, H, W, 3], as ``POST /v1/embeddings`` computes
-        them: ``{"embeddings": float32 [N, E], "model", "timings_ms"}`` or an error answer."""
-        return await self._observed("/v1/embeddings", self._embeddings(frames))
+        them: the msgpack reply's fields (``embeddings`` float32 [N, E], ``model``, ``warning``,
+        ``timings_ms``, ``warnings``), or an error answer."""
+        return await self._observed("/v1/embeddings", self._answered(embeddings_by_handle, frames))
 
-    async def _embeddings(self, frames: np.ndarray) -> dict[str, Any]:
+    async def _answered(
+        self, call: Callable[..., Awaitable[dict[str, Any]]], *args: Any
+    ) -> dict[str, Any]:
+        """``call(service, *args)``: a handle function of ``api/routes``, its domain errors as
+        error answers."""
         try:
-            service = self._service()
-            outcome = await service.embeddings(self._decode(frames))
+            return await call(self._service(), *args)
         except RewardServiceError as exc:
             return error_answer(exc)
-        return {
-            "embeddings": np.asarray(outcome.embeddings, dtype=np.float32),
-            "model": model_stamp(service.model),
-            "timings_ms": outcome.timings_ms,
-        }
 
     async def _observed(self, route: str, answer: Awaitable[dict[str, Any]]) -> dict[str, Any]:
         """``answer`` counted as the request observer counts an HTTP request to ``route``."""
@@ -211,20 +168,6 @@ class RewardDeployment:
             self.metrics.in_flight.dec()
             seconds = time.perf_counter() - started
             self.metrics.observe_request(route, HANDLE_METHOD, status, seconds)
-
-    def _decode(self, frames: Any) -> np.ndarray | list[np.ndarray]:
-        """The array through the HTTP path's raw-block checks (frame count, pixels)."""
-        if not isinstance(frames, np.ndarray) or frames.dtype != np.uint8:
-            kind = frames.dtype if isinstance(frames, np.ndarray) else type(frames).__name__
-            raise InvalidInputError(f"frames must be a uint8 numpy array [N, H, W, 3], got {kind}")
-        block = {"data": np.ascontiguousarray(frames).tobytes(), "shape": list(frames.shape)}
-        limits = self.limits
-        return decode_frames(
-            block,
-            limits.max_image_pixels,
-            limits.max_frames_per_request,
-            max_request_pixels=limits.max_request_pixels,
-        )
 
     async def targets(self, instruction: str) -> dict[str, Any]:
         """``POST /v1/targets`` answered by this replica's app."""

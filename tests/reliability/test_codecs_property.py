@@ -23,7 +23,7 @@ from hypothesis.extra.numpy import array_shapes, arrays
 
 from reward_client import _wire
 from reward_service.api import codecs
-from reward_service.api.convert import rewards_msgpack
+from reward_service.api.convert import MSGPACK, rewards_payload
 from reward_service.api.msgpack_scan import scan_msgpack
 from reward_service.api.schemas import RewardsRequest, RewardsTask
 from reward_service.engine import RewardResult
@@ -380,8 +380,7 @@ def test_codecs_server_msgpack_results_decode_in_the_client(
     )
     targets = data.draw(st.lists(st.text(max_size=10), min_size=count, max_size=count))
     result = RewardResult(rewards, maps, targets, embeddings, synthetic=True)
-    task = RewardsTask(target="cow", options={"return_maps": return_maps})
-    payload = rewards_msgpack(result, task, _Info(), {"total": 1.5})
+    payload = rewards_payload(result, return_maps, _Info(), {"total": 1.5}, [], MSGPACK)
     decoded = _wire.decode_rewards_response(codecs.pack_msgpack(payload), codecs.MEDIA_MSGPACK)
     np.testing.assert_array_equal(decoded.rewards, rewards)
     if return_maps:

@@ -11,6 +11,7 @@ from fastapi import Request
 from pydantic import BaseModel
 
 from ...config import RequestLimits, Settings
+from ...errors import InvalidInputError
 from ...options import (
     MAX_EXTRA_WORDS,
     MAX_FRAMES_CEILING,
@@ -116,6 +117,18 @@ async def read_frames_request(
         parsed = await parse_json(service, json_model, body, max_values=rewards_json_values())
         raw_frames = [frame.model_dump() for frame in parsed.frames]  # type: ignore[attr-defined]
         task = parsed
+    frames, decoded_at, warnings = await decode_request_frames(service, raw_frames)
+    return task, frames, decoded_at, warnings
+
+
+async def decode_request_frames(
+    service: RewardService, raw_frames: Any
+) -> tuple[Any, float, list[str]]:
+    """A request's ``frames`` value (msgpack block or list, JSON frame dicts, a handle's
+    :func:`array_block`) → (the frames decoded within the request limits, each fitted to the
+    model input as it is decoded; when decoding ended; the response's ``warnings``). The HTTP
+    routes and the Ray handle calls decode with this one function."""
+    limits = service.limits
     sizes: list[tuple[int, int]] = []
 
     def fit(frame: np.ndarray) -> np.ndarray:  # each decoded frame, in order, on one thread
@@ -137,4 +150,13 @@ async def read_frames_request(
     decoded_at = time.perf_counter()
     if isinstance(frames, np.ndarray):  # one raw block: every frame has its size
         sizes = [(frames.shape[1], frames.shape[2])] * frames.shape[0]
-    return task, frames, decoded_at, service.stretch_warnings(sizes)
+    return frames, decoded_at, service.stretch_warnings(sizes)
+
+
+def array_block(frames: Any) -> dict[str, Any]:
+    """A handle call's frames (a uint8 numpy array [N, H, W, 3], through Ray's object store)
+    as the raw block a msgpack body carries, so they pass the same checks."""
+    if not isinstance(frames, np.ndarray) or frames.dtype != np.uint8:
+        kind = frames.dtype if isinstance(frames, np.ndarray) else type(frames).__name__
+        raise InvalidInputError(f"frames must be a uint8 numpy array [N, H, W, 3], got {kind}")
+    return {"data": np.ascontiguousarray(frames).tobytes(), "shape": list(frames.shape)}

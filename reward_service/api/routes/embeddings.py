@@ -8,15 +8,18 @@ involved, so a client keeping a video window needs no stand-in target to get the
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from functools import partial
+from typing import Any
 
 from fastapi import APIRouter, Request, Response
 
-from ..convert import embeddings_payload, reply
+from ...service import RewardService
+from ..convert import HANDLE, WireForm, embeddings_payload, reply
 from ..deps import ServiceDep, SettingsDep
 from ..errors import ERROR_RESPONSES
 from ..schemas import EmbeddingsRequest, EmbeddingsResponse, EmbeddingsTask
-from .common import json_request_body, read_frames_request
+from .common import array_block, decode_request_frames, json_request_body, read_frames_request
 
 router = APIRouter(tags=["rewards"])
 
@@ -41,13 +44,23 @@ async def embeddings(request: Request, service: ServiceDep, settings: SettingsDe
     _, frames, decoded_at, warnings = await read_frames_request(
         request, service, settings, EmbeddingsRequest, EmbeddingsTask
     )
+    payload = await embedded(service, frames, decoded_at - started, warnings)
+    return reply(request, payload, service.model)
+
+
+async def embeddings_by_handle(service: RewardService, frames: Any) -> dict[str, Any]:
+    """``RewardDeployment.embeddings`` (``reward_service.ray``): the route's path for a uint8
+    array [N, H, W, 3], answered in the handle's form."""
+    started = time.perf_counter()
+    decoded, decoded_at, warnings = await decode_request_frames(service, array_block(frames))
+    payload = await embedded(service, decoded, decoded_at - started, warnings)
+    return payload(HANDLE)
+
+
+async def embedded(
+    service: RewardService, frames: Any, decode_s: float, warnings: list[str]
+) -> Callable[[WireForm], dict[str, Any]]:
+    """Embed the decoded frames → their reply, in whichever form."""
     outcome = await service.embeddings(frames)
-    timings = {"decode": round((decoded_at - started) * 1000, 3), **outcome.timings_ms}
-    model = service.model
-    return reply(
-        request,
-        partial(embeddings_payload, outcome.embeddings, model, timings, binary=False),
-        partial(embeddings_payload, outcome.embeddings, model, timings, binary=True),
-        model,
-        warnings=warnings,
-    )
+    timings = {"decode": round(decode_s * 1000, 3), **outcome.timings_ms}
+    return partial(embeddings_payload, outcome.embeddings, service.model, timings, warnings)

@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from functools import partial
-from typing import cast
+from typing import Any, cast
 
 from fastapi import APIRouter, Request, Response
 
-from ..convert import reply, reward_options, rewards_json, rewards_msgpack
-from ..deps import ServiceDep, SettingsDep
+from ...service import RewardService
+from ..convert import HANDLE, WireForm, reply, reward_options, rewards_payload
+from ..deps import ServiceDep, SettingsDep, validate
 from ..errors import ERROR_RESPONSES
 from ..schemas import RewardsRequest, RewardsResponse, RewardsTask
-from .common import json_request_body, read_frames_request
+from .common import array_block, decode_request_frames, json_request_body, read_frames_request
 
 router = APIRouter(tags=["rewards"])
 
@@ -41,6 +43,26 @@ async def rewards(request: Request, service: ServiceDep, settings: SettingsDep) 
         request, service, settings, RewardsRequest, RewardsTask
     )
     task = cast(RewardsTask, parsed)  # RewardsRequest is a RewardsTask with its frames
+    payload = await scored(service, task, frames, decoded_at - started, warnings)
+    return reply(request, payload, service.model)
+
+
+async def rewards_by_handle(
+    service: RewardService, frames: Any, task: dict[str, Any], options: dict[str, Any] | None
+) -> dict[str, Any]:
+    """``RewardDeployment.rewards`` (``reward_service.ray``): the route's path for a uint8
+    array [N, H, W, 3] and the task's fields, answered in the handle's form."""
+    started = time.perf_counter()
+    parsed = validate(RewardsTask, {**task, "options": options or {}})
+    decoded, decoded_at, warnings = await decode_request_frames(service, array_block(frames))
+    payload = await scored(service, parsed, decoded, decoded_at - started, warnings)
+    return payload(HANDLE)
+
+
+async def scored(
+    service: RewardService, task: RewardsTask, frames: Any, decode_s: float, warnings: list[str]
+) -> Callable[[WireForm], dict[str, Any]]:
+    """Score the decoded frames of a validated task → its reply, in whichever form."""
     outcome = await service.rewards(
         frames,
         targets=task.target if task.target is not None else task.targets,
@@ -49,12 +71,12 @@ async def rewards(request: Request, service: ServiceDep, settings: SettingsDep) 
         return_embeddings=task.options.return_embeddings,
         top_words=task.options.top_words,
     )
-    timings = {"decode": round((decoded_at - started) * 1000, 3), **outcome.timings_ms}
-    model = service.model
-    return reply(
-        request,
-        partial(rewards_json, outcome.result, task, model, timings),
-        partial(rewards_msgpack, outcome.result, task, model, timings),
-        model,
-        warnings=warnings,
+    timings = {"decode": round(decode_s * 1000, 3), **outcome.timings_ms}
+    return partial(
+        rewards_payload,
+        outcome.result,
+        task.options.return_maps,
+        service.model,
+        timings,
+        warnings,
     )
