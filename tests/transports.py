@@ -10,9 +10,14 @@ transports' replies compare equal exactly when they carry the same fields.
 
 from __future__ import annotations
 
+import base64
 from typing import Any
 
+import httpx
+import msgpack
 import numpy as np
+
+MSGPACK = "application/msgpack"
 
 # RewardsResponse's per-frame fields (RewardResultModel) and the columns msgpack names them by.
 JSON_FRAME_FIELDS = {
@@ -78,3 +83,23 @@ def assert_same_fields(**answers: dict[str, Any]) -> None:
     (first, expected), *others = shapes.items()
     for name, shape in others:
         assert shape == expected, f"{name} differs from {first}:\n{shape}\n!=\n{expected}"
+
+
+def over_http(client: httpx.Client, path: str, body: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The same request as JSON (base64 raw frames) and as msgpack (one raw block)."""
+    frames = body["frames"]
+    as_json = {
+        **body,
+        "frames": [
+            {"raw": base64.b64encode(f.tobytes()).decode(), "shape": list(f.shape)} for f in frames
+        ],
+    }
+    as_msgpack = {**body, "frames": {"data": frames.tobytes(), "shape": list(frames.shape)}}
+    json_reply = client.post(path, json=as_json)
+    packed = client.post(
+        path,
+        content=msgpack.packb(as_msgpack, use_bin_type=True),
+        headers={"Content-Type": MSGPACK, "Accept": MSGPACK},
+    )
+    assert json_reply.status_code == packed.status_code == 200, (json_reply.text, packed.text)
+    return {"json": json_reply.json(), "msgpack": msgpack.unpackb(packed.content, raw=False)}

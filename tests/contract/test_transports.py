@@ -11,12 +11,10 @@ request over HTTP in both encodings (Ray itself is not imported: that costs seco
 from __future__ import annotations
 
 import ast
-import base64
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import msgpack
 import numpy as np
 import pytest
 from starlette.testclient import TestClient
@@ -26,9 +24,8 @@ from reward_service.api.routes.rewards import rewards_by_handle
 from reward_service.app import create_app
 from reward_service.engine import RewardEngine
 from tests.contract.conftest import make_settings
-from tests.transports import assert_same_fields, structure
+from tests.transports import assert_same_fields, over_http, structure
 
-MSGPACK = "application/msgpack"
 OPTIONS = {"return_maps": True, "return_embeddings": True, "top_words": 2}
 REPO = Path(__file__).resolve().parents[2]
 
@@ -49,26 +46,6 @@ def squat_frames(engine: RewardEngine, count: int = 2) -> np.ndarray:
     height, width = engine.backend.input_size
     rng = np.random.default_rng(0)
     return rng.integers(0, 256, (count, height // 2, width, 3), dtype=np.uint8)
-
-
-def over_http(client: TestClient, path: str, body: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """The same request as JSON (base64 raw frames) and as msgpack (one raw block)."""
-    frames = body["frames"]
-    as_json = {
-        **body,
-        "frames": [
-            {"raw": base64.b64encode(f.tobytes()).decode(), "shape": list(f.shape)} for f in frames
-        ],
-    }
-    as_msgpack = {**body, "frames": {"data": frames.tobytes(), "shape": list(frames.shape)}}
-    json_reply = client.post(path, json=as_json)
-    packed = client.post(
-        path,
-        content=msgpack.packb(as_msgpack, use_bin_type=True),
-        headers={"Content-Type": MSGPACK, "Accept": MSGPACK},
-    )
-    assert json_reply.status_code == packed.status_code == 200, (json_reply.text, packed.text)
-    return {"json": json_reply.json(), "msgpack": msgpack.unpackb(packed.content, raw=False)}
 
 
 def test_rewards_replies_have_the_same_fields_on_every_transport(

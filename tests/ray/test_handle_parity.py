@@ -3,8 +3,9 @@
 One replica (so its ``/metrics`` sees every call), API keys on, and limits low enough to bite:
 4 frames per request and one model input's worth of pixels per frame. ``RayRewardClient`` must
 downsize frames larger than the model input and split calls within the advertised limits
-exactly as ``RewardClient`` does; a wrapper re-created from its Gymnasium spec must rebuild
-the handle client; handle calls must show in the replica's request metrics.
+exactly as ``RewardClient`` does; every transport's answer must carry the same fields; a
+wrapper re-created from its Gymnasium spec must rebuild the handle client; handle calls must
+show in the replica's request metrics.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from reward_service.ray import build
 from tests.e2e.replay import ReplayEnv
 from tests.ray.conftest import serve, tiny_settings
 from tests.reliability.helpers import metric
+from tests.transports import assert_same_fields, over_http
 
 pytestmark = pytest.mark.ray
 
@@ -100,6 +102,32 @@ def test_ray_client_top_words_equal_the_http_clients(http: RewardClient):
         np.testing.assert_array_equal(mine.indices, theirs.indices)
         np.testing.assert_array_equal(mine.probs, theirs.probs)
     assert RayRewardClient(APP).rewards(batch[:1], target="cow").top_words is None
+
+
+def test_every_transport_answers_with_the_same_fields(app: str, http: RewardClient):
+    """One request by HTTP JSON, HTTP msgpack (Serve's proxy: the replica's app) and by
+    handle: the raw answers carry the same fields with the same shapes (``tests/transports``),
+    and frames of another aspect ratio than the model input's are warned about on all three,
+    decoded by both clients alike."""
+    squat = frames(2, seed=5, size=(INPUT[0] // 2, INPUT[1]))
+    options = {"return_maps": True, "return_embeddings": True, "top_words": 2}
+    handle = serve.get_app_handle(APP)
+    auth = {"Authorization": f"Bearer {KEY}"}
+    with httpx.Client(base_url=app, timeout=60, headers=auth) as client:
+        scored = over_http(
+            client, "/v1/rewards", {"frames": squat, "target": "cow", "options": options}
+        )
+        embedded = over_http(client, "/v1/embeddings", {"frames": squat})
+    by_handle = handle.rewards.remote(squat, {"target": "cow"}, options).result(timeout_s=60)
+    assert_same_fields(**scored, handle=by_handle)
+    assert_same_fields(**embedded, handle=handle.embeddings.remote(squat).result(timeout_s=60))
+    assert len(by_handle["warnings"]) == 1 and by_handle["warning"] is not None
+    decoded = RayRewardClient(APP).rewards(squat, target="cow")
+    assert (
+        decoded.warnings
+        == http.rewards(squat, target="cow").warnings
+        == tuple(by_handle["warnings"])
+    )
 
 
 def test_ray_client_splits_a_call_within_the_frame_limit(http: RewardClient, app: str):
