@@ -82,7 +82,14 @@ def assert_same_fields(**answers: dict[str, Any]) -> None:
     shapes = {name: structure(columns(answer)) for name, answer in answers.items()}
     (first, expected), *others = shapes.items()
     for name, shape in others:
-        assert shape == expected, f"{name} differs from {first}:\n{shape}\n!=\n{expected}"
+        if shape == expected:
+            continue
+        only = set(shape) ^ set(expected)
+        differ = sorted(k for k in set(shape) & set(expected) if shape[k] != expected[k])
+        raise AssertionError(
+            f"{name} differs from {first}: fields in one only {sorted(only)}, other "
+            f"structure {differ}:\n{shape}\n!=\n{expected}"
+        )
 
 
 def over_http(client: httpx.Client, path: str, body: dict[str, Any]) -> dict[str, dict[str, Any]]:
