@@ -169,6 +169,12 @@ REQUEST_PIXELS_PER_INPUT = 256
 RETRY_AFTER_S = 1.0
 """What ``Retry-After`` tells a caller refused as overloaded or not ready."""
 
+JSON_OFF_LOOP_VALUES = 20_000
+"""Numbers in a JSON answer (maps, embeddings, top words) from which it is built on a decoding
+thread instead of the event loop: a 256-frame answer with top words (10 MB) takes the loop
+for over half a second to build, and ``/healthz`` and every other request wait behind it. Below
+it the thread hop costs more than the building."""
+
 # ---------------------------------------------------------------------------- batching
 
 DEFAULT_MAX_BATCH_FRAMES = 32

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import json
 import math
 import struct
 from collections.abc import Callable, Collection, Sequence
@@ -510,3 +511,25 @@ def uint16_field(array: np.ndarray) -> dict[str, Any]:
 
 def pack_msgpack(payload: dict[str, Any]) -> bytes:
     return msgpack.packb(payload, use_bin_type=True)
+
+
+def _json(value: Any) -> str:
+    return json.dumps(value, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
+
+
+def dump_json(payload: dict[str, Any]) -> bytes:
+    """``payload`` as the bytes Starlette's ``JSONResponse`` would send, built one top-level
+    list item at a time.
+
+    The C encoder holds the GIL for a whole ``json.dumps`` call, so dumping a 10 MB answer in
+    one call on a worker thread would still stop the event loop for all of it; between items
+    the thread yields the GIL (every 5 ms), and the loop keeps answering.
+    """
+    parts = []
+    for key, value in payload.items():
+        if isinstance(value, list) and len(value) > 1:
+            dumped = "[" + ",".join(_json(item) for item in value) + "]"
+        else:
+            dumped = _json(value)
+        parts.append(_json(key) + ":" + dumped)
+    return ("{" + ",".join(parts) + "}").encode("utf-8")

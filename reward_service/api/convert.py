@@ -14,13 +14,20 @@ from typing import Any
 
 import numpy as np
 from fastapi import Request, Response
-from fastapi.responses import JSONResponse
 
 from ..engine import ModelInfo, RewardResult, TopWords
-from ..options import REWARD_OPTION_NAMES, RewardOptions
-from ..service import ServiceInfo
+from ..options import JSON_OFF_LOOP_VALUES, REWARD_OPTION_NAMES, RewardOptions
+from ..service import RewardService, ServiceInfo
 from ..targets import Resolution
-from .codecs import MEDIA_MSGPACK, float32_field, pack_msgpack, uint16_field, wants_msgpack
+from .codecs import (
+    MEDIA_JSON,
+    MEDIA_MSGPACK,
+    dump_json,
+    float32_field,
+    pack_msgpack,
+    uint16_field,
+    wants_msgpack,
+)
 from .schemas import (
     SYNTHETIC_WARNING,
     ModelInfoResponse,
@@ -77,16 +84,18 @@ def top_words_msgpack(top: TopWords) -> dict[str, Any]:
 def rewards_json(
     result: RewardResult, task: RewardsTask, model: ModelInfo, timings: dict[str, float]
 ) -> dict[str, Any]:
-    """``RewardsResponse`` as JSON: one entry per frame, in frame order."""
-    maps = result.maps.tolist() if task.options.return_maps else None
-    embeddings = result.embeddings.tolist() if result.embeddings is not None else None
+    """``RewardsResponse`` as JSON: one entry per frame, in frame order (each frame's arrays
+    become lists on their own, so a thread building a large answer yields the GIL between
+    them)."""
+    maps = result.maps if task.options.return_maps else None
+    embeddings = result.embeddings
     top = result.top_words
     results = [
         {
             "reward": float(result.rewards[i]),
             "target": result.targets[i],
-            "map": maps[i] if maps is not None else None,
-            "embedding": embeddings[i] if embeddings is not None else None,
+            "map": maps[i].tolist() if maps is not None else None,
+            "embedding": embeddings[i].tolist() if embeddings is not None else None,
             "top_words": top_words_json(top[i]) if top is not None else None,
         }
         for i in range(len(result.targets))
@@ -97,6 +106,18 @@ def rewards_json(
         "warning": synthetic_warning(model),
         "timings_ms": timings,
     }
+
+
+def rewards_values(result: RewardResult, task: RewardsTask) -> int:
+    """How many numbers the rewards answer carries (its size, before it is built)."""
+    values = result.rewards.size
+    if task.options.return_maps:
+        values += result.maps.size
+    if result.embeddings is not None:
+        values += result.embeddings.size
+    for top in result.top_words or ():
+        values += top.indices.size + top.probs.size
+    return values
 
 
 def rewards_msgpack(
@@ -163,25 +184,41 @@ def targets_response(resolution: Resolution) -> TargetsResponse:
     )
 
 
-def reply(
+def _body(
+    payload_of: Callable[[], dict[str, Any]],
+    warnings: list[str] | None,
+    dump: Callable[[dict[str, Any]], bytes],
+) -> bytes:
+    payload = payload_of()
+    if warnings is not None:
+        payload["warnings"] = warnings
+    return dump(payload)
+
+
+async def reply(
     request: Request,
     json_payload: Callable[[], dict[str, Any]],
     msgpack_payload: Callable[[], dict[str, Any]],
     model: ModelInfo,
     *,
+    service: RewardService,
+    values: int = 0,
     warnings: list[str] | None = None,
 ) -> Response:
     """Answer in the format the caller's ``Accept`` asks for, with the model headers.
 
     ``json_payload`` / ``msgpack_payload`` are called with no arguments; only the chosen one
     is built. ``warnings`` (responses about frames: ``[]`` when there is nothing to say) is the
-    payload's ``warnings`` field in both formats.
+    payload's ``warnings`` field in both formats. A JSON answer of ``values`` numbers from
+    ``JSON_OFF_LOOP_VALUES`` on is built and dumped on the service's decoding threads (nested
+    lists of every number; the msgpack one is a few byte blocks, cheap anywhere).
     """
     headers = model_headers(model)
-    binary = wants_msgpack(request.headers.get("accept"))
-    payload = msgpack_payload() if binary else json_payload()
-    if warnings is not None:
-        payload["warnings"] = warnings
-    if binary:
-        return Response(pack_msgpack(payload), media_type=MEDIA_MSGPACK, headers=headers)
-    return JSONResponse(payload, headers=headers)
+    if wants_msgpack(request.headers.get("accept")):
+        body = _body(msgpack_payload, warnings, pack_msgpack)
+        return Response(body, media_type=MEDIA_MSGPACK, headers=headers)
+    if values >= JSON_OFF_LOOP_VALUES:
+        body = await service.in_decode_pool(_body, json_payload, warnings, dump_json)
+    else:
+        body = _body(json_payload, warnings, dump_json)
+    return Response(body, media_type=MEDIA_JSON, headers=headers)

@@ -393,3 +393,20 @@ def test_codecs_server_msgpack_results_decode_in_the_client(
     else:
         assert decoded.embeddings is None
     assert decoded.targets == targets and decoded.synthetic and decoded.timings_ms == {"total": 1.5}
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False, allow_infinity=False) | st.text(),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(), inner, max_size=4),
+    max_leaves=20,
+)
+
+
+@FAST
+@given(payload=st.dictionaries(st.text(), json_values, max_size=6))
+def test_codecs_dump_json_sends_what_json_response_would(payload: dict[str, Any]):
+    """The answer dumped item by item (so a thread building it yields the GIL) is byte for
+    byte Starlette's one-call ``JSONResponse`` rendering."""
+    from starlette.responses import JSONResponse
+
+    assert codecs.dump_json(payload) == JSONResponse(payload).body

@@ -44,10 +44,12 @@ async def embeddings(request: Request, service: ServiceDep, settings: SettingsDe
     outcome = await service.embeddings(frames)
     timings = {"decode": round((decoded_at - started) * 1000, 3), **outcome.timings_ms}
     model = service.model
-    return reply(
+    return await reply(
         request,
         partial(embeddings_payload, outcome.embeddings, model, timings, binary=False),
         partial(embeddings_payload, outcome.embeddings, model, timings, binary=True),
         model,
+        service=service,
+        values=outcome.embeddings.size,
         warnings=warnings,
     )

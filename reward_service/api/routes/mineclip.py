@@ -49,9 +49,10 @@ async def mineclip_rewards(request: Request, service: ServiceDep) -> Response:
         embeddings = embedding_windows_from_lists(parsed.embeddings)
         task = parsed
     rewards = await service.mineclip_rewards(embeddings, task.prompt, task.negative_prompts)
-    return reply(
+    return await reply(
         request,
         partial(mineclip_rewards_payload, rewards, model, binary=False),
         partial(mineclip_rewards_payload, rewards, model, binary=True),
         model,
+        service=service,
     )

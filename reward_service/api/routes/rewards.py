@@ -8,7 +8,7 @@ from typing import cast
 
 from fastapi import APIRouter, Request, Response
 
-from ..convert import reply, reward_options, rewards_json, rewards_msgpack
+from ..convert import reply, reward_options, rewards_json, rewards_msgpack, rewards_values
 from ..deps import ServiceDep, SettingsDep
 from ..errors import ERROR_RESPONSES
 from ..schemas import RewardsRequest, RewardsResponse, RewardsTask
@@ -51,10 +51,12 @@ async def rewards(request: Request, service: ServiceDep, settings: SettingsDep) 
     )
     timings = {"decode": round((decoded_at - started) * 1000, 3), **outcome.timings_ms}
     model = service.model
-    return reply(
+    return await reply(
         request,
         partial(rewards_json, outcome.result, task, model, timings),
         partial(rewards_msgpack, outcome.result, task, model, timings),
         model,
+        service=service,
+        values=rewards_values(outcome.result, task),
         warnings=warnings,
     )
