@@ -20,6 +20,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
 
 from . import __version__
+from .allocator import AllocatorTrimmer
 from .api import schemas
 from .api.auth import ApiKeyAuth
 from .api.errors import install_error_handlers
@@ -30,6 +31,7 @@ from .api.routes import ROUTERS
 from .backends.registry import backend_kind
 from .config import Settings
 from .engine import RewardEngine
+from .options import HEAP_CHECK_S, HEAP_MAX_FREE_BYTES
 from .service import RewardService, model_thread
 from .targets import LLMResolver, TargetResolver
 from .vocabulary import read_vocabulary_file
@@ -164,9 +166,11 @@ def create_app(
         metrics.attach(service)
         await service.start(warm_up=warm_up and not loaded.ready)
         app.state.service = service
+        trimmer = asyncio.create_task(AllocatorTrimmer(HEAP_MAX_FREE_BYTES, HEAP_CHECK_S).run())
         try:
             yield
         finally:
+            trimmer.cancel()
             log.info("shutting down: draining in-flight requests")
             await service.stop(drain_timeout_s=settings.shutdown_grace_s)
             app.state.service = None

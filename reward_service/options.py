@@ -169,6 +169,13 @@ REQUEST_PIXELS_PER_INPUT = 256
 RETRY_AFTER_S = 1.0
 """What ``Retry-After`` tells a caller refused as overloaded or not ready."""
 
+HEAP_MAX_FREE_BYTES = 64 * 1024 * 1024
+"""Free bytes the C allocator's heaps may keep resident before they are trimmed
+(:mod:`reward_service.allocator`): without a bound they keep the high-water mark of every burst
+of large requests or answers."""
+HEAP_CHECK_S = 10.0
+"""How often the heaps' free bytes are read."""
+
 JSON_OFF_LOOP_VALUES = 20_000
 """Numbers in a JSON answer (maps, embeddings, top words) from which it is built on a decoding
 thread instead of the event loop: a 256-frame answer with top words (10 MB) takes the loop
