@@ -118,14 +118,16 @@ class NginxProcess:
             *extra,
         ]
 
-    def start(self) -> NginxProcess:
+    def start(self, timeout_s: float = 10.0) -> NginxProcess:
+        """Start nginx; wait until ``/healthz`` answers through it (``timeout_s``: longer for
+        a slow upstream, such as Serve's proxy on a loaded machine)."""
         subprocess.run(self.command("-t"), check=True, capture_output=True)
         with (self.prefix / "stderr.log").open("ab") as log:
             self.process = subprocess.Popen(self.command(), stderr=log)
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             try:
-                httpx.get(self.url + "/healthz", timeout=1.0)
+                httpx.get(self.url + "/healthz", timeout=max(1.0, timeout_s / 10))
                 return self
             except httpx.TransportError:
                 time.sleep(0.05)

@@ -6,6 +6,10 @@
 # and micro-batcher; Serve's proxy routes to replicas that are loaded and warm. Settings are the
 # service's own (`settings:` here, or REWARD_SERVICE_* in `runtime_env.env_vars`); the other
 # args are Serve's (see reward_service/ray/builder.py: ServeArgs).
+# Serve's proxy has no header deadline or connection cap (its keep_alive_timeout_s and
+# request_timeout_s start once a request's headers are in): expose nginx in front of it, with
+# docker/nginx/reward-service.conf.template and `server <node>:8000;` as the upstream
+# (docs/deployment.md, "Hostile clients"; tests/ray/test_serve_proxy.py runs it).
 proxy_location: EveryNode
 http_options:
   host: 0.0.0.0

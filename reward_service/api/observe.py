@@ -7,6 +7,7 @@ single-frame request's server time, paid by every RL step.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import re
 import time
@@ -78,6 +79,11 @@ class RequestObserver:
         self.metrics.in_flight.inc()
         try:
             await self.app(scope, receive_watching, send_with_id)
+        except asyncio.CancelledError:
+            # Ray Serve's proxy cancels a replica's request when its client leaves (uvicorn
+            # says so with a disconnect message instead): the client's doing, too.
+            disconnected = True
+            raise
         finally:
             self.metrics.in_flight.dec()
             # No answer: the client left first (499), or the app raised before answering (500).

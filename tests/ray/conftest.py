@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -53,3 +54,15 @@ def serve_url(ray_cluster: None) -> str:
     port = free_port()
     serve.start(http_options={"host": "127.0.0.1", "port": port})
     return f"http://127.0.0.1:{port}"
+
+
+@contextmanager
+def deployed(args: dict[str, Any], name: str = APP_NAME) -> Iterator[None]:
+    """The service's Serve application (``build(args)``) as ``name`` at ``/``; deleted after."""
+    from reward_service.ray import build
+
+    serve.run(build(args), name=name, route_prefix="/")
+    try:
+        yield
+    finally:
+        serve.delete(name)

@@ -24,8 +24,7 @@ from reward_client import (
     RewardClient,
 )
 from reward_client.ray import RayRewardClient
-from reward_service.ray import build
-from tests.ray.conftest import APP_NAME, ray, serve, tiny_settings
+from tests.ray.conftest import APP_NAME, deployed, ray, tiny_settings
 
 pytestmark = pytest.mark.ray
 
@@ -41,15 +40,8 @@ def app(serve_url: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[st
     """The application, 2 replicas; yields the proxy's URL."""
     cache = tmp_path_factory.mktemp("ray-serve-cache")
     settings = tiny_settings(cache, limits={"max_frames_per_request": MAX_FRAMES})
-    serve.run(
-        build({"num_replicas": 2, "num_cpus": 0.5, "settings": settings}),
-        name=APP_NAME,
-        route_prefix="/",
-    )
-    try:
+    with deployed({"num_replicas": 2, "num_cpus": 0.5, "settings": settings}):
         yield serve_url
-    finally:
-        serve.delete(APP_NAME)
 
 
 @pytest.fixture
