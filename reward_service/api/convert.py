@@ -17,13 +17,20 @@ from typing import Any
 
 import numpy as np
 from fastapi import Request, Response
-from fastapi.responses import JSONResponse
 
 from ..engine import ModelInfo, RewardResult, TopWords
-from ..options import REWARD_OPTION_NAMES, RewardOptions
-from ..service import ServiceInfo
+from ..options import JSON_OFF_LOOP_VALUES, REWARD_OPTION_NAMES, RewardOptions
+from ..service import RewardService, ServiceInfo
 from ..targets import Resolution
-from .codecs import MEDIA_MSGPACK, float32_field, pack_msgpack, uint16_field, wants_msgpack
+from .codecs import (
+    MEDIA_JSON,
+    MEDIA_MSGPACK,
+    dump_json,
+    float32_field,
+    pack_msgpack,
+    uint16_field,
+    wants_msgpack,
+)
 from .schemas import (
     SYNTHETIC_WARNING,
     ModelInfoResponse,
@@ -199,16 +206,44 @@ def targets_response(resolution: Resolution) -> TargetsResponse:
     )
 
 
-def reply(
-    request: Request, payload: Callable[[WireForm], dict[str, Any]], model: ModelInfo
+def rewards_values(result: RewardResult, return_maps: bool) -> int:
+    """How many numbers the rewards answer carries (its size, before it is built)."""
+    values = result.rewards.size
+    if return_maps:
+        values += result.maps.size
+    if result.embeddings is not None:
+        values += result.embeddings.size
+    for top in result.top_words or ():
+        values += top.indices.size + top.probs.size
+    return values
+
+
+def _json_body(payload: Callable[[WireForm], dict[str, Any]]) -> bytes:
+    return dump_json(payload(JSON))
+
+
+async def reply(
+    request: Request,
+    payload: Callable[[WireForm], dict[str, Any]],
+    model: ModelInfo,
+    *,
+    service: RewardService,
+    values: int = 0,
 ) -> Response:
     """Answer in the format the caller's ``Accept`` asks for, with the model headers.
 
     ``payload`` (one of the conversions above, its other arguments bound) is built once, in
-    the chosen form.
+    the chosen form. A JSON answer of ``values`` numbers from ``JSON_OFF_LOOP_VALUES`` on is
+    built and dumped on the service's decoding threads (nested lists of every number, dumped
+    item by item so the thread yields the GIL; the msgpack one is a few byte blocks, cheap
+    anywhere).
     """
     headers = model_headers(model)
     if wants_msgpack(request.headers.get("accept")):
         body = pack_msgpack(payload(MSGPACK))
         return Response(body, media_type=MEDIA_MSGPACK, headers=headers)
-    return JSONResponse(payload(JSON), headers=headers)
+    if values >= JSON_OFF_LOOP_VALUES:
+        body = await service.in_decode_pool(_json_body, payload)
+    else:
+        body = _json_body(payload)
+    return Response(body, media_type=MEDIA_JSON, headers=headers)

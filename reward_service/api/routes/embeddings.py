@@ -44,8 +44,8 @@ async def embeddings(request: Request, service: ServiceDep, settings: SettingsDe
     _, frames, decoded_at, warnings = await read_frames_request(
         request, service, settings, EmbeddingsRequest, EmbeddingsTask
     )
-    payload = await embedded(service, frames, decoded_at - started, warnings)
-    return reply(request, payload, service.model)
+    payload, values = await embedded(service, frames, decoded_at - started, warnings)
+    return await reply(request, payload, service.model, service=service, values=values)
 
 
 async def embeddings_by_handle(service: RewardService, frames: Any) -> dict[str, Any]:
@@ -53,14 +53,16 @@ async def embeddings_by_handle(service: RewardService, frames: Any) -> dict[str,
     array [N, H, W, 3], answered in the handle's form."""
     started = time.perf_counter()
     decoded, decoded_at, warnings = await decode_request_frames(service, array_block(frames))
-    payload = await embedded(service, decoded, decoded_at - started, warnings)
+    payload, _ = await embedded(service, decoded, decoded_at - started, warnings)
     return payload(HANDLE)
 
 
 async def embedded(
     service: RewardService, frames: Any, decode_s: float, warnings: list[str]
-) -> Callable[[WireForm], dict[str, Any]]:
-    """Embed the decoded frames → their reply, in whichever form."""
+) -> tuple[Callable[[WireForm], dict[str, Any]], int]:
+    """Embed the decoded frames → (their reply, in whichever form; how many numbers it
+    carries)."""
     outcome = await service.embeddings(frames)
     timings = {"decode": round(decode_s * 1000, 3), **outcome.timings_ms}
-    return partial(embeddings_payload, outcome.embeddings, service.model, timings, warnings)
+    payload = partial(embeddings_payload, outcome.embeddings, service.model, timings, warnings)
+    return payload, int(outcome.embeddings.size)

@@ -10,7 +10,7 @@ from typing import Any, cast
 from fastapi import APIRouter, Request, Response
 
 from ...service import RewardService
-from ..convert import HANDLE, WireForm, reply, reward_options, rewards_payload
+from ..convert import HANDLE, WireForm, reply, reward_options, rewards_payload, rewards_values
 from ..deps import ServiceDep, SettingsDep, validate
 from ..errors import ERROR_RESPONSES
 from ..schemas import RewardsRequest, RewardsResponse, RewardsTask
@@ -43,8 +43,8 @@ async def rewards(request: Request, service: ServiceDep, settings: SettingsDep) 
         request, service, settings, RewardsRequest, RewardsTask
     )
     task = cast(RewardsTask, parsed)  # RewardsRequest is a RewardsTask with its frames
-    payload = await scored(service, task, frames, decoded_at - started, warnings)
-    return reply(request, payload, service.model)
+    payload, values = await scored(service, task, frames, decoded_at - started, warnings)
+    return await reply(request, payload, service.model, service=service, values=values)
 
 
 async def rewards_by_handle(
@@ -55,14 +55,15 @@ async def rewards_by_handle(
     started = time.perf_counter()
     parsed = validate(RewardsTask, {**task, "options": options or {}})
     decoded, decoded_at, warnings = await decode_request_frames(service, array_block(frames))
-    payload = await scored(service, parsed, decoded, decoded_at - started, warnings)
+    payload, _ = await scored(service, parsed, decoded, decoded_at - started, warnings)
     return payload(HANDLE)
 
 
 async def scored(
     service: RewardService, task: RewardsTask, frames: Any, decode_s: float, warnings: list[str]
-) -> Callable[[WireForm], dict[str, Any]]:
-    """Score the decoded frames of a validated task → its reply, in whichever form."""
+) -> tuple[Callable[[WireForm], dict[str, Any]], int]:
+    """Score the decoded frames of a validated task → (its reply, in whichever form; how many
+    numbers it carries)."""
     outcome = await service.rewards(
         frames,
         targets=task.target if task.target is not None else task.targets,
@@ -72,7 +73,7 @@ async def scored(
         top_words=task.options.top_words,
     )
     timings = {"decode": round(decode_s * 1000, 3), **outcome.timings_ms}
-    return partial(
+    payload = partial(
         rewards_payload,
         outcome.result,
         task.options.return_maps,
@@ -80,3 +81,4 @@ async def scored(
         timings,
         warnings,
     )
+    return payload, rewards_values(outcome.result, task.options.return_maps)
