@@ -1,19 +1,21 @@
-"""Shared fixtures: golden arrays, real frames, full-size and tiny models.
+"""Shared fixtures: golden arrays, real frames, full-size and tiny models; the ``slow`` lint.
 
-Markers are given here by what a test uses, not by decorating tests one by one:
+Marks:
 
-* ``golden`` — everything under ``tests/golden/`` (full-size model compared with the goldens).
-* ``slow`` — everything the fast loop (``python -m pytest -q -m "not slow"``) leaves out: the
-  suites of real processes and full-size models (``SLOW_SUITES``), any test that uses a real
-  server or the full-size model through a fixture (``SLOW_FIXTURES``), the ``server`` half of
-  the contract tests parametrised over ``api``, and the few tests that start a process by
-  themselves (``SLOW_TESTS``, or ``@pytest.mark.slow`` where the test is). What stays is every
-  unit test and one in-process (ASGI) contract pass.
+* ``golden`` — everything under ``tests/golden/`` (full-size model compared with the goldens),
+  given here by directory.
+* ``slow`` — everything the fast loop (``python -m pytest -q -m "not slow"``) leaves out. Each slow
+  test says so where it is written: ``@pytest.mark.slow``, a module's ``pytestmark``, or
+  ``pytest.param(..., marks=pytest.mark.slow)`` (the ``server`` half of the contract tests'
+  ``api``). Collection checks it (:func:`unmarked_slow`): a test that starts a process (its code
+  or a fixture it uses contains one of ``PROCESS_MARKERS``), uses the full-size model
+  (``FULL_MODEL_FIXTURES``), runs against the real server through ``api``, or lives in one of
+  the all-slow suites (``SLOW_SUITES``) and is not marked slow fails the collection, by name.
+  What the fast loop keeps is every unit test and one in-process (``TestClient``) contract pass.
 """
 
 from __future__ import annotations
 
-import fnmatch
 import functools
 import inspect
 import json
@@ -24,8 +26,8 @@ import numpy as np
 import pytest
 import torch
 
-TESTS = Path(__file__).parent
-DATA = TESTS / "data"
+from tests.paths import DATA, TESTS
+
 GOLDEN_DIR = DATA / "mineclip_reference"
 FRAMES_DIR = DATA / "frames"
 
@@ -33,23 +35,9 @@ torch.set_num_threads(min(2, torch.get_num_threads()))
 
 
 SLOW_SUITES = {"golden", "e2e", "reliability", "deploy", "ray", "browser"}
-SLOW_FIXTURES = {
-    "server",  # e2e: a `reward-service serve` subprocess
-    "server_url",
-    "server_api",
-    "server_factory",
-    "full_model",  # the full-size MineCLIP
-    "full_engine",
-}
+"""Suites whose every test is slow (the fast loop does not even import them)."""
 
-
-SLOW_TESTS = (
-    # tests that start a process without a fixture saying so (fnmatch patterns on node ids)
-    # `reward-service serve` in a subprocess (ServerProcess, _serve_exits)
-    "tests/test_cli.py::test_cli_serve_*checkpoint*",
-    # a fuzz test: 600 loads of byte-flipped checkpoints, the longest unit test left
-    "tests/test_checkpoint.py::test_load_model_corrupted_files_always_raise_checkpoint_error*",
-)
+FULL_MODEL_FIXTURES = {"full_model", "full_engine"}
 
 
 PROCESS_MARKERS = ("ServerProcess(", "subprocess.", "sys.executable")
@@ -77,19 +65,32 @@ def source_of(function: object) -> str | None:
         return None
 
 
-def is_slow(item: pytest.Item) -> bool:
-    """Whether ``item`` needs a real server process or the full-size model."""
-    suite = Path(str(item.fspath)).relative_to(TESTS).parts[:-1]
-    if set(suite) & SLOW_SUITES or item.get_closest_marker("slow"):
-        return True
-    if any(fnmatch.fnmatchcase(item.nodeid, pattern) for pattern in SLOW_TESTS):
-        return True
-    if set(getattr(item, "fixturenames", ())) & SLOW_FIXTURES:
-        return True
-    if any(marker in source for source in own_sources(item) for marker in PROCESS_MARKERS):
-        return True
+def slow_reason(item: pytest.Item) -> str | None:
+    """Why ``item`` must be marked slow (it needs a real process or the full-size model), or
+    ``None`` where nothing shows it. Tests that are slow for other reasons (a long fuzz loop, a
+    helper that starts the process) are marked all the same; this finds only what it can see."""
+    suite = set(Path(str(item.fspath)).resolve().relative_to(TESTS).parts[:-1]) & SLOW_SUITES
+    if suite:
+        return f"in tests/{min(suite)}/, a suite the fast loop does not import"
+    full_model = set(getattr(item, "fixturenames", ())) & FULL_MODEL_FIXTURES
+    if full_model:
+        return f"uses the full-size model ({', '.join(sorted(full_model))})"
     callspec = getattr(item, "callspec", None)
-    return callspec is not None and callspec.params.get("api") == "server"
+    if callspec is not None and callspec.params.get("api") == "server":
+        return "runs against a real server (api=server)"
+    for marker in PROCESS_MARKERS:
+        if any(marker in source for source in own_sources(item)):
+            return f"starts a process ({marker!r} in its code or a fixture's)"
+    return None
+
+
+def unmarked_slow(items: list[pytest.Item]) -> list[str]:
+    """``nodeid: reason`` for every item :func:`slow_reason` calls slow that is not marked so."""
+    return [
+        f"{item.nodeid}: {reason}"
+        for item in items
+        if not item.get_closest_marker("slow") and (reason := slow_reason(item)) is not None
+    ]
 
 
 FAST_LOOP_EXPRESSIONS = {"not slow", "not golden and not slow", "not slow and not golden"}
@@ -100,17 +101,28 @@ def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool 
     imports (schemathesis, ray, the browser) cost more than many of the fast tests. The tests
     selected are the same; the full suite still collects everything."""
     fast_loop = " ".join(str(config.option.markexpr).split()) in FAST_LOOP_EXPRESSIONS
-    if fast_loop and collection_path.parent == TESTS and collection_path.name in SLOW_SUITES:
+    if (
+        fast_loop
+        and collection_path.parent.resolve() == TESTS
+        and collection_path.name in SLOW_SUITES
+    ):
         return True
     return None
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark ``golden`` by directory, and fail the collection on any unmarked slow test (this
+    runs before ``-m`` deselects: the fast loop checks every test it imported)."""
     for item in items:
         if "golden" in Path(str(item.fspath)).parts:
             item.add_marker(pytest.mark.golden)
-        if is_slow(item):
-            item.add_marker(pytest.mark.slow)
+    unmarked = unmarked_slow(items)
+    if unmarked:
+        raise pytest.UsageError(
+            "tests that start a process or load the full-size model must be marked slow "
+            "(@pytest.mark.slow or the module's pytestmark; see tests/conftest.py):\n  "
+            + "\n  ".join(unmarked)
+        )
 
 
 @pytest.fixture(scope="session")

@@ -10,7 +10,7 @@ import re
 from pathlib import Path
 
 from bench.report import holding, markdown_files
-from tests.servers import REPO
+from tests.paths import REPO
 
 __all__ = ["REPO", "anchors", "code_blocks", "holding", "markdown_files", "relative_links"]
 

@@ -18,9 +18,9 @@ from typing import Any
 import httpx
 
 from reward_service.testing import ServerProcess, free_port, unix_socket_accepts
+from tests.paths import REPO
 
 __all__ = [
-    "REPO",
     "NginxProcess",
     "QuietHTTPServer",
     "ServerProcess",
@@ -29,8 +29,6 @@ __all__ = [
     "render_nginx_template",
     "unix_socket_accepts",
 ]
-
-REPO = Path(__file__).resolve().parent.parent
 
 
 class QuietHTTPServer(ThreadingHTTPServer):

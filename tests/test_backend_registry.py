@@ -24,7 +24,7 @@ from reward_service.backends.registry import (
 )
 from reward_service.config import Settings
 from reward_service.errors import InvalidInputError
-from tests.servers import REPO
+from tests.paths import REPO
 
 
 def test_backend_registry_rows_name_modules_with_check_and_build() -> None:

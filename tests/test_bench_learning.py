@@ -1,7 +1,7 @@
 """The learning bench's ground-truth arm (``bench/learning.py``): the upper bound is only an upper
 bound if its map sits where the object is and its reward is the service's focal reward.
 
-The end-to-end smoke test (``--quick``) starts a real server, so conftest marks it slow.
+The end-to-end smoke test (``--quick``) starts a real server, so it is marked slow.
 """
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from bench.learning import TASKS, LabelledDoom, TruthFocalVecEnv
 from reward_service.labelled.episodes import patch_fractions
+from tests.paths import REPO
 
 GRID = (15, 20)  # 240×320 frames in 16-pixel patches
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def square(top: int, left: int, size: int = 32) -> np.ndarray:
@@ -109,13 +109,14 @@ def test_labelled_doom_puts_the_cacodemon_where_vizdoom_says_it_is():
     assert np.all(obs["truth"] <= within + 1e-6)
 
 
+@pytest.mark.slow
 def test_bench_learning_quick_runs_every_arm_end_to_end(tmp_path: Path):
     """``python -m bench.learning --quick``: a real server, the three arms, one PPO update each;
     every step of the model arm was rewarded by the service, no other arm's."""
     out = tmp_path / "learning.json"
     done = subprocess.run(
         [sys.executable, "-m", "bench.learning", "--quick", "--out", str(out)],
-        cwd=ROOT,
+        cwd=REPO,
         capture_output=True,
         text=True,
         timeout=600,

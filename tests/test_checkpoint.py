@@ -514,6 +514,7 @@ def test_load_model_trusted_garbage_file_raises_checkpoint_error(tmp_path: Path)
         load_model(path, config=TINY, expected_md5=md5_of(path))
 
 
+@pytest.mark.slow  # a fuzz test: 600 loads of byte-flipped checkpoints
 @pytest.mark.parametrize("legacy", [False, True], ids=["zip", "legacy"])
 def test_load_model_corrupted_files_always_raise_checkpoint_error(
     tmp_path: Path, legacy: bool

@@ -24,9 +24,9 @@ from pydantic import BaseModel
 from reward_service.cli import build_parser, env_name, main, settings_flags, settings_from_args
 from reward_service.config import Settings
 from tests.conftest import FRAMES_DIR
+from tests.paths import REPO
 from tests.servers import QuietHTTPServer, ServerProcess, free_port
 
-REPO = Path(__file__).resolve().parent.parent
 OPENAPI = REPO / "openapi.yaml"
 TINY_FLAGS = ["--checkpoint", "synthetic:0", "--model-preset", "tiny"]
 
@@ -357,6 +357,7 @@ def _serve_exits(tmp_path: Path, checkpoint: str, *flags: str, as_nobody: bool =
     return subprocess.run(command, capture_output=True, text=True, timeout=120, cwd=REPO, env=env)
 
 
+@pytest.mark.slow  # `reward-service serve` in a subprocess (_serve_exits)
 @pytest.mark.parametrize(
     ("checkpoint", "flags", "expected"),
     [
@@ -377,6 +378,7 @@ def test_cli_serve_bad_checkpoint_is_one_line_and_exit_2(tmp_path, checkpoint, f
     assert expected.format(tmp=tmp_path) in result.stderr
 
 
+@pytest.mark.slow  # `reward-service serve` in a subprocess (_serve_exits)
 def test_cli_serve_unreadable_checkpoint_is_one_line_and_exit_2(tmp_path):
     checkpoint = tmp_path / "attn.pth"
     checkpoint.write_bytes(b"weights")
@@ -388,6 +390,7 @@ def test_cli_serve_unreadable_checkpoint_is_one_line_and_exit_2(tmp_path):
     assert f"error: cannot read checkpoint {checkpoint}: Permission denied" in result.stderr
 
 
+@pytest.mark.slow  # `reward-service serve` in a subprocess (_serve_exits)
 def test_cli_serve_checkpoint_failing_to_load_is_one_error_line_and_exit_2(tmp_path):
     """Past the check (unknown md5 allowed), the load itself fails inside the lifespan."""
     checkpoint = tmp_path / "corrupt.pth"
@@ -399,6 +402,7 @@ def test_cli_serve_checkpoint_failing_to_load_is_one_error_line_and_exit_2(tmp_p
     assert last.startswith(f"error: cannot read checkpoint {checkpoint}"), result.stderr
 
 
+@pytest.mark.slow
 def test_cli_serve_good_synthetic_checkpoint_still_starts(tmp_path):
     server = ServerProcess(tmp_path).start()
     try:

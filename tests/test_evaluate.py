@@ -36,6 +36,7 @@ def served_maps(url: str, frames: np.ndarray, word: str) -> np.ndarray:
     return np.array([r["map"] for r in response.json()["results"]])
 
 
+@pytest.mark.slow
 def test_evaluate_end_to_end_against_a_real_openclip_server(tmp_path: Path, capsys):
     cache = tmp_path / "cache"
     cache.mkdir()

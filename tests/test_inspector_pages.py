@@ -5,27 +5,22 @@ The browser itself is tests/browser; these check what is served and who may load
 
 from __future__ import annotations
 
-import asyncio
 import re
 from pathlib import Path
 from typing import Any
 
-import httpx
-
 from reward_service.app import create_app
 from tests.contract.conftest import make_settings, serve_in_process
+from tests.paths import REPO
 
-STATIC = Path(__file__).resolve().parent.parent / "reward_service/static/inspector"
+STATIC = REPO / "reward_service/static/inspector"
 
 
 def fetch_all(engine: Any, cache_dir: Path, paths: list[str], **settings: Any) -> list[Any]:
-    async def main() -> list[httpx.Response]:
-        app = create_app(make_settings(cache_dir, **settings), engine=engine)
-        async with serve_in_process(app) as client:
-            responses = [await client.get(path) for path in paths]
-            return [*responses, app.openapi()]
-
-    return asyncio.run(main())
+    app = create_app(make_settings(cache_dir, **settings), engine=engine)
+    with serve_in_process(app) as client:
+        responses = [client.get(path) for path in paths]
+        return [*responses, app.openapi()]
 
 
 def test_pages_are_served_from_the_package(tiny_engine, tmp_path) -> None:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.servers import REPO
+from tests.paths import REPO
 
 PACKAGE = REPO / "reward_service"
 CLIENT = REPO / "client" / "reward_client"

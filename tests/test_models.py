@@ -436,6 +436,7 @@ def test_served_bf16_leaves_the_text_tower_in_float32(model: MineCLIP) -> None:
     assert torch.equal(model.encode_text(ids), before)
 
 
+@pytest.mark.slow
 def test_models_do_not_import_the_downloader() -> None:
     """The loader needs only the official digest (models/digest.py), not httpx or tqdm."""
     import subprocess

@@ -4,17 +4,14 @@ file "out of date"."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from reward_service.cli import main, repository_openapi_path
-
-REPO = Path(__file__).resolve().parent.parent
+from tests.paths import DATA, REPO
 
 
 def test_openapi_command_writes_the_checkout_contract_from_a_subdirectory(
     tmp_path, monkeypatch, capsys
 ) -> None:
-    assert repository_openapi_path(REPO / "tests" / "data") == REPO / "openapi.yaml"
+    assert repository_openapi_path(DATA) == REPO / "openapi.yaml"
     checkout = tmp_path / "checkout"
     (checkout / "docs").mkdir(parents=True)
     (checkout / "pyproject.toml").write_text('[project]\nname = "reward-service"\n')

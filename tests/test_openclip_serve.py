@@ -28,9 +28,10 @@ from reward_service.config import Settings
 from reward_service.errors import CheckpointError
 from reward_service.models.digest import file_md5
 from reward_service.testing import ServerProcess, free_port
-from tests.servers import REPO
+from tests.paths import REPO
 
 
+@pytest.mark.slow
 def test_openclip_served_over_http(tmp_path: Path) -> None:
     """A real ``reward-service serve --backend openclip:<tiny arch> --input-size 48x96
     --vocabulary-file ...``: /v1/model names the backend, its grid and input size; maps of

@@ -121,8 +121,6 @@ def test_overlay_colour_bar_names_the_auto_range() -> None:
 def test_visualize_scale_auto_draws_the_stretched_map(tiny_engine, tmp_path) -> None:
     """``/v1/visualize`` with ``scale=auto`` draws the engine's map under auto scaling (and the
     default stays absolute): the request field reaches the drawing."""
-    import asyncio
-
     import cv2
 
     from reward_service.app import create_app
@@ -139,22 +137,19 @@ def test_visualize_scale_auto_draws_the_stretched_map(tiny_engine, tmp_path) -> 
             synthetic=True, map_scale=map_scale,
         )  # fmt: skip
 
-    async def fetch(client, **extra) -> np.ndarray:
+    def fetch(client, **extra) -> np.ndarray:
         body = {"frame": png_frame(frame), "target": "cow", **extra}
-        response = await client.post("/v1/visualize", json=body)
+        response = client.post("/v1/visualize", json=body)
         assert response.status_code == 200, response.text
         bgr = cv2.imdecode(np.frombuffer(response.content, np.uint8), cv2.IMREAD_COLOR)
         return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
-    async def main() -> tuple[np.ndarray, np.ndarray, int]:
-        app = create_app(make_settings(tmp_path), engine=tiny_engine)
-        async with serve_in_process(app) as client:
-            bad = await client.post(
-                "/v1/visualize", json={"frame": png_frame(frame), "target": "cow", "scale": "log"}
-            )
-            return await fetch(client, scale="auto"), await fetch(client), bad.status_code
-
-    auto, default, bad_status = asyncio.run(main())
+    app = create_app(make_settings(tmp_path), engine=tiny_engine)
+    with serve_in_process(app) as client:
+        bad = client.post(
+            "/v1/visualize", json={"frame": png_frame(frame), "target": "cow", "scale": "log"}
+        )
+        auto, default, bad_status = fetch(client, scale="auto"), fetch(client), bad.status_code
     below = slice(22, None)
     assert (auto[below] != expected("auto")[below]).any(axis=-1).mean() < 0.001
     assert (default[below] != expected("absolute")[below]).any(axis=-1).mean() < 0.001

@@ -23,7 +23,8 @@ from pathlib import Path
 import pytest
 
 from tests.markdown import markdown_files
-from tests.servers import REPO, ServerProcess, free_port
+from tests.paths import REPO
+from tests.servers import ServerProcess, free_port
 
 
 @dataclass(frozen=True)

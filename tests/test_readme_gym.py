@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.servers import REPO, ServerProcess
+from tests.paths import REPO
+from tests.servers import ServerProcess
 
 README = (REPO / "README.md").read_text()
 

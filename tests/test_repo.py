@@ -12,7 +12,8 @@ import pytest
 
 from reward_service.cli import settings_table
 from tests.markdown import anchors, code_blocks, holding, markdown_files, relative_links
-from tests.servers import REPO, ServerProcess
+from tests.paths import REPO
+from tests.servers import ServerProcess
 
 README = (REPO / "README.md").read_text()
 GUIDE_MAX_LINES = 350  # the README is a guide; reference material lives in docs/*.md
@@ -156,12 +157,13 @@ def test_repo_readme_client_and_curl_examples_run_against_a_server(
         assert '"target":"cow"' in result.stdout and '"synthetic":true' in result.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "command",
     [
         ["ruff", "check", "."],
         ["ruff", "format", "--check", "."],
-        pytest.param(["mypy", "reward_service", "client/reward_client"], marks=pytest.mark.slow),
+        ["mypy", "reward_service", "client/reward_client"],
     ],
     ids=["ruff-check", "ruff-format", "mypy"],
 )
@@ -193,17 +195,27 @@ def test_repo_readme_performance_sections_are_rendered_from_the_committed_bench_
 
 
 class FakeItem:
-    """What ``tests.conftest.is_slow`` reads of a collected pytest item."""
+    """What ``tests.conftest.slow_reason`` reads of a collected pytest item: its path, fixtures
+    (name → the fixture's function), ``api`` parameter, test function and ``slow`` mark."""
 
     def __init__(
-        self, nodeid: str, fixtures: tuple[str, ...] = (), api: str | None = None, function=None
+        self, nodeid: str, fixtures=None, api: str | None = None, function=None, marked=False
     ):
-        self.nodeid, self.fixturenames, self.function = nodeid, list(fixtures), function
+        fixtures = fixtures or {}
+        self.nodeid, self.function, self.marked = nodeid, function, marked
+        self.fixturenames = list(fixtures)
+        definitions = {name: [FakeFixtureDef(func)] for name, func in fixtures.items()}
+        self._fixtureinfo = type("FixtureInfo", (), {"name2fixturedefs": definitions})
         self.fspath = REPO / nodeid.split("::")[0]
         self.callspec = None if api is None else type("CallSpec", (), {"params": {"api": api}})
 
-    def get_closest_marker(self, name: str) -> None:
-        return None
+    def get_closest_marker(self, name: str):
+        return pytest.mark.slow.mark if self.marked and name == "slow" else None
+
+
+class FakeFixtureDef:
+    def __init__(self, func) -> None:
+        self.func = func
 
 
 def starts_a_server(tmp_path):
@@ -215,26 +227,44 @@ def is_plain():
     assert sum([1, 2]) == 3
 
 
+CONTRACT = "tests/contract/test_api.py"
+
+
 @pytest.mark.parametrize(
     ("item", "slow"),
     [
-        (FakeItem("tests/test_focal.py::test_kernel", ("tiny_engine",)), False),
-        (FakeItem("tests/contract/test_api.py::test_rewards[asgi]", ("api",), "asgi"), False),
-        (FakeItem("tests/contract/test_api.py::test_rewards[server]", ("api",), "server"), True),
-        (FakeItem("tests/contract/test_api.py::test_stream", ("server_url",)), True),
-        (FakeItem("tests/test_engine.py::test_full", ("full_engine",)), True),
+        (FakeItem("tests/test_focal.py::test_kernel", {"tiny_engine": is_plain}), False),
+        (FakeItem(f"{CONTRACT}::test_rewards[asgi]", {"api": is_plain}, "asgi"), False),
+        (FakeItem(f"{CONTRACT}::test_rewards[server]", {"api": is_plain}, "server"), True),
+        (FakeItem(f"{CONTRACT}::test_stream", {"server_url": starts_a_server}), True),
+        (FakeItem("tests/test_engine.py::test_full", {"full_engine": is_plain}), True),
         (FakeItem("tests/reliability/test_auth.py::test_keys"), True),
         (FakeItem("tests/e2e/test_uds.py::test_uds"), True),
         (FakeItem("tests/golden/test_golden_model.py::test_vision"), True),
-        (FakeItem("tests/test_cli.py::test_cli_serve_bad_checkpoint_is_one_line[directory]"), True),
-        (FakeItem("tests/test_cli.py::test_cli_serve_without_weights_explains"), False),
         (FakeItem("tests/test_x.py::test_serves", function=starts_a_server), True),
         (FakeItem("tests/test_x.py::test_plain", function=is_plain), False),
     ],
     ids=lambda value: value.nodeid if isinstance(value, FakeItem) else None,
 )
-def test_repo_fast_loop_leaves_out_processes_and_the_full_model(item, slow):
-    """``-m "not slow"`` keeps unit tests and the in-process contract pass, nothing else."""
-    from tests.conftest import is_slow
+def test_repo_slow_lint_sees_processes_the_full_model_and_the_slow_suites(item, slow):
+    """What ``-m "not slow"`` must leave out: a real process, the full-size model, the real
+    server half of ``api``, the all-slow suites; unit tests and the in-process pass stay."""
+    from tests.conftest import slow_reason
 
-    assert is_slow(item) is slow
+    assert (slow_reason(item) is not None) is slow
+
+
+def test_repo_slow_lint_names_only_the_unmarked_slow_tests():
+    """Collection fails with this list: a process-starting test without the mark is named; the
+    same test marked slow, a marked suite test and a plain test are not."""
+    from tests.conftest import PROCESS_MARKERS, unmarked_slow
+
+    items = [
+        FakeItem("tests/test_x.py::test_serves", function=starts_a_server),
+        FakeItem("tests/test_x.py::test_serves_marked", function=starts_a_server, marked=True),
+        FakeItem("tests/test_x.py::test_plain", function=is_plain),
+        FakeItem("tests/e2e/test_uds.py::test_uds", marked=True),
+    ]
+    # the marker is not spelled out: this test's own source would then call it slow
+    reason = f"starts a process ({PROCESS_MARKERS[0]!r} in its code or a fixture's)"
+    assert unmarked_slow(items) == [f"tests/test_x.py::test_serves: {reason}"]

@@ -39,10 +39,10 @@ from reward_service.targets import (
 )
 from reward_service.targets import general_words as gw
 from reward_service.targets.llm import parse_answer
+from tests.paths import DATA, REPO
 from tests.servers import QuietHTTPServer
 
-ROOT = Path(__file__).resolve().parents[1]
-CASES = ROOT / "tests/data/target_resolution/public.jsonl"
+CASES = DATA / "target_resolution/public.jsonl"
 API_KEY = "sk-test-secret-123"
 
 
@@ -313,6 +313,7 @@ def test_targets_general_never_answers_a_non_noun(general_resolver: TargetResolv
     assert answered > 500  # the strings do name objects often enough to test something
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("domain", "loads"), [("minecraft", False), ("general", True)])
 def test_targets_lexicon_loads_only_for_the_general_rules(domain: str, loads: bool) -> None:
     """MineCLIP's rules never pay for the English lexicon; the general rules read it lazily."""
@@ -322,7 +323,7 @@ def test_targets_lexicon_loads_only_for_the_general_rules(domain: str, loads: bo
         "print('lemminflect' in sys.modules)"
     )
     out = subprocess.run(
-        [sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=120
+        [sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=120
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split()[-1] == str(loads)
@@ -460,7 +461,7 @@ def test_targets_doctests() -> None:
 
 
 def test_targets_bench_script_writes_json(tmp_path: Path, capsys, cases: list[dict]) -> None:
-    spec = importlib.util.spec_from_file_location("eval_targets", ROOT / "bench/eval_targets.py")
+    spec = importlib.util.spec_from_file_location("eval_targets", REPO / "bench/eval_targets.py")
     assert spec is not None and spec.loader is not None
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)

@@ -164,6 +164,9 @@ def _handler(state: FileServer) -> type[BaseHTTPRequestHandler]:
 
 @pytest.fixture
 def server(tmp_path: Path) -> Iterator[FileServer]:
+    """A stand-in weights mirror in a thread, serving 2.5 MB of random bytes. The tests on it are
+    marked slow: the fast loop left them out before the marks were written out (their fixture
+    shares its name with e2e's server process), and a few download the file several times."""
     payload = os.urandom(2_500_000 + 12_345)  # odd size: catches off-by-one in range maths
     served = tmp_path / "srv" / "attn.pth"
     served.parent.mkdir()
@@ -206,6 +209,7 @@ def _leftovers(dest_dir: Path) -> list[str]:
     return sorted(p.name for p in dest_dir.iterdir()) if dest_dir.exists() else []
 
 
+@pytest.mark.slow
 def test_weights_fetch_fresh_download_verifies_md5(server: FileServer, dest_dir: Path) -> None:
     dest_dir = dest_dir / "created" / "on" / "demand"
     path = _fetch(server, dest_dir, progress=True)
@@ -217,6 +221,7 @@ def test_weights_fetch_fresh_download_verifies_md5(server: FileServer, dest_dir:
     assert "Range" not in server.requests[0]
 
 
+@pytest.mark.slow
 def test_weights_fetch_present_file_is_not_downloaded_again(
     server: FileServer, dest_dir: Path
 ) -> None:
@@ -227,6 +232,7 @@ def test_weights_fetch_present_file_is_not_downloaded_again(
     assert path.read_bytes() == server.payload
 
 
+@pytest.mark.slow
 def test_weights_fetch_present_file_with_wrong_md5_is_replaced(
     server: FileServer, dest_dir: Path
 ) -> None:
@@ -236,6 +242,7 @@ def test_weights_fetch_present_file_with_wrong_md5_is_replaced(
     assert path.read_bytes() == server.payload
 
 
+@pytest.mark.slow
 def test_weights_fetch_resumes_after_dropped_connection(server: FileServer, dest_dir: Path) -> None:
     server.drop_once = True
     path = _fetch(server, dest_dir)
@@ -248,6 +255,7 @@ def test_weights_fetch_resumes_after_dropped_connection(server: FileServer, dest
     assert _leftovers(dest_dir) == [OFFICIAL_ATTN_FILENAME]
 
 
+@pytest.mark.slow
 def test_weights_fetch_resumes_existing_part_file(server: FileServer, dest_dir: Path) -> None:
     (dest_dir / "attn.pth.part").write_bytes(server.payload[:1_000_000])
     path = _fetch(server, dest_dir)
@@ -255,6 +263,7 @@ def test_weights_fetch_resumes_existing_part_file(server: FileServer, dest_dir: 
     assert path.read_bytes() == server.payload
 
 
+@pytest.mark.slow
 def test_weights_fetch_complete_part_file_answered_416(server: FileServer, dest_dir: Path) -> None:
     (dest_dir / "attn.pth.part").write_bytes(server.payload)
     path = _fetch(server, dest_dir)
@@ -262,6 +271,7 @@ def test_weights_fetch_complete_part_file_answered_416(server: FileServer, dest_
     assert path.read_bytes() == server.payload
 
 
+@pytest.mark.slow
 def test_weights_fetch_server_ignoring_range_restarts_from_zero(
     server: FileServer, dest_dir: Path
 ) -> None:
@@ -272,6 +282,7 @@ def test_weights_fetch_server_ignoring_range_restarts_from_zero(
     assert path.read_bytes() == server.payload
 
 
+@pytest.mark.slow
 def test_weights_fetch_md5_mismatch_leaves_no_file(server: FileServer, dest_dir: Path) -> None:
     with pytest.raises(WeightsFetchError) as info:
         _fetch(server, dest_dir, md5="0" * 32)
@@ -280,12 +291,14 @@ def test_weights_fetch_md5_mismatch_leaves_no_file(server: FileServer, dest_dir:
     assert _leftovers(dest_dir) == []
 
 
+@pytest.mark.slow
 def test_weights_fetch_md5_none_skips_verification(server: FileServer, dest_dir: Path) -> None:
     path = _fetch(server, dest_dir, md5=None, filename="custom.pth")
     assert path.name == "custom.pth"
     assert path.read_bytes() == server.payload
 
 
+@pytest.mark.slow
 def test_weights_fetch_404_is_an_error_with_manual_hint(server: FileServer, dest_dir: Path) -> None:
     server.not_found = True
     with pytest.raises(WeightsFetchError) as info:
@@ -298,6 +311,7 @@ def test_weights_fetch_404_is_an_error_with_manual_hint(server: FileServer, dest
     assert _leftovers(dest_dir) == []
 
 
+@pytest.mark.slow
 def test_weights_fetch_html_page_is_an_error(server: FileServer, dest_dir: Path) -> None:
     server.html = True
     with pytest.raises(WeightsFetchError, match="HTML page"):
@@ -305,6 +319,7 @@ def test_weights_fetch_html_page_is_an_error(server: FileServer, dest_dir: Path)
     assert _leftovers(dest_dir) == []
 
 
+@pytest.mark.slow
 def test_weights_fetch_retries_500_then_succeeds(server: FileServer, dest_dir: Path) -> None:
     server.fail_first = 2
     path = _fetch(server, dest_dir, max_retries=3)
@@ -312,6 +327,7 @@ def test_weights_fetch_retries_500_then_succeeds(server: FileServer, dest_dir: P
     assert path.read_bytes() == server.payload
 
 
+@pytest.mark.slow
 def test_weights_fetch_gives_up_after_max_retries(server: FileServer, dest_dir: Path) -> None:
     server.fail_first = 10
     with pytest.raises(WeightsFetchError, match="after 3 attempts"):
@@ -330,6 +346,7 @@ def test_weights_fetch_unreachable_and_bad_urls_are_errors(tmp_path: Path) -> No
         fetch_weights(tmp_path, urls=["ftp://example.invalid/attn.pth"], progress=False)
 
 
+@pytest.mark.slow
 def test_weights_fetch_disk_error_is_an_error(server: FileServer, dest_dir: Path) -> None:
     blocker = dest_dir / "not_a_dir"
     blocker.write_bytes(b"")  # a file where the cache directory should go
@@ -349,6 +366,7 @@ def test_weights_fetch_default_path_and_md5_helper(tmp_path: Path) -> None:
 # ------------------------------------------------------------------- Google Drive's pages
 
 
+@pytest.mark.slow
 def test_weights_fetch_follows_drive_confirmation_page(server: FileServer, dest_dir: Path) -> None:
     path = _fetch(server, dest_dir, urls=[server.drive_url])
     assert path.read_bytes() == server.payload
@@ -363,6 +381,7 @@ def test_weights_fetch_follows_drive_confirmation_page(server: FileServer, dest_
     assert f"{DRIVE_COOKIE}=t" in server.requests[2]["Cookie"]
 
 
+@pytest.mark.slow
 def test_weights_fetch_drive_download_resumes_through_the_page(
     server: FileServer, dest_dir: Path
 ) -> None:
@@ -376,6 +395,7 @@ def test_weights_fetch_drive_download_resumes_through_the_page(
     assert f"{DRIVE_COOKIE}=t" in resumed["Cookie"]
 
 
+@pytest.mark.slow
 def test_weights_fetch_drive_wrong_md5_is_refused(server: FileServer, dest_dir: Path) -> None:
     with pytest.raises(WeightsFetchError) as info:
         _fetch(server, dest_dir, urls=[server.drive_url], md5="0" * 32)
@@ -384,6 +404,7 @@ def test_weights_fetch_drive_wrong_md5_is_refused(server: FileServer, dest_dir: 
     assert _leftovers(dest_dir) == []
 
 
+@pytest.mark.slow
 def test_weights_fetch_drive_quota_page_says_so(server: FileServer, dest_dir: Path) -> None:
     with pytest.raises(WeightsFetchError) as info:
         _fetch(server, dest_dir, urls=[f"{server.base}/quota?id={DRIVE_ID}"])
@@ -394,6 +415,7 @@ def test_weights_fetch_drive_quota_page_says_so(server: FileServer, dest_dir: Pa
     assert _leftovers(dest_dir) == []
 
 
+@pytest.mark.slow
 def test_weights_fetch_html_body_without_html_type_is_not_saved(
     server: FileServer, dest_dir: Path
 ) -> None:
@@ -407,6 +429,7 @@ def test_weights_fetch_html_body_without_html_type_is_not_saved(
 # --------------------------------------------------------------------- several sources
 
 
+@pytest.mark.slow
 def test_weights_fetch_tries_sources_in_order(server: FileServer, dest_dir: Path) -> None:
     quota = f"{server.base}/quota?id={DRIVE_ID}"
     missing = f"{server.base}/missing.pth"
@@ -416,6 +439,7 @@ def test_weights_fetch_tries_sources_in_order(server: FileServer, dest_dir: Path
     assert "/missing.pth" not in server.paths  # the first success wins
 
 
+@pytest.mark.slow
 def test_weights_fetch_every_source_failing_is_reported(server: FileServer, dest_dir: Path) -> None:
     quota = f"{server.base}/quota?id={DRIVE_ID}"
     with pytest.raises(WeightsFetchError) as info:
@@ -428,6 +452,7 @@ def test_weights_fetch_every_source_failing_is_reported(server: FileServer, dest
     assert _leftovers(dest_dir) == []
 
 
+@pytest.mark.slow
 def test_weights_fetch_never_writes_through_a_planted_part_symlink(
     server: FileServer, dest_dir: Path, tmp_path: Path
 ) -> None:

@@ -29,7 +29,8 @@ import numpy as np
 import pytest
 
 from reward_service.options import MAX_TOP_WORDS
-from tests.servers import REPO, ServerProcess
+from tests.paths import REPO
+from tests.servers import ServerProcess
 from tests.test_frame_arrays import zip_bomb
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]

@@ -547,6 +547,7 @@ def test_package_all_is_exactly_the_public_names():
     assert public <= expected  # no stray public re-exports
 
 
+@pytest.mark.slow
 def test_package_import_pulls_in_neither_torch_nor_the_service():
     code = (
         "import sys, reward_client; "

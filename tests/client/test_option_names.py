@@ -6,13 +6,12 @@ keeps the client free of server imports while catching an option added or rename
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import yaml
 
 from reward_client._base import OPTION_NAMES
+from tests.paths import REPO
 
-OPENAPI = Path(__file__).resolve().parents[2] / "openapi.yaml"
+OPENAPI = REPO / "openapi.yaml"
 
 
 def test_client_option_names_equal_the_served_reward_options_schema():

@@ -13,6 +13,7 @@ import httpx
 import msgpack
 import numpy as np
 import pytest
+from fastapi.testclient import TestClient
 
 from reward_service.engine import RewardEngine
 
@@ -129,9 +130,9 @@ def test_embeddings_msgpack_with_another_field_or_no_frames_is_a_422(api: Api) -
 
 
 def test_embeddings_over_the_frame_limit_is_a_413_naming_it(run_app) -> None:
-    async def call(client: httpx.AsyncClient, _app: Any) -> httpx.Response:
+    def call(client: TestClient, _app: Any) -> httpx.Response:
         payload = {"frames": [raw_frame(f) for f in frames(3)]}
-        return await client.post("/v1/embeddings", json=payload)
+        return client.post("/v1/embeddings", json=payload)
 
     response = run_app(call, limits={"max_frames_per_request": 2})
     assert_error(response, 413, "payload_too_large", "3 frames", "at most 2")

@@ -6,13 +6,15 @@ the ``api`` fixture says so, a real server; numbers are checked against the in-p
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
-import httpx
 import pytest
 
-from .conftest import Api
+from reward_service.app import create_app
+from reward_service.engine import RewardEngine
+
+from .conftest import Api, make_settings, serve_in_process
 from .helpers import (
     HUGE,
     SMALL_RAW,
@@ -99,7 +101,7 @@ def test_errors_use_envelope_on_every_route(api: Api, case: tuple[Any, ...]) -> 
 
 
 def test_unhandled_error_is_500_counted_and_keeps_its_request_id(
-    run_app: Callable[..., Any],
+    engine: RewardEngine, contract_cache_dir: Path
 ) -> None:
     """A bug inside a route (not a domain error) still gets the envelope, the caller's request
     id, a 500 in the request counter, and leaves the in-flight gauge at 0."""
@@ -107,18 +109,15 @@ def test_unhandled_error_is_500_counted_and_keeps_its_request_id(
     async def boom(*_args: Any, **_kwargs: Any) -> Any:
         raise RuntimeError("simulated bug")
 
-    async def scenario(_client: httpx.AsyncClient, app: Any) -> tuple[httpx.Response, str]:
+    app = create_app(make_settings(contract_cache_dir), engine=engine)
+    with serve_in_process(app, raise_server_exceptions=False) as client:
         app.state.service.rewards = boom
-        transport = httpx.ASGITransport(app=app, raise_app_exceptions=False)
-        async with httpx.AsyncClient(transport=transport, base_url="http://t") as client:
-            response = await client.post(
-                "/v1/rewards",
-                json={"frames": [SMALL_RAW], "target": "cow"},
-                headers={"X-Request-ID": "bug-1"},
-            )
-            return response, (await client.get("/metrics")).text
-
-    response, metrics = run_app(scenario)
+        response = client.post(
+            "/v1/rewards",
+            json={"frames": [SMALL_RAW], "target": "cow"},
+            headers={"X-Request-ID": "bug-1"},
+        )
+        metrics = client.get("/metrics").text
     error = assert_error(response, 500, "internal_error")
     assert error["request_id"] == "bug-1" and "simulated bug" not in response.text
     assert response.headers["x-request-id"] == "bug-1"

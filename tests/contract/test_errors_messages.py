@@ -7,8 +7,9 @@ from __future__ import annotations
 from typing import Any
 
 import pytest
+from fastapi.testclient import TestClient
 
-from .conftest import Api, AsgiApi
+from .conftest import Api
 from .helpers import (
     MSGPACK,
     SMALL_RAW,
@@ -27,7 +28,7 @@ def rewards(api: Api, body: dict[str, Any]) -> Any:
     return api.post("/v1/rewards", json=body)
 
 
-def test_errors_messages_drop_pydantic_value_error_prefix(asgi_api: AsgiApi) -> None:
+def test_errors_messages_drop_pydantic_value_error_prefix(asgi_api: TestClient) -> None:
     response = rewards(asgi_api, {"frames": [SMALL_RAW], "target": "cow", "instruction": "hunt"})
     error = assert_error(response, 422, "invalid_input", "give exactly one of instruction")
     assert "Value error" not in error["message"]
@@ -35,7 +36,7 @@ def test_errors_messages_drop_pydantic_value_error_prefix(asgi_api: AsgiApi) -> 
     assert error["message"].startswith("give exactly one of")
 
 
-def test_errors_messages_drop_prefix_inside_a_frame(asgi_api: AsgiApi) -> None:
+def test_errors_messages_drop_prefix_inside_a_frame(asgi_api: TestClient) -> None:
     response = rewards(asgi_api, {"frames": [{"png": "AAAA", "jpeg": "AAAA"}], "target": "cow"})
     error = assert_error(response, 422, "invalid_input", "frames.0", "exactly one of png")
     assert "Value error" not in error["message"]
@@ -61,20 +62,20 @@ def test_errors_messages_drop_prefix_inside_a_frame(asgi_api: AsgiApi) -> None:
     ids=["option", "top_level", "frame_key"],
 )  # fmt: skip
 def test_errors_messages_unknown_field_lists_the_valid_ones(
-    asgi_api: AsgiApi, body: dict[str, Any], needles: tuple[str, ...]
+    asgi_api: TestClient, body: dict[str, Any], needles: tuple[str, ...]
 ) -> None:
     assert_error(rewards(asgi_api, body), 422, "invalid_input", *needles)
 
 
 def test_errors_messages_unknown_field_in_msgpack_lists_the_valid_ones(
-    asgi_api: AsgiApi,
+    asgi_api: TestClient,
 ) -> None:
     body = packb({"frames": [SMALL_RAW], "target": "cow", "options": {"retrun_maps": False}})
     response = asgi_api.post("/v1/rewards", content=body, headers={"Content-Type": MSGPACK})
     assert_error(response, 422, "invalid_input", "did you mean 'return_maps'?", "valid fields")
 
 
-def test_errors_messages_unknown_kernel_lists_kernels_and_the_closest(asgi_api: AsgiApi) -> None:
+def test_errors_messages_unknown_kernel_lists_kernels_and_the_closest(asgi_api: TestClient) -> None:
     body = {"frames": [SMALL_RAW], "target": "cow", "options": {"kernel": "gausian"}}
     error = assert_error(
         rewards(asgi_api, body), 422, "invalid_input", "'gaussian_thin'", "'linear'",
@@ -89,7 +90,7 @@ def test_errors_messages_unknown_kernel_lists_kernels_and_the_closest(asgi_api: 
     ids=["jpeg_under_png", "png_under_jpeg"],
 )
 def test_errors_messages_image_under_the_wrong_key_names_the_right_one(
-    asgi_api: AsgiApi, key: str, data: bytes, right: str
+    asgi_api: TestClient, key: str, data: bytes, right: str
 ) -> None:
     response = rewards(asgi_api, {"frames": [{key: b64(data)}], "target": "cow"})
     error = assert_error(
@@ -99,7 +100,7 @@ def test_errors_messages_image_under_the_wrong_key_names_the_right_one(
     assert error["details"]["detected"] == right
 
 
-def test_errors_messages_garbage_under_png_suggests_no_key(asgi_api: AsgiApi) -> None:
+def test_errors_messages_garbage_under_png_suggests_no_key(asgi_api: TestClient) -> None:
     response = rewards(asgi_api, {"frames": [{"png": b64(b"GIF89a" + bytes(40))}], "target": "x"})
     error = assert_error(response, 422, "invalid_input", "is not a PNG file")
     assert "under the" not in error["message"]
@@ -117,7 +118,7 @@ def test_errors_messages_garbage_under_png_suggests_no_key(asgi_api: AsgiApi) ->
     ids=["other_image_type", "unsupported_type", "not_base64"],
 )  # fmt: skip
 def test_errors_messages_data_uri_of_another_type_is_refused_by_name(
-    asgi_api: AsgiApi, frame: dict[str, str], needles: tuple[str, ...]
+    asgi_api: TestClient, frame: dict[str, str], needles: tuple[str, ...]
 ) -> None:
     assert_error(rewards(asgi_api, {"frames": [frame], "target": "cow"}), 422, "invalid_input",
                  *needles)  # fmt: skip

@@ -7,6 +7,7 @@ from __future__ import annotations
 from typing import Any
 
 import httpx
+from fastapi.testclient import TestClient
 
 from .helpers import assert_error, b64, frames, jpeg_bytes, msgpack_post, raw_block
 
@@ -16,12 +17,12 @@ HEIGHT, WIDTH = 160, 256  # the test frames: not square, so a swap of the two sh
 def test_rewards_raw_block_over_the_request_pixel_budget_is_a_413_counting_n_h_w(run_app) -> None:
     budget = 2 * HEIGHT * WIDTH  # two frames fit, three do not
 
-    async def call(client: httpx.AsyncClient, _app: Any) -> tuple[httpx.Response, httpx.Response]:
-        async def post(count: int) -> httpx.Response:
+    def call(client: TestClient, _app: Any) -> tuple[httpx.Response, httpx.Response]:
+        def post(count: int) -> httpx.Response:
             payload = {"frames": raw_block(frames(count)), "targets": ["cow"] * count}
-            return await client.post("/v1/rewards", **msgpack_post(payload, reply="json"))
+            return client.post("/v1/rewards", **msgpack_post(payload, reply="json"))
 
-        return await post(3), await post(2)
+        return post(3), post(2)
 
     limits = {"max_image_pixels": HEIGHT * WIDTH, "max_request_pixels": budget}
     refused, accepted = run_app(call, limits=limits)
@@ -34,9 +35,9 @@ def test_rewards_non_square_jpeg_over_the_image_limit_names_its_height_and_width
     frame = frames(1)[0]
     assert frame.shape[:2] == (HEIGHT, WIDTH)
 
-    async def call(client: httpx.AsyncClient, _app: Any) -> httpx.Response:
+    def call(client: TestClient, _app: Any) -> httpx.Response:
         payload = {"frames": [{"jpeg": b64(jpeg_bytes(frame))}], "targets": ["cow"]}
-        return await client.post("/v1/rewards", json=payload)
+        return client.post("/v1/rewards", json=payload)
 
     limit = HEIGHT * WIDTH - 1
     response = run_app(call, limits={"max_image_pixels": limit})

@@ -9,11 +9,11 @@ from typing import Any
 import msgpack
 import numpy as np
 import pytest
+from fastapi.testclient import TestClient
 
 from reward_service import service as service_module
 from reward_service.frames import ASPECT_TOLERANCE, aspect_changed, stretch_warnings
 
-from .conftest import AsgiApi
 from .helpers import MSGPACK_HEADERS, b64, frames, packb, png_bytes, raw_block, raw_frame
 
 INPUT = (160, 256)
@@ -62,13 +62,13 @@ def test_frame_warnings_are_bounded_per_request() -> None:
     assert messages[-1] == "12 more frame sizes are stretched to 160×256"
 
 
-def post_rewards(api: AsgiApi, frame_list: list[dict[str, Any]]) -> dict[str, Any]:
+def post_rewards(api: TestClient, frame_list: list[dict[str, Any]]) -> dict[str, Any]:
     response = api.post("/v1/rewards", json={"frames": frame_list, "target": "cow"})
     assert response.status_code == 200, response.text
     return response.json()
 
 
-def test_frame_warnings_in_rewards_response_name_the_stretched_frames(asgi_api: AsgiApi) -> None:
+def test_frame_warnings_in_rewards_response_name_the_stretched_frames(asgi_api: TestClient) -> None:
     real = frames(1)[0]
     body = post_rewards(
         asgi_api,
@@ -81,12 +81,12 @@ def test_frame_warnings_in_rewards_response_name_the_stretched_frames(asgi_api: 
     assert body["warnings"][1].startswith("frame 3: 360×640 (aspect 1.78) stretched")
 
 
-def test_frame_warnings_empty_for_frames_of_the_model_aspect(asgi_api: AsgiApi) -> None:
+def test_frame_warnings_empty_for_frames_of_the_model_aspect(asgi_api: TestClient) -> None:
     body = post_rewards(asgi_api, [raw_frame(frames(1)[0]), raw_frame(noise(240, 384))])
     assert body["warnings"] == []
 
 
-def test_frame_warnings_in_msgpack_block_and_embeddings(asgi_api: AsgiApi) -> None:
+def test_frame_warnings_in_msgpack_block_and_embeddings(asgi_api: TestClient) -> None:
     block = raw_block([noise(90, 160, seed=1), noise(90, 160, seed=2)])
     response = asgi_api.post(
         "/v1/rewards", content=packb({"frames": block, "target": "cow"}), headers=MSGPACK_HEADERS
@@ -109,10 +109,10 @@ def test_frame_warnings_logged_once_per_size_and_bounded(
     monkeypatch.setattr(service_module, "MAX_LOGGED_SIZES", 3)
     odd = [raw_frame(noise(8, 20 + i)) for i in range(5)]  # 5 distinct stretched sizes
 
-    async def send(client: Any, _app: Any) -> list[list[str]]:
+    def send(client: TestClient, _app: Any) -> list[list[str]]:
         answers = []
         for batch in ([odd[0]], [odd[0], odd[0]], odd):
-            response = await client.post("/v1/rewards", json={"frames": batch, "target": "cow"})
+            response = client.post("/v1/rewards", json={"frames": batch, "target": "cow"})
             assert response.status_code == 200, response.text
             answers.append(response.json()["warnings"])
         return answers
@@ -135,6 +135,7 @@ def test_frame_warnings_client_tolerance_is_the_services() -> None:
     ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("encoding", ["msgpack", "json"])
 def test_frame_warnings_client_logs_each_server_warning_once(
     server_url: str, encoding: str, caplog: pytest.LogCaptureFixture
@@ -158,6 +159,7 @@ def test_frame_warnings_client_logs_each_server_warning_once(
     assert len(logged) == 1 and logged[0].endswith(warning)
 
 
+@pytest.mark.slow
 def test_frame_warnings_client_warns_when_its_own_downsizing_stretches(
     server_url: str, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -177,7 +179,7 @@ def test_frame_warnings_client_warns_when_its_own_downsizing_stretches(
     assert "frames of 360×640 are stretched to the model's 160×256" in logged[0]
 
 
-def test_frame_warnings_visualize_header(asgi_api: AsgiApi) -> None:
+def test_frame_warnings_visualize_header(asgi_api: TestClient) -> None:
     """/v1/visualize answers a PNG: its warning travels in X-Reward-Warnings (ASCII)."""
     wide = {"png": b64(png_bytes(noise(360, 640, seed=6)))}
     response = asgi_api.post("/v1/visualize", json={"frame": wide, "target": "cow"})

@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 import httpx
+from fastapi.testclient import TestClient
 
 from reward_service.config import LimitSettings
 from reward_service.engine import RewardEngine
@@ -33,9 +34,9 @@ def test_model_advertises_the_input_size_and_the_default_limits(
 
 
 def test_model_advertises_the_limits_it_enforces(run_app) -> None:
-    async def call(client: httpx.AsyncClient, _app: Any) -> tuple[dict, httpx.Response]:
-        model = (await client.get("/v1/model")).json()
-        refused = await client.post(
+    def call(client: TestClient, _app: Any) -> tuple[dict, httpx.Response]:
+        model = client.get("/v1/model").json()
+        refused = client.post(
             "/v1/rewards", json={"frames": [raw_frame(f) for f in frames(3)], "target": "cow"}
         )
         return model, refused

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -14,10 +13,11 @@ from starlette.routing import BaseRoute
 from reward_service.app import create_app
 from reward_service.cli import openapi_yaml
 from reward_service.config import Settings
+from tests.paths import REPO
 
 from .conftest import Api
 
-OPENAPI_FILE = Path(__file__).resolve().parents[2] / "openapi.yaml"
+OPENAPI_FILE = REPO / "openapi.yaml"
 ERROR_REF = "#/components/schemas/ErrorResponse"
 HTTP_METHODS = {"get", "put", "post", "delete", "patch", "head", "options", "trace"}
 

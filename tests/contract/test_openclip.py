@@ -44,6 +44,8 @@ from .helpers import (
 )
 from .test_rewards_errors import REWARDS_ERRORS
 
+pytestmark = pytest.mark.slow
+
 INPUT_SIZE = (240, 320)
 GRID = (15, 20)  # input size / patch size 16
 EMBED_DIM = 64  # the tiny arch's joint space

@@ -6,7 +6,6 @@ the ``api`` fixture says so, a real server; numbers are checked against the in-p
 
 from __future__ import annotations
 
-import asyncio
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -16,6 +15,7 @@ import cv2
 import httpx
 import numpy as np
 import pytest
+from fastapi.testclient import TestClient
 
 from reward_service.engine import RewardEngine
 
@@ -349,17 +349,17 @@ def test_rewards_request_ids_differ_between_requests(api: Api) -> None:
 
 
 def test_rewards_too_many_frames_is_413(run_app: Callable[..., Any]) -> None:
-    async def scenario(client: httpx.AsyncClient, _app: Any) -> None:
+    def scenario(client: TestClient, _app: Any) -> None:
         five = [SMALL] * 5
-        as_json = await client.post(
+        as_json = client.post(
             "/v1/rewards", json={"frames": [raw_frame(f) for f in five], "target": "cow"}
         )
         assert_error(as_json, 413, "payload_too_large", "5 frames", "4")
-        block = await client.post(
+        block = client.post(
             "/v1/rewards", **packed_body({"frames": raw_block(five), "target": "cow"})
         )
         assert_error(block, 413, "payload_too_large", "5 frames")
-        listed = await client.post(
+        listed = client.post(
             "/v1/rewards",
             **packed_body(
                 {
@@ -369,7 +369,7 @@ def test_rewards_too_many_frames_is_413(run_app: Callable[..., Any]) -> None:
             ),
         )
         assert_error(listed, 413, "payload_too_large", "5 frames")
-        four = await client.post(
+        four = client.post(
             "/v1/rewards", **packed_body({"frames": raw_block(five[:4]), "target": "cow"})
         )
         assert four.status_code == 200, four.text
@@ -384,32 +384,30 @@ def test_rewards_too_many_frames_is_413(run_app: Callable[..., Any]) -> None:
 def test_rewards_body_over_limit_is_413(run_app: Callable[..., Any]) -> None:
     limit = 2048
 
-    async def chunks(count: int) -> Any:
+    def chunks(count: int) -> Any:
         for _ in range(count):
             yield b" " * 512
 
-    async def scenario(client: httpx.AsyncClient, _app: Any) -> None:
+    def scenario(client: TestClient, _app: Any) -> None:
         big = np.zeros((32, 32, 3), dtype=np.uint8)  # 3 KiB raw, 4 KiB as base64
-        declared = await client.post(
-            "/v1/rewards", json={"frames": [raw_frame(big)], "target": "cow"}
-        )
+        declared = client.post("/v1/rewards", json={"frames": [raw_frame(big)], "target": "cow"})
         assert_error(declared, 413, "payload_too_large", str(limit))
-        packed = await client.post(
+        packed = client.post(
             "/v1/rewards", **packed_body({"frames": raw_block([big]), "target": "cow"})
         )
         assert_error(packed, 413, "payload_too_large", str(limit))
-        streamed = await client.post(
+        streamed = client.post(
             "/v1/rewards", content=chunks(8), headers={"Content-Type": "application/json"}
         )
         assert "content-length" not in streamed.request.headers
         assert_error(streamed, 413, "payload_too_large", str(limit))
         windows = np.zeros((4, 4, TINY_EMBED_DIM), dtype=np.float32)
-        mineclip = await client.post(
+        mineclip = client.post(
             "/v1/mineclip-rewards",
             **packed_body({"embeddings": window_block(windows), "prompt": "x"}),
         )
         assert_error(mineclip, 413, "payload_too_large", str(limit))
-        small = await client.post("/v1/rewards", json={"frames": [SMALL_RAW], "target": "cow"})
+        small = client.post("/v1/rewards", json={"frames": [SMALL_RAW], "target": "cow"})
         assert small.status_code == 200, small.text
 
     run_app(scenario, limits={"max_body_bytes": limit})
@@ -418,17 +416,13 @@ def test_rewards_body_over_limit_is_413(run_app: Callable[..., Any]) -> None:
 def test_rewards_overload_is_503_with_retry_after(run_app: Callable[..., Any]) -> None:
     batch = frames(12)
 
-    async def scenario(client: httpx.AsyncClient, app: Any) -> list[httpx.Response]:
-        requests = [
-            client.post(
-                "/v1/rewards",
-                **msgpack_post({"frames": raw_block([batch[i % 12]]), "target": "cow"}),
-            )
-            for i in range(32)
+    def scenario(client: TestClient, app: Any) -> list[httpx.Response]:
+        bodies = [
+            msgpack_post({"frames": raw_block([batch[i % 12]]), "target": "cow"}) for i in range(32)
         ]
-        responses = await asyncio.gather(*requests)
+        responses = all_at_once(client, bodies)
         assert app.state.service.batcher.stats.rejected >= 1
-        return list(responses)
+        return responses
 
     responses = run_app(
         scenario,
@@ -444,6 +438,19 @@ def test_rewards_overload_is_503_with_retry_after(run_app: Callable[..., Any]) -
             assert int(response.headers["retry-after"]) >= 1
         else:
             assert rewards_msgpack(response)["rewards"].shape == (1,)
+
+
+def all_at_once(client: TestClient, bodies: list[dict[str, Any]]) -> list[httpx.Response]:
+    """POST every body to /v1/rewards at once, from a thread each (lined up on a barrier): the
+    in-process app sees them together, as a server sees concurrent clients."""
+    ready = threading.Barrier(len(bodies))
+
+    def post(body: dict[str, Any]) -> httpx.Response:
+        ready.wait(timeout=30)
+        return client.post("/v1/rewards", **body)
+
+    with ThreadPoolExecutor(len(bodies)) as pool:
+        return list(pool.map(post, bodies))
 
 
 TARGET_CYCLE = ("cow", "pig", "sheep", "grass")
@@ -463,11 +470,11 @@ def test_rewards_batching_is_invariant_under_concurrency(
     batch = frames(12)
     requests = [_concurrent_request(i, f) for i, f in enumerate(batch)]
 
-    async def scenario(client: httpx.AsyncClient, app: Any) -> None:
-        alone = [parse(await client.post("/v1/rewards", **req)) for req, parse in requests]
+    def scenario(client: TestClient, app: Any) -> None:
+        alone = [parse(client.post("/v1/rewards", **req)) for req, parse in requests]
         stats = app.state.service.batcher.stats
         batches_before = stats.batches
-        together = await asyncio.gather(*(client.post("/v1/rewards", **req) for req, _ in requests))
+        together = all_at_once(client, [req for req, _ in requests])
         assert stats.batches - batches_before < len(requests), "no batch merged two requests"
         for (_, parse), single, response in zip(requests, alone, together, strict=True):
             merged = parse(response)
@@ -478,13 +485,14 @@ def test_rewards_batching_is_invariant_under_concurrency(
         np.testing.assert_allclose(
             np.concatenate([s["maps"] for s in alone]), expected.maps, atol=ATOL, rtol=0
         )
-        text = (await client.get("/metrics")).text
+        text = client.get("/metrics").text
         singles = metric_value(text, "reward_batch_frames_bucket", le="1.0")
         assert metric_value(text, "reward_batch_frames_count") > singles, "no batch had > 1 frame"
 
     run_app(scenario, batching={"max_wait_ms": 20})
 
 
+@pytest.mark.slow
 def test_server_concurrent_requests_match_sequential(server_api: ServerApi) -> None:
     """A real uvicorn process under concurrent clients answers each as if it were alone."""
     batch = frames(8)

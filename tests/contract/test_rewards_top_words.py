@@ -130,6 +130,7 @@ def test_rewards_top_words_out_of_bounds_is_422(api: Api, bad: object) -> None:
     assert_error(response, 422, "invalid_input", "top_words")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("encoding", ["msgpack", "json"])
 def test_client_rewards_top_words_passes_through(
     server_url: str, engine: RewardEngine, encoding: str

@@ -10,6 +10,7 @@ from collections.abc import Callable
 from typing import Any
 
 import httpx
+from fastapi.testclient import TestClient
 
 from reward_service.engine import RewardEngine
 
@@ -49,8 +50,8 @@ def test_targets_reports_non_object_centric_task(api: Api) -> None:
 
 
 def test_targets_wrong_content_type_is_415(run_app: Callable[..., Any]) -> None:
-    async def scenario(client: httpx.AsyncClient, _app: Any) -> httpx.Response:
-        return await client.post(
+    def scenario(client: TestClient, _app: Any) -> httpx.Response:
+        return client.post(
             "/v1/targets", content=b"instruction=hunt", headers={"content-type": "text/plain"}
         )
 
@@ -58,7 +59,7 @@ def test_targets_wrong_content_type_is_415(run_app: Callable[..., Any]) -> None:
 
 
 def test_targets_body_over_limit_is_413(run_app: Callable[..., Any]) -> None:
-    async def scenario(client: httpx.AsyncClient, _app: Any) -> httpx.Response:
-        return await client.post("/v1/targets", json={"instruction": "hunt a cow " * 300})
+    def scenario(client: TestClient, _app: Any) -> httpx.Response:
+        return client.post("/v1/targets", json={"instruction": "hunt a cow " * 300})
 
     assert_error(run_app(scenario, limits={"max_body_bytes": 2048}), 413, "payload_too_large")

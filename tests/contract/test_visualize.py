@@ -12,6 +12,7 @@ from typing import Any
 import cv2
 import httpx
 import numpy as np
+from fastapi.testclient import TestClient
 
 from reward_service.engine import RewardEngine
 from reward_service.overlay import render_overlay
@@ -76,9 +77,9 @@ def test_visualize_returns_png_overlay(api: Api, engine: RewardEngine) -> None:
 
 
 def test_visualize_body_over_limit_is_413(run_app: Callable[..., Any]) -> None:
-    async def scenario(client: httpx.AsyncClient, _app: Any) -> httpx.Response:
+    def scenario(client: TestClient, _app: Any) -> httpx.Response:
         frame = raw_frame(np.zeros((32, 32, 3), dtype=np.uint8))
-        return await client.post("/v1/visualize", json={"frame": frame, "target": "cow"})
+        return client.post("/v1/visualize", json={"frame": frame, "target": "cow"})
 
     response = run_app(scenario, limits={"max_body_bytes": 2048})
     assert_error(response, 413, "payload_too_large")

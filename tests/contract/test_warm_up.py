@@ -66,6 +66,7 @@ def test_warm_up_progress_has_no_eta_before_the_first_word() -> None:
     assert progress.snapshot() == {"done": 0, "total": 66, "elapsed_s": 2.0, "eta_s": None}
 
 
+@pytest.mark.slow
 def test_cold_server_reports_warm_up_progress_in_readyz_and_log(tmp_path: Path) -> None:
     """A real server on an empty cache dir: the tiny model's 66 ensembles take long enough to
     poll ``/readyz`` while they are computed."""

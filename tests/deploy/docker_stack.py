@@ -11,7 +11,7 @@ import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from tests.servers import REPO
+from tests.paths import REPO
 
 IMAGE = "reward-service:cpu"
 PROJECT = "reward-service-docker-test"  # fixed: a crashed run's leftovers are removed next time

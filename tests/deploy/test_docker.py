@@ -31,7 +31,8 @@ import pytest
 
 from tests.conftest import read_frame
 from tests.deploy.docker_stack import IMAGE, ComposeStack, inspect, run, unavailable_reason
-from tests.servers import REPO, free_port
+from tests.paths import REPO
+from tests.servers import free_port
 
 pytestmark = [pytest.mark.docker, pytest.mark.slow]
 

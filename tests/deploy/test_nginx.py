@@ -14,6 +14,8 @@ from reward_client import RetryPolicy, RewardClient
 from tests.conftest import read_frame
 from tests.servers import NginxProcess, ServerProcess, nginx_binary
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def nginx_available() -> None:

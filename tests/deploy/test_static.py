@@ -18,7 +18,9 @@ import yaml
 from reward_service.app import create_app
 from reward_service.cli import build_parser, env_name, settings_flags
 from reward_service.config import Settings
-from tests.servers import REPO
+from tests.paths import REPO
+
+pytestmark = pytest.mark.slow
 
 DOCKERFILES = [REPO / "docker/Dockerfile", REPO / "docker/Dockerfile.cuda"]
 BAKED_DOCKERFILE = REPO / "docker/Dockerfile.baked"

@@ -25,7 +25,6 @@ from reward_service.engine import RewardEngine
 from tests.conftest import FRAMES_DIR, read_frame
 from tests.servers import ServerProcess, free_port
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
 READY_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 15.0
 

@@ -9,10 +9,11 @@ import sys
 import pytest
 
 from tests.conftest import FRAMES_DIR
+from tests.paths import REPO
 
-from .conftest import REPO_ROOT
+pytestmark = pytest.mark.slow
 
-SCRIPT = REPO_ROOT / "examples" / "train_loop.py"
+SCRIPT = REPO / "examples" / "train_loop.py"
 
 
 @pytest.mark.parametrize("frames", [True, False], ids=["replay", "random"])
@@ -23,7 +24,7 @@ def test_train_loop_example_runs_and_reports_mean_focal_reward(server_url, frame
     else:
         command += ["--instruction", "hunt a cow"]
     done = subprocess.run(
-        command, cwd=REPO_ROOT, capture_output=True, text=True, timeout=120, check=False
+        command, cwd=REPO, capture_output=True, text=True, timeout=120, check=False
     )
     assert done.returncode == 0, done.stdout + done.stderr
     assert "SYNTHETIC" in done.stdout
@@ -39,7 +40,7 @@ def test_train_loop_example_fails_cleanly_without_server():
     url = f"http://127.0.0.1:{free_port()}"
     done = subprocess.run(
         [sys.executable, str(SCRIPT), "--url", url, "--steps", "2", "--envs", "1"],
-        cwd=REPO_ROOT,
+        cwd=REPO,
         capture_output=True,
         text=True,
         timeout=120,

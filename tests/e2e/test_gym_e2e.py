@@ -26,6 +26,8 @@ from reward_service.engine import RewardEngine
 from .conftest import CountingTransport, ServerFactory, free_port
 from .replay import ReplayEnv, expected_extrinsic
 
+pytestmark = pytest.mark.slow
+
 ATOL = 1e-5
 STEPS = 60
 COEF, EXTRINSIC_COEF = 5.0, 2.0

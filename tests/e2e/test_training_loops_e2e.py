@@ -24,6 +24,8 @@ from .conftest import CountingTransport, ServerFactory, free_port
 from .replay import ReplayEnv
 from .test_gym_e2e import TARGETS, actions_at, make_vector, reference
 
+pytestmark = pytest.mark.slow
+
 ATOL = 1e-5
 REWARDS = "/v1/rewards"
 REPLAY_ID = "FocalReplayE2E-v0"

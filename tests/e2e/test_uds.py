@@ -15,6 +15,8 @@ from reward_client import AsyncRewardClient, RewardClient
 
 from .conftest import ServerFactory
 
+pytestmark = pytest.mark.slow
+
 ATOL = 1e-5
 TARGETS = ["pig", "cow", "sheep"]
 

@@ -9,12 +9,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from reward_service.backends.openclip import TINY_ARCH
 from reward_service.testing import ServerProcess
+from tests.paths import REPO
 
-from .conftest import REPO_ROOT
+pytestmark = pytest.mark.slow
 
-SCRIPT = REPO_ROOT / "examples" / "vizdoom_focal_reward.py"
+SCRIPT = REPO / "examples" / "vizdoom_focal_reward.py"
 READY_TIMEOUT_S = 300.0  # on a loaded 2-core CI machine the cold warm-up alone can pass 90 s
 
 

@@ -17,6 +17,8 @@ from reward_service.models.checkpoint import LoadedModel
 from reward_service.rewards.confidence import score_vocabulary
 from tests.conftest import assert_served_bf16
 
+pytestmark = pytest.mark.slow
+
 # Against the goldens (5 reference frames): all 67 vocabulary probabilities, target maps, rewards.
 VOCABULARY_PROBABILITY_BOUND = 0.02
 GOLDEN_MAP_BOUND = 1e-2

@@ -15,6 +15,8 @@ from reward_service.rewards.confidence import score_vocabulary
 from reward_service.rewards.focal import focal_kernel
 from reward_service.vocabulary import default_vocabulary, negative_prompts
 
+pytestmark = pytest.mark.slow
+
 EXTRA = ("mooshroom",)
 
 

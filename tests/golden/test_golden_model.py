@@ -17,6 +17,8 @@ from reward_service.models.preprocess import preprocess
 from reward_service.models.tokenizer import get_tokenizer
 from tests.conftest import GOLDEN_DIR, read_frame
 
+pytestmark = pytest.mark.slow
+
 
 def max_abs(actual: torch.Tensor | np.ndarray, expected: np.ndarray) -> float:
     actual = actual.detach().numpy() if isinstance(actual, torch.Tensor) else actual

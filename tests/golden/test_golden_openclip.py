@@ -9,7 +9,6 @@ interpolated, a 10×16 grid). Tolerances are the README's, never widened: embedd
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,8 +21,11 @@ from reward_service.rewards.confidence import score_vocabulary
 from reward_service.rewards.focal import focal_kernel
 from reward_service.scoring import score_frames
 from reward_service.targets import TargetResolver
+from tests.paths import DATA
 
-REFERENCE = Path(__file__).resolve().parents[1] / "data/openclip_reference"
+pytestmark = pytest.mark.slow
+
+REFERENCE = DATA / "openclip_reference"
 FEATURES_TOL = 1e-5
 PROBS_TOL = 2e-6
 REWARD_TOL = 1e-7

@@ -17,13 +17,15 @@ import yaml
 
 from reward_service.cli import env_name, settings_flags
 from reward_service.config import Settings
-from tests.servers import REPO
+from tests.paths import REPO
 
 pytest.importorskip("ray", reason="the ray extra is not installed")
 
 from ray.serve import Application
 
 from reward_service.ray import ServeArgs
+
+pytestmark = pytest.mark.slow
 
 SERVE_CONFIG = REPO / "docker/ray/serve_config.yaml"
 RAYSERVICE = REPO / "docker/ray/rayservice.yaml"

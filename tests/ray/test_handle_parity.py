@@ -25,7 +25,7 @@ from tests.e2e.replay import ReplayEnv
 from tests.ray.conftest import serve, tiny_settings
 from tests.reliability.helpers import metric
 
-pytestmark = pytest.mark.ray
+pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
 APP = "reward-parity"
 KEY = "parity-key"

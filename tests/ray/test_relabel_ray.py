@@ -16,6 +16,7 @@ from tests.test_relabel import write_episodes
 
 pytestmark = [
     pytest.mark.ray,
+    pytest.mark.slow,
     # Ray Data's own DataContext warns about its own deprecated fields when it is pickled
     pytest.mark.filterwarnings("ignore::DeprecationWarning:ray.*"),
 ]

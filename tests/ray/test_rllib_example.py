@@ -15,11 +15,10 @@ import pytest
 pytest.importorskip("ray.rllib.algorithms.ppo", reason="the rllib extra is not installed")
 
 from tests.conftest import copy_warm_cache
+from tests.paths import REPO
 from tests.servers import free_port
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_rllib_example_trains_ppo_on_focal_rewards_from_the_deployment(
@@ -31,11 +30,11 @@ def test_rllib_example_trains_ppo_on_focal_rewards_from_the_deployment(
     cache = copy_warm_cache(tiny_warm_text, tmp_path / "cache")  # the vocabulary, warm
     command = [
         sys.executable,
-        str(ROOT / "examples" / "rllib_focal_reward.py"),
+        str(REPO / "examples" / "rllib_focal_reward.py"),
         *("--iterations", "2", "--batch-size", "32", "--port", str(free_port())),
         *("--address", "local", "--num-cpus", "2", "--cache-dir", str(cache)),
     ]
-    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=420)
+    done = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=420)
     assert done.returncode == 0, (done.stdout[-2000:], done.stderr[-4000:])
     lines = [line for line in done.stdout.splitlines() if line.startswith('{"iterations"')]
     assert lines, (done.stdout[-2000:], done.stderr[-4000:])

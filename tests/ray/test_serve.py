@@ -27,7 +27,7 @@ from reward_client.ray import RayRewardClient
 from reward_service.ray import build
 from tests.ray.conftest import APP_NAME, ray, serve, tiny_settings
 
-pytestmark = pytest.mark.ray
+pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
 MAX_FRAMES = 8
 

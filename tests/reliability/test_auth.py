@@ -15,6 +15,8 @@ from reward_service.engine import RewardEngine
 from reward_service.models.config import TINY
 from tests.conftest import copy_warm_text
 
+pytestmark = pytest.mark.slow
+
 KEY = "s3cret-key-123"
 OTHER = "k3y-other-9"
 GOOD = {"Authorization": f"Bearer {KEY}"}

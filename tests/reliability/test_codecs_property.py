@@ -29,6 +29,8 @@ from reward_service.api.schemas import RewardsRequest, RewardsTask
 from reward_service.engine import RewardResult
 from reward_service.errors import InvalidInputError, PayloadTooLargeError
 
+pytestmark = pytest.mark.slow
+
 INPUT_ERRORS = (InvalidInputError, PayloadTooLargeError)
 MAX_PIXELS = 4096 * 4096
 FAST = settings(max_examples=120, deadline=None, database=None, derandomize=True)

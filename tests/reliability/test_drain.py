@@ -30,6 +30,8 @@ from tests.conftest import copy_warm_text
 from tests.reliability.helpers import MSGPACK_HEADERS, metric, small_frames_body
 from tests.servers import ServerProcess
 
+pytestmark = pytest.mark.slow
+
 GRACE_S = 20.0
 
 

@@ -24,6 +24,8 @@ from reward_service.engine import FrameFeatures, RewardEngine
 from reward_service.models.config import TINY
 from tests.conftest import copy_warm_text
 
+pytestmark = pytest.mark.slow
+
 MSGPACK = {"Content-Type": "application/msgpack", "Accept": "application/msgpack"}
 BATCH = 8
 ENVELOPE_KEYS = {"code", "message", "details", "request_id"}

@@ -27,7 +27,10 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import copy_warm_cache
-from tests.servers import REPO, ServerProcess
+from tests.paths import REPO
+from tests.servers import ServerProcess
+
+pytestmark = pytest.mark.slow
 
 SCHEMA = schemathesis.openapi.from_path(REPO / "openapi.yaml")
 POST_ROUTES = ("/v1/rewards", "/v1/targets", "/v1/mineclip-rewards", "/v1/visualize")

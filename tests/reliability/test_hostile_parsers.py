@@ -33,6 +33,8 @@ from tests.reliability.helpers import (
 )
 from tests.servers import ServerProcess
 
+pytestmark = pytest.mark.slow
+
 NEST = 4096
 JSON_HEADERS = {"Content-Type": "application/json"}
 

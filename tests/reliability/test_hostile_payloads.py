@@ -26,6 +26,8 @@ from tests.contract.helpers import b64
 from tests.reliability.helpers import peak_rss_mb, reset_peak_rss, rss_mb, send_beside
 from tests.servers import ServerProcess
 
+pytestmark = pytest.mark.slow
+
 JSON_HEADERS = {"Content-Type": "application/json"}
 MSGPACK_HEADERS = {"Content-Type": "application/msgpack"}
 BOMB_SIDE = 4096

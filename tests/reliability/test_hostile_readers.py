@@ -16,6 +16,8 @@ import pytest
 from tests.conftest import copy_warm_cache
 from tests.servers import ServerProcess
 
+pytestmark = pytest.mark.slow
+
 SEND_TIMEOUT_S = 2.0
 FRAMES = 256
 

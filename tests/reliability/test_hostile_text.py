@@ -16,6 +16,8 @@ import pytest
 from tests.reliability.helpers import send_beside
 from tests.servers import ServerProcess
 
+pytestmark = pytest.mark.slow
+
 JSON_HEADERS = {"Content-Type": "application/json"}
 WORD_BUDGET = 16  # the default limits.max_new_words_per_request
 PROMPT_BUDGET = 64  # the default limits.max_new_prompts_per_request

@@ -13,6 +13,8 @@ import pytest
 from tests.conftest import copy_warm_cache
 from tests.servers import ServerProcess
 
+pytestmark = pytest.mark.slow
+
 PER_MINUTE = 8
 FRAME = {"raw": "AAAA", "shape": [1, 1, 3]}
 

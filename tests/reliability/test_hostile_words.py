@@ -12,6 +12,8 @@ import pytest
 from tests.conftest import copy_warm_cache
 from tests.servers import ServerProcess
 
+pytestmark = pytest.mark.slow
+
 JSON_HEADERS = {"Content-Type": "application/json"}
 FRAME = {"raw": "AAAA", "shape": [1, 1, 3]}
 

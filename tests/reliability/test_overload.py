@@ -24,6 +24,8 @@ from tests.conftest import copy_warm_cache
 from tests.reliability.helpers import MSGPACK_HEADERS, metric, rss_mb, small_frames_body
 from tests.servers import ServerProcess
 
+pytestmark = pytest.mark.slow
+
 FRAMES_PER_REQUEST = 32
 LOAD_SECONDS = 10.0
 WORKERS = 12
