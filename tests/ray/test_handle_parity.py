@@ -27,7 +27,7 @@ from tests.ray.conftest import serve, tiny_settings
 from tests.reliability.helpers import metric
 from tests.transports import assert_same_fields, over_http
 
-pytestmark = pytest.mark.ray
+pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
 APP = "reward-parity"
 KEY = "parity-key"

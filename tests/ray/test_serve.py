@@ -26,7 +26,7 @@ from reward_client import (
 from reward_client.ray import RayRewardClient
 from tests.ray.conftest import APP_NAME, deployed, ray, tiny_settings
 
-pytestmark = pytest.mark.ray
+pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
 MAX_FRAMES = 8
 
