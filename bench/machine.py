@@ -7,6 +7,7 @@ are kept side by side (:func:`cpu_kind` names their files) instead of overwritin
 
 from __future__ import annotations
 
+import os
 import platform
 from pathlib import Path
 
@@ -93,3 +94,13 @@ def describe(machine: dict) -> str:
     flags = ", ".join(machine.get("cpu_flags", [])) or "no listed SIMD flags"
     gpu = f", GPU {machine['gpu']}" if machine.get("gpu") else ""
     return f"{machine['cpu']}, {machine['threads']} threads ({flags}; {bf16}){gpu}"
+
+
+def load_average() -> str:
+    """``uptime``'s load averages (1, 5, 15 min): how busy the shared cores were around a run.
+
+    >>> load_average().count(",")
+    2
+    """
+    one, five, fifteen = os.getloadavg()
+    return f"{one:.2f}, {five:.2f}, {fifteen:.2f}"

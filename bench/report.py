@@ -1,12 +1,15 @@
-"""Render bench runs as the generated performance sections of the docs (docs/performance.md).
+"""Render the committed bench runs (docs/bench) as the generated sections of the docs.
 
 python -m bench.report           # print the Markdown
 python -m bench.report --write   # replace the text between each section's markers, in the file
                                  # (README.md or docs/*.md) that holds them
+python -m bench.report --add bench/results/bench.json --write   # commit a fresh run, render
 
-``bench/results/bench.json`` (``python -m bench.run``) fills the MineCLIP section,
-``openclip_backends.json`` beside it (``python -m bench.openclip_backends``) the backends', and
-``learning.json`` (``python -m bench.learning``) the learning experiment's.
+Each section renders one bench's runs (:data:`SECTIONS`): ``python -m bench.run`` (MineCLIP),
+``bench.openclip_backends``, ``bench.int8_candidates``, ``bench.rl_loop`` and ``bench.learning``.
+Speed depends on the CPU kind more than on anything else (bf16 is native with AMX, emulated on
+AVX2), so the speed sections keep one run per kind side by side: ``--add`` files a fresh run as
+``<stem>-<kind>.json`` from the CPU it records.
 """
 
 # ruff: noqa: E501  (the Markdown table rows of the template are long lines by nature)
@@ -15,14 +18,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
 from bench.machine import describe
-from bench.run import DENSE_GFLOP_PER_FRAME, RESULTS, peak_for
+from bench.report_speed import INT8_END, INT8_START, RL_END, RL_START, render_int8, render_rl_loop
+from bench.run import DENSE_GFLOP_PER_FRAME, peak_for
 
 REPO = Path(__file__).resolve().parent.parent
+DOCS_BENCH = REPO / "docs" / "bench"
 START, END = "<!-- perf:start -->", "<!-- perf:end -->"
 OPENCLIP_START, OPENCLIP_END = "<!-- perf-openclip:start -->", "<!-- perf-openclip:end -->"
 LEARNING_START, LEARNING_END = "<!-- learning:start -->", "<!-- learning:end -->"
@@ -32,7 +38,7 @@ def fps(value: float) -> str:
     return f"{value:.1f}"
 
 
-def render(report: dict, source: str) -> str:
+def render(report: dict, source: str, name: str = "bench") -> str:
     inproc, service, ratios = report["in_process"], report["service"], report["ratios"]
     peak = {dtype: peak_for(report, f"{dtype}/4") for dtype in ("float32", "bfloat16")}
     machine = report["machine"]
@@ -82,15 +88,14 @@ def render(report: dict, source: str) -> str:
     bf16_16 = service["bfloat16/concurrent/16"]
     text = report["text_per_word_s"]
     startup = report["startup_s"]
-    return f"""{START}
-One run of `python -m bench.run` (rendered by `python -m bench.report --write`) on
+    return f"""One run of `python -m bench.run` (rendered by `python -m bench.report --write`) on
 {cpu}, full-size MineCLIP with `synthetic:0` weights (weights do not change
 speed). Throughput on this VM drifts by up to ~25 % over minutes, so every ratio
 compares configurations measured **in alternating rounds** (one call of each per round, for
 several seconds): fp32 against bf16 against the naive loop in-process, and each HTTP figure against
 the in-process engine timed in the same rounds. The benchmark's clients run on the same 2 cores as
 the server, so HTTP figures are conservative. Raw numbers:
-[`{source}/bench.json`]({source}/bench.json), plot: [`{source}/bench.png`]({source}/bench.png).
+[`{source}/{name}.json`]({source}/{name}.json), plot: [`{source}/{name}.png`]({source}/{name}.png).
 
 Roofline: matmul peak ({peak_timing}) {peak["float32"]:.0f} GFLOP/s fp32 and
 {peak["bfloat16"]:.0f} GFLOP/s bf16; the dense path costs {DENSE_GFLOP_PER_FRAME:.1f} GFLOP per
@@ -153,7 +158,7 @@ no GPU has been available to this project).
 """
 
 
-def render_openclip(report: dict, source: str) -> str:
+def render_openclip(report: dict, source: str, name: str = "openclip_backends") -> str:
     """The backends' section from ``bench.openclip_backends``'s report."""
     peak, batch = report["peak_gflops"], report["batch"]
     machine = report["machine"]
@@ -192,9 +197,8 @@ def render_openclip(report: dict, source: str) -> str:
         else "**without** AMX/AVX-512-BF16: bf16 is emulated\nhere and slower than fp32, so "
         "`--dtype auto` picks fp32 on it; MineCLIP's bf16 figures above\nare from an AMX machine"
     )
-    return f"""{OPENCLIP_START}
-One run of `python -m bench.openclip_backends` (rendered by `python -m bench.report --write`;
-raw numbers: [`{source}/openclip_backends.json`]({source}/openclip_backends.json))
+    return f"""One run of `python -m bench.openclip_backends` (rendered by `python -m bench.report --write`;
+raw numbers: [`{source}/{name}.json`]({source}/{name}.json))
 on {cpu}, {bf16_note}; synthetic weights. FLOPs per frame are counted by torch's
 `FlopCounterMode` on a real call (`bench/flops.py`: matrix products, convolutions and attention);
 the ceiling is that count against the matmul peak measured in the same run
@@ -228,7 +232,7 @@ def plus_minus(stat: dict | None, digits: int = 0) -> str:
     return "n/a" if stat is None else f"{stat['mean']:.{digits}f} ± {stat['sd']:.{digits}f}"
 
 
-def render_learning(report: dict, source: str) -> str:
+def render_learning(report: dict, source: str, name: str = "learning") -> str:
     """The learning experiment's section from ``bench.learning``'s report."""
     settings, summary, model = report["settings"], report["summary"], report["model"]
     rows = []
@@ -256,9 +260,8 @@ def render_learning(report: dict, source: str) -> str:
     )
     seeds = ", ".join(str(s) for s in settings["seeds"])
     notes = "".join(f"\n- {note}" for note in report.get("notes", []))
-    return f"""{LEARNING_START}
-One run of `python -m bench.learning` (rendered by `python -m bench.report --write`;
-raw numbers: [`{source}/learning.json`]({source}/learning.json)). PPO on `{report["env_id"]}`
+    return f"""One run of `python -m bench.learning` (rendered by `python -m bench.report --write`;
+raw numbers: [`{source}/{name}.json`]({source}/{name}.json)). PPO on `{report["env_id"]}`
 (frame skip {report["frame_skip"]}, {settings["n_envs"]} envs), target "{report["target"]}",
 seeds {seeds} (the table says which each arm ran), {settings["steps"]} env steps per run. Reward: extrinsic ×
 {settings["extrinsic_coef"]:g} + {settings["coef"]:g} × focal ({shaping}), everything ×
@@ -272,7 +275,7 @@ arm. Returns are the extrinsic ones; "steps to threshold": the env step at which
 the seeds that reached it). ρ: Spearman's rank correlation of the served focal reward with the
 ground-truth one on the frames the model arm saw.
 
-![PPO learning curves per arm]({source}/learning.png)
+![PPO learning curves per arm]({source}/{name}.png)
 
 | arm | seeds | final return (last {summary["window"]} episodes) | env steps to threshold (seeds reaching it) | env steps/s | mean focal term | ρ served vs truth |
 | --- | --- | --- | --- | --- | --- | --- |
@@ -283,29 +286,111 @@ ground-truth one on the frames the model arm saw.
 """
 
 
-class Section(NamedTuple):
-    """A generated docs section: its markers, the bench run it renders and how to make one."""
+# How runs on different CPU kinds (bench.machine.cpu_kind) are titled, in the order shown.
+CPU_KINDS = {
+    "amx": "CPUs with AMX (bf16 native)",
+    "avx512": "AVX-512 CPUs without AMX",
+    "avx2": "AVX2 CPUs without AVX-512 or AMX (bf16 emulated)",
+}
 
-    results: str  # the run's file name, beside --results
+
+class Section(NamedTuple):
+    """A generated docs section: its markers, the bench run it renders and how to make one.
+
+    A ``per_cpu_kind`` section keeps one committed run per CPU kind, ``<stem>-<kind>.json``
+    (``bench-amx.json``, ``bench-avx2.json``), and shows each under its own heading, so that a
+    run on an AVX2 machine does not overwrite the AMX figures or pass for them.
+    """
+
+    results: str  # the run's file name as its bench writes it (bench.json)
     start: str
     end: str
-    render: Callable[[dict, str], str]
+    render: Callable[[dict, str, str], str]  # (report, link prefix, file stem) -> Markdown
     command: str
+    title: str = ""  # what the per-kind headings name
+    per_cpu_kind: bool = False
+
+    @property
+    def stem(self) -> str:
+        return Path(self.results).stem
+
+    def runs(self, folder: Path) -> list[tuple[str | None, Path]]:
+        """(CPU kind or None, committed run) in display order."""
+        if not self.per_cpu_kind:
+            path = folder / self.results
+            return [(None, path)] if path.exists() else []
+        return [
+            (kind, folder / f"{self.stem}-{kind}.json")
+            for kind in CPU_KINDS
+            if (folder / f"{self.stem}-{kind}.json").exists()
+        ]
+
+    def generated(self, folder: Path, source: str) -> str | None:
+        """The section from its start marker up to its end marker (None: no run committed)."""
+        runs = self.runs(folder)
+        if not runs:
+            return None
+        parts = [self.start + "\n"]
+        for kind, path in runs:
+            if kind is not None:
+                parts.append(f"### {self.title} on {CPU_KINDS[kind]}\n\n")
+            parts.append(self.render(json.loads(path.read_text()), source, path.stem))
+            if kind is not None and kind != runs[-1][0]:
+                parts.append("\n")
+        return "".join(parts)
 
 
 SECTIONS = (
-    Section("bench.json", START, END, render, "python -m bench.run"),
+    Section("bench.json", START, END, render, "python -m bench.run", "MineCLIP", True),
     Section(
         "openclip_backends.json",
         OPENCLIP_START,
         OPENCLIP_END,
         render_openclip,
         "python -m bench.openclip_backends",
+        "The OpenCLIP backend",
+        True,
+    ),
+    Section(
+        "int8_candidates.json",
+        INT8_START,
+        INT8_END,
+        render_int8,
+        "python -m bench.int8_candidates",
+        "Int8 candidates",
+        True,
+    ),
+    Section(
+        "rl_loop.json", RL_START, RL_END, render_rl_loop, "python -m bench.rl_loop", "RL loop", True
     ),
     Section(
         "learning.json", LEARNING_START, LEARNING_END, render_learning, "python -m bench.learning"
     ),
 )
+
+
+def add_run(path: Path, folder: Path = DOCS_BENCH) -> list[Path]:
+    """Commit a fresh run (and its plot) into ``folder`` under its CPU kind's name.
+
+    Raises:
+        ValueError: a file no per-kind section renders, or a run that does not record its CPU.
+    """
+    (section,) = [s for s in SECTIONS if s.results == path.name] or [None]
+    if section is None or not section.per_cpu_kind:
+        names = ", ".join(s.results for s in SECTIONS if s.per_cpu_kind)
+        raise ValueError(f"{path.name} is not a per-CPU-kind run ({names})")
+    kind = json.loads(path.read_text()).get("machine", {}).get("cpu_kind")
+    if kind not in CPU_KINDS:
+        raise ValueError(
+            f"{path} records no CPU kind (bench.machine.machine_facts): name it by hand"
+        )
+    copied = []
+    for source in (path, path.with_suffix(".png")):
+        if source.exists():
+            target = folder / f"{section.stem}-{kind}{source.suffix}"
+            shutil.copyfile(source, target)
+            copied.append(target)
+    return copied
 
 
 def markdown_files(root: Path = REPO) -> list[Path]:
@@ -327,13 +412,22 @@ def link_prefix(page: Path, root: Path = REPO) -> str:
 
 
 def replace_between(text: str, start: str, end: str, section: str) -> str:
+    """``section`` (its start marker included) in place of ``start`` … up to ``end``."""
     before, rest = text.split(start, 1)
     return before + section + end + rest.split(end, 1)[1]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--results", type=Path, default=RESULTS / "bench.json")
+    parser.add_argument(
+        "--results",
+        type=Path,
+        default=DOCS_BENCH,
+        help="the committed runs' folder (or a file in it)",
+    )
+    parser.add_argument(
+        "--add", type=Path, nargs="*", default=(), help="fresh runs to copy in under their CPU kind"
+    )
     parser.add_argument(
         "--source", default=None, help="how links reach the runs (default: docs/bench, relative)"
     )
@@ -341,13 +435,15 @@ def main() -> None:
         "--write", action="store_true", help="update the Markdown file holding each section"
     )
     args = parser.parse_args()
+    folder = args.results if args.results.is_dir() else args.results.parent
+    for run in args.add:
+        for copied in add_run(run, folder):
+            print(f"copied {run} to {copied}")
     for section in SECTIONS:
-        path = args.results.with_name(section.results)
-        if not path.exists():
-            continue
         page = holding(section.start)
-        source = args.source or link_prefix(page)
-        text = section.render(json.loads(path.read_text()), source)
+        text = section.generated(folder, args.source or link_prefix(page))
+        if text is None:
+            continue
         if not args.write:
             print(text + section.end)
             continue

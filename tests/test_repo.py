@@ -172,24 +172,58 @@ def test_repo_lint_format_and_types_are_clean(command):
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
 
 
-GENERATED_SECTIONS = ("bench.json", "openclip_backends.json", "learning.json")
+GENERATED_SECTIONS = (
+    "bench.json",
+    "openclip_backends.json",
+    "int8_candidates.json",
+    "rl_loop.json",
+    "learning.json",
+)
 
 
 @pytest.mark.parametrize("results", GENERATED_SECTIONS)
 def test_repo_readme_performance_sections_are_rendered_from_the_committed_bench_runs(results):
-    import json
-
     from bench.report import SECTIONS, link_prefix
 
     assert sorted(s.results for s in SECTIONS) == sorted(GENERATED_SECTIONS)  # none untested
     (section,) = [s for s in SECTIONS if s.results == results]
-    report = json.loads((REPO / "docs/bench" / results).read_text())
+    assert section.runs(REPO / "docs/bench"), f"no committed run of {section.command}"
     page = holding(section.start)  # README.md or the docs page the section moved to
     text = page.read_text().split(section.start, 1)[1].split(section.end, 1)[0]
-    assert section.start + text == section.render(report, link_prefix(page)), (
-        f"run `{section.command}`, copy bench/results/{results} (and any plot) to docs/bench/ "
-        "and `python -m bench.report --results docs/bench/bench.json --write`"
+    assert section.start + text == section.generated(REPO / "docs/bench", link_prefix(page)), (
+        f"run `{section.command}`, then `python -m bench.report --add bench/results/{results} "
+        "--write` (it files the run under its CPU kind in docs/bench/ and renders the docs)"
     )
+
+
+def test_repo_speed_runs_of_each_cpu_kind_are_shown_side_by_side(tmp_path):
+    """A run on another CPU kind joins the section under its own heading; none overwrites."""
+    import json
+    import shutil
+
+    from bench.report import SECTIONS, add_run
+
+    (section,) = [s for s in SECTIONS if s.results == "bench.json"]
+    amx = REPO / "docs/bench/bench-amx.json"
+    shutil.copyfile(amx, tmp_path / "bench-amx.json")
+    fresh = tmp_path / "fresh" / "bench.json"
+    fresh.parent.mkdir()
+    report = json.loads(amx.read_text())
+    report["machine"] = {**report["machine"], "cpu": "AMD EPYC", "cpu_kind": "avx2"}
+    fresh.write_text(json.dumps(report))
+    assert [p.name for p in add_run(fresh, tmp_path)] == ["bench-avx2.json"]
+    text = section.generated(tmp_path, "bench")
+    assert text is not None
+    amx_at = text.index("### MineCLIP on CPUs with AMX")
+    avx2_at = text.index("### MineCLIP on AVX2 CPUs")
+    assert amx_at < avx2_at
+    assert "(bench/bench-amx.json)" in text[amx_at:avx2_at]
+    assert "AMD EPYC" in text[avx2_at:] and "(bench/bench-avx2.json)" in text[avx2_at:]
+    unrecorded = tmp_path / "old" / "bench.json"  # a run from before reports named their CPU
+    unrecorded.parent.mkdir()
+    unrecorded.write_text(json.dumps({**report, "machine": {"threads": 2}}))
+    with pytest.raises(ValueError, match="records no CPU kind"):
+        add_run(unrecorded, tmp_path)
 
 
 class FakeItem:

@@ -1,0 +1,114 @@
+"""The generated sections of the CPU-speed benches (issue 28): int8 candidates and the RL loop.
+
+Rendered through :mod:`bench.report` (its ``SECTIONS``), one run per CPU kind.
+"""
+
+# ruff: noqa: E501  (the Markdown table rows of the template are long lines by nature)
+from __future__ import annotations
+
+from bench.machine import describe
+
+INT8_START, INT8_END = "<!-- perf-int8:start -->", "<!-- perf-int8:end -->"
+RL_START, RL_END = "<!-- perf-rl-loop:start -->", "<!-- perf-rl-loop:end -->"
+
+# bf16's tested bound against the goldens (docs/fidelity.md, tests/golden/test_golden_bf16.py):
+# the bound a precision must keep for ``--dtype auto`` to pick it.
+DOCUMENTED_BOUND = {"vocabulary": 0.02, "map": 1e-2, "reward": 5e-4}
+GOAL = {"speedup": 1.8, "map": 0.02}  # issue 28's goal at batch 4, MineCLIP image tower
+
+
+def load_note(report: dict) -> str:
+    before, after = report.get("load_before"), report.get("load_after")
+    if not before:
+        return ""
+    return f" Load average (1, 5, 15 min) before the run: {before}; after: {after or '?'}."
+
+
+def render_int8(report: dict, source: str, name: str = "int8_candidates") -> str:
+    """The int8 candidates side by side: speed ratios to torch fp32, fidelity of whole maps."""
+    rows = []
+    for candidate, row in report["candidates"].items():
+        fid = row["fidelity"]
+        within = (
+            fid["goldens_max_abs_vocabulary_probability"] <= DOCUMENTED_BOUND["vocabulary"]
+            and fid["goldens_max_abs_target_map"] <= DOCUMENTED_BOUND["map"]
+            and fid["goldens_max_abs_reward"] <= DOCUMENTED_BOUND["reward"]
+        )
+        goal = (
+            row["speedup_vs_fp32_wall"] >= GOAL["speedup"]
+            and fid["goldens_max_abs_target_map"] <= GOAL["map"]
+        )
+        rows.append(
+            f"| {candidate} | {row['wall_ms_median']:.0f} | {row['speedup_vs_fp32_wall']:.2f}× "
+            f"| {row['speedup_vs_fp32_cpu']:.2f}× "
+            f"| {fid['goldens_max_abs_vocabulary_probability']:.1e} "
+            f"| {fid['goldens_max_abs_target_map']:.1e} | {fid['goldens_max_abs_reward']:.1e} "
+            f"| {fid['fp32_max_abs_map']:.1e} | {fid['fp32_max_abs_reward']:.1e} "
+            f"| {'yes' if within else 'no'} | {'yes' if goal else 'no'} |"
+        )
+    missing = "".join(
+        f"\n- {candidate}: not built ({why})" for candidate, why in report["not_built"].items()
+    )
+    versions = ", ".join(f"{lib} {v}" for lib, v in report["versions"].items())
+    frames = next(iter(report["candidates"].values()))["fidelity"]["fp32_frames"]
+    return f"""One run of `python -m bench.int8_candidates` (rendered by `python -m bench.report --write`;
+raw numbers: [`{source}/{name}.json`]({source}/{name}.json)) on {describe(report["machine"])}.
+Full-size MineCLIP image towers (`synthetic:0` weights), each candidate served inside a full
+`RewardEngine`; batch {report["batch"]}, wall time per call in alternating rounds (median of the
+per-round ratios) and the process's CPU time per call, both as ratios to torch fp32 measured in
+the same run.{load_note(report)} Fidelity: whole maps and rewards through the service's own
+scoring, against the goldens' 5 reference frames (the bound bf16 is held to: vocabulary
+probabilities ≤ {DOCUMENTED_BOUND["vocabulary"]}, maps ≤ {DOCUMENTED_BOUND["map"]:.0e},
+rewards ≤ {DOCUMENTED_BOUND["reward"]:.0e}) and against fp32 on {frames} shipped MineDojo frames
+× cow / pig / sheep. Goal (issue 28): ≥ {GOAL["speedup"]}× fp32 with maps within {GOAL["map"]}
+of the goldens.
+
+| candidate | ms / call | × fp32 (wall) | × fp32 (CPU time) | Δ vocabulary p (goldens) | Δ map (goldens) | Δ reward (goldens) | Δ map (fp32, {frames} frames) | Δ reward (fp32) | within bf16's bound | meets the goal |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
+{chr(10).join(rows)}
+{missing}
+Versions: {versions}.
+"""
+
+
+RL_CONFIGS = (
+    ("in_process", "in process"),
+    ("tcp", "HTTP (TCP)"),
+    ("uds", "HTTP (Unix socket)"),
+)
+
+
+def render_rl_loop(report: dict, source: str, name: str = "rl_loop") -> str:
+    """Env-steps/s of the ViZDoom loop with the focal reward against the bare loop."""
+    rows = []
+    for model, result in report["models"].items():
+        for key, row in result.items():
+            if not key.endswith("_envs"):
+                continue
+            envs = key.removesuffix("_envs")
+            for config, label in RL_CONFIGS:
+                if config not in row:
+                    continue
+                r = row[config]
+                over = r.get("ms_over_in_process_median")
+                rows.append(
+                    f"| {model} | {envs} | {label} | {row['bare']['env_steps_per_s']:.0f} "
+                    f"| {r['env_steps_per_s']:.1f} | {r['share_of_bare']:.1%} "
+                    f"| {r['waiting_share']:.0%} | {r['request_ms_per_step']:.1f} "
+                    f"| {'–' if over is None else f'{over:+.2f}'} |"
+                )
+    return f"""One run of `python -m bench.rl_loop` (rendered by `python -m bench.report --write`;
+raw numbers: [`{source}/{name}.json`]({source}/{name}.json)) on {describe(report["machine"])}.{load_note(report)}
+`{report.get("env_id", "VizdoomBasic-v1")}` with random actions, 1 env through `FocalRewardWrapper`, 4 and 16 through
+`VectorFocalRewardWrapper` over a `SyncVectorEnv`; the server on the same machine (one torch
+thread, float32, synthetic weights; the OpenCLIP models at ViZDoom's 240×320). Every
+configuration steps the same env in alternating rounds with the bare loop (no reward), so
+"share of bare" is the median per-round ratio of env-steps/s. "Waiting" is the share of the
+loop's wall time spent in the client's `rewards` call; "over in-process" the median per-round
+difference per step between the served loop and the same wrapper over the engine in the bench's
+process (1 env only: that is where per-request overhead shows).
+
+| model | envs | reward from | bare env-steps/s | env-steps/s | share of bare | waiting | ms / step in `rewards` | ms / step over in-process |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- |
+{chr(10).join(rows)}
+"""
