@@ -28,7 +28,9 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import signal
 import statistics
+import sys
 import tempfile
 import time
 import warnings
@@ -38,7 +40,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.machine import machine_facts
+from bench.machine import load_average, machine_facts
 from bench.run import RESULTS, interleaved
 from reward_service.engine import RewardEngine, RewardOptions
 from reward_service.models.checkpoint import LoadedModel
@@ -227,12 +229,18 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=None, help="wall time of the rounds")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--output", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--cache-dir", type=Path, default=None, help="text-feature cache (default: a new one)"
+    )
     args = parser.parse_args()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # a timeout still runs `finally`
+    load_before = load_average()
     args.seconds = args.seconds or (10.0 if args.quick else 40.0)
     torch.set_num_threads(args.threads)
 
     loaded = LoadedModel(synthetic_model(MINECLIP_ATTN), "synthetic", "synthetic:0", "synthetic:0")
-    engine = RewardEngine(loaded, dtype="float32", cache_dir=Path(tempfile.mkdtemp()) / "text")
+    cache = args.cache_dir or Path(tempfile.mkdtemp()) / "text"
+    engine = RewardEngine(loaded, dtype="float32", cache_dir=cache)
     fp32_towers = engine.backend.image_towers
     frames = shipped_frames(8 if args.quick else None)
     calibration = preprocess(torch.from_numpy(frames[::4][:8]), (160, 256), torch.device("cpu"))
@@ -282,6 +290,8 @@ def main() -> None:
         "what": "MineCLIP image towers (synthetic weights) per int8 candidate; ratios to torch "
         "fp32 in the same run; fidelity of whole maps and rewards",
         "machine": machine_facts("cpu", args.threads),
+        "load_before": load_before,
+        "load_after": load_average(),
         "batch": args.batch,
         "candidates": rows,
         "not_built": failed,
