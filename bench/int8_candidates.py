@@ -54,6 +54,10 @@ GOLDEN_DIR = REPO / "tests" / "data" / "mineclip_reference"  # read as data
 FRAMES_DIR = REPO / "tests" / "data" / "frames"
 TARGETS = ("cow", "pig", "sheep")
 EXTRA = ("mooshroom",)  # the goldens' vocabulary has it beside the default one
+# Frames per towers call in the fp32 comparison: OpenVINO's NNCF-quantized model answered a
+# 32-frame call with CLS features of the wrong shape (issue 28's run); the speed figures are at
+# batch 4, so fidelity is measured at the batch the speed is.
+CHUNK_FRAMES = 4
 Towers = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 
 
@@ -193,14 +197,19 @@ def fidelity(
         )
         delta = np.abs(result.rewards - golden["focal_reward_gaussian_plain"][row])
         worst_reward = max(worst_reward, float(delta.max()))
-    shipped = engine.encode_frames(reference["frames"])
     fp32_map = fp32_reward = 0.0
-    for target in TARGETS:
-        result = engine.score(shipped, [target] * len(shipped), RewardOptions())
-        fp32_map = max(fp32_map, float(np.abs(result.maps - reference[target].maps).max()))
-        fp32_reward = max(
-            fp32_reward, float(np.abs(result.rewards - reference[target].rewards).max())
-        )
+    frames = reference["frames"]
+    for start in range(0, len(frames), CHUNK_FRAMES):
+        rows = slice(start, start + CHUNK_FRAMES)
+        shipped = engine.encode_frames(frames[rows])
+        for target in TARGETS:
+            result = engine.score(shipped, [target] * len(shipped), RewardOptions())
+            fp32_map = max(
+                fp32_map, float(np.abs(result.maps - reference[target].maps[rows]).max())
+            )
+            fp32_reward = max(
+                fp32_reward, float(np.abs(result.rewards - reference[target].rewards[rows]).max())
+            )
     return {
         "goldens_max_abs_vocabulary_probability": float(
             np.abs(probs - golden["patch_probs"]).max()
@@ -209,7 +218,7 @@ def fidelity(
         "goldens_max_abs_reward": worst_reward,
         "fp32_max_abs_map": fp32_map,
         "fp32_max_abs_reward": fp32_reward,
-        "fp32_frames": len(shipped),
+        "fp32_frames": len(frames),
     }
 
 

@@ -24,6 +24,11 @@ def load_note(report: dict) -> str:
     return f" Load average (1, 5, 15 min) before the run: {before}; after: {after or '?'}."
 
 
+def notes(report: dict) -> str:
+    """The run's notes (how it was run, what disturbed it), as a list after its table."""
+    return "".join(f"\n- {note}" for note in report.get("notes", []))
+
+
 def render_int8(report: dict, source: str, name: str = "int8_candidates") -> str:
     """The int8 candidates side by side: speed ratios to torch fp32, fidelity of whole maps."""
     rows = []
@@ -66,7 +71,8 @@ of the goldens.
 | candidate | ms / call | × fp32 (wall) | × fp32 (CPU time) | Δ vocabulary p (goldens) | Δ map (goldens) | Δ reward (goldens) | Δ map (fp32, {frames} frames) | Δ reward (fp32) | within bf16's bound | meets the goal |
 | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
 {chr(10).join(rows)}
-{missing}
+{missing}{notes(report)}
+
 Versions: {versions}.
 """
 
@@ -100,8 +106,8 @@ def render_rl_loop(report: dict, source: str, name: str = "rl_loop") -> str:
     return f"""One run of `python -m bench.rl_loop` (rendered by `python -m bench.report --write`;
 raw numbers: [`{source}/{name}.json`]({source}/{name}.json)) on {describe(report["machine"])}.{load_note(report)}
 `{report.get("env_id", "VizdoomBasic-v1")}` with random actions, 1 env through `FocalRewardWrapper`, 4 and 16 through
-`VectorFocalRewardWrapper` over a `SyncVectorEnv`; the server on the same machine (one torch
-thread, float32, synthetic weights; the OpenCLIP models at ViZDoom's 240×320). Every
+`VectorFocalRewardWrapper` over a `SyncVectorEnv`; the server on the same machine (float32,
+synthetic weights, torch's default threads; the OpenCLIP models at ViZDoom's 240×320). Every
 configuration steps the same env in alternating rounds with the bare loop (no reward), so
 "share of bare" is the median per-round ratio of env-steps/s. "Waiting" is the share of the
 loop's wall time spent in the client's `rewards` call; "over in-process" the median per-round
@@ -111,4 +117,5 @@ process (1 env only: that is where per-request overhead shows).
 | model | envs | reward from | bare env-steps/s | env-steps/s | share of bare | waiting | ms / step in `rewards` | ms / step over in-process |
 | --- | --- | --- | --- | --- | --- | --- | --- | --- |
 {chr(10).join(rows)}
+{notes(report)}
 """

@@ -10,10 +10,11 @@ For 1 env (:class:`~reward_client.gym.FocalRewardWrapper`) and 4 and 16 envs
 (:class:`~reward_client.gym.VectorFocalRewardWrapper` over a ``SyncVectorEnv``) one shared env
 (or vector env) is stepped with random actions by every configuration in alternating rounds
 (``bench.run.interleaved``): the bare loop, the wrapper over TCP, over the Unix socket and, for
-1 env, the wrapper over the engine in this process (one torch thread, as the server runs it), so
-that what HTTP adds to a step is the difference of two loops timed in the same rounds. The
-share of step time spent waiting for the reward is the wrapper's own ``request`` timing over the
-round's wall time. Only ratios within one run mean anything: the VM's speed drifts.
+1 env, the wrapper over the engine in this process (torch's default intra-op threads, as the
+server's model thread runs it), so that what HTTP adds to a step is the difference of two loops
+timed in the same rounds. The share of step time spent waiting for the reward is the time in the
+client's ``rewards`` call over the round's wall time. Only ratios within one run mean anything:
+the VM's speed drifts.
 """
 
 from __future__ import annotations
@@ -274,12 +275,11 @@ def main() -> None:
     args.seconds = args.seconds or (3.0 if quick else 20.0)
     args.round_s = args.round_s or (0.3 if quick else 1.0)
     args.min_rounds = args.min_rounds or (3 if quick else 5)
-    torch.set_num_threads(1)  # the in-process baseline: one torch thread, as the server's
     cache = args.cache_dir or Path(tempfile.mkdtemp(prefix="rl-loop-cache-"))
     report: dict[str, Any] = {
         "what": f"env-steps/s of a random-action {ENV_ID} loop through the focal wrappers "
         "against the bare loop, alternating rounds; synthetic weights, float32",
-        "machine": machine_facts("cpu", 1),
+        "machine": machine_facts("cpu", torch.get_num_threads()),
         "env_id": ENV_ID,
         "load_before": load_average(),
         "models": {},

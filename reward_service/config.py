@@ -296,7 +296,8 @@ class Settings(BaseSettings):
     dtype: _options.DtypeName = Field(
         "auto",
         description="image-encoder precision: auto = bfloat16 where the hardware is fast at it "
-        "(AMX/AVX512-BF16 CPUs, CUDA), else float32; float32 reproduces the reference exactly",
+        "(AMX/AVX512-BF16 CPUs, CUDA), else float32; float32 reproduces the reference exactly; "
+        "int8 (CPU, MineCLIP, the int8 extra) is opt-in (docs/performance.md: Int8)",
     )
     batch_invariant: bool = Field(
         False,
@@ -339,6 +340,8 @@ class Settings(BaseSettings):
             raise ValueError("device=cuda but CUDA is not available on this machine")
         if self.dtype == "float16" and self.device != "cuda":
             raise ValueError("dtype=float16 needs device=cuda; use bfloat16 on CPU")
+        if self.dtype == "int8" and (self.device != "cpu" or self.backend != "mineclip"):
+            raise ValueError("dtype=int8 needs device=cpu and the mineclip backend")
         if self.model_preset == "tiny" and not (self.checkpoint or "").startswith("synthetic:"):
             raise ValueError("model_preset=tiny only works with checkpoint=synthetic:<seed>")
         kind = backend_kind(self.backend)  # the pattern above admits only the registry's

@@ -64,9 +64,10 @@ def default_weights_path(cache_dir: Path) -> Path:
 
 # ------------------------------------------------------------------------ precision, device
 
-DtypeName = Literal["auto", "float32", "bfloat16", "float16"]
+DtypeName = Literal["auto", "float32", "bfloat16", "float16", "int8"]
 """Image-encoder precision; ``auto`` = the fastest one within the documented fidelity bound on
-the device (:func:`reward_service.hardware.auto_dtype`)."""
+the device (:func:`reward_service.hardware.auto_dtype`). ``int8`` (CPU, MineCLIP, opt-in: the
+``int8`` extra) quantizes the image towers' matrix products (:mod:`reward_service.models.int8`)."""
 DTYPE_NAMES: tuple[str, ...] = get_args(DtypeName)
 DeviceName = Literal["cpu", "cuda"]
 DEVICE_NAMES: tuple[str, ...] = get_args(DeviceName)
@@ -78,7 +79,8 @@ def check_precision(device_type: str, dtype: str) -> None:
 
     Raises:
         UnknownOptionError: an unknown dtype or device type.
-        InvalidInputError: float16 off CUDA (CPUs have no fast float16 matmuls; use bfloat16).
+        InvalidInputError: float16 off CUDA (CPUs have no fast float16 matmuls; use bfloat16),
+            int8 off the CPU (its kernels are CPU ones).
     """
     if dtype not in DTYPE_NAMES:
         raise UnknownOptionError(
@@ -92,6 +94,8 @@ def check_precision(device_type: str, dtype: str) -> None:
         )
     if dtype == "float16" and device_type != "cuda":
         raise InvalidInputError("float16 is only supported on CUDA; use bfloat16 on CPU")
+    if dtype == "int8" and device_type != "cpu":
+        raise InvalidInputError("int8 is only supported on CPU; use bfloat16 or float16 on CUDA")
 
 
 # -------------------------------------------------------------------------------- words

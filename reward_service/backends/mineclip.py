@@ -23,6 +23,7 @@ from ..errors import CheckpointError
 from ..hardware import resolve_precision
 from ..models.checkpoint import LoadedModel, check_checkpoint, load_model
 from ..models.config import PRESETS
+from ..models.int8 import Int8Towers, int8_towers
 from ..models.mineclip import ImageTowers, MineCLIP
 from ..models.preprocess import preprocess
 from ..models.tokenizer import get_tokenizer
@@ -38,6 +39,7 @@ TORCH_DTYPES: dict[str, torch.dtype] = {
     "float32": torch.float32,
     "bfloat16": torch.bfloat16,
     "float16": torch.float16,
+    "int8": torch.float32,  # quantized matrix products; float32 at the towers' boundaries
 }
 
 
@@ -56,7 +58,11 @@ class MineCLIPBackend:
         self.model: MineCLIP = loaded.model.to(self.device).eval()
         self.dtype_name = dtype
         self.compute_dtype = TORCH_DTYPES[dtype]
-        self.image_towers: ImageTowers = self.model.image_towers(self.compute_dtype)
+        self.image_towers: ImageTowers | Int8Towers = (
+            int8_towers(self.model.image_towers(), loaded.model.config.vision_size)
+            if dtype == "int8"
+            else self.model.image_towers(self.compute_dtype)
+        )
         config = self.model.config
         self.grid: tuple[int, int] = self.model.grid
         self.embed_dim: int = config.embed_dim

@@ -421,8 +421,9 @@ class OpenCLIPBackend:
         dtype: str = "float32",
         input_size: tuple[int, int] | None = None,
     ) -> None:
-        if dtype not in TORCH_DTYPES:
-            raise InvalidInputError(f"dtype must be one of {', '.join(TORCH_DTYPES)}, not {dtype}")
+        if dtype not in TORCH_DTYPES or dtype == "int8":  # int8: MineCLIP's towers only
+            floats = ", ".join(name for name in TORCH_DTYPES if name != "int8")
+            raise InvalidInputError(f"dtype must be one of {floats}, not {dtype}")
         open_clip = import_open_clip()
         self.loaded = loaded
         self.device = torch.device(device)
