@@ -45,6 +45,7 @@ from bench.run import RESULTS, interleaved
 from reward_service.engine import RewardEngine, RewardOptions
 from reward_service.models.checkpoint import LoadedModel
 from reward_service.models.config import MINECLIP_ATTN
+from reward_service.models.int8 import export_towers
 from reward_service.models.preprocess import preprocess
 from reward_service.models.synthetic import synthetic_model
 from reward_service.rewards.confidence import score_vocabulary
@@ -112,16 +113,7 @@ def build_candidates(
 
     def export() -> None:
         if not onnx_path.exists():
-            torch.onnx.export(
-                towers,
-                (calibration[:1],),
-                str(onnx_path),
-                input_names=["pixels"],
-                output_names=["cls", "patches"],
-                dynamic_axes={"pixels": {0: "batch"}},
-                dynamo=False,
-                opset_version=17,
-            )
+            export_towers(towers, onnx_path, (calibration.shape[2], calibration.shape[3]))
 
     def ort_session(path: Path) -> Towers:
         import onnxruntime as ort

@@ -24,7 +24,7 @@ import torch
 
 from ..errors import InvalidInputError
 
-__all__ = ["Int8Towers", "int8_towers"]
+__all__ = ["Int8Towers", "export_towers", "int8_towers"]
 
 INSTALL_HINT = "pip install 'reward-service[int8]' (ONNX Runtime) or use --dtype float32"
 
@@ -52,6 +52,24 @@ class Int8Towers:
         return torch.from_numpy(cls), torch.from_numpy(patches)
 
 
+def export_towers(towers: torch.nn.Module, path: Path, input_size: tuple[int, int]) -> None:
+    """The float32 towers as an ONNX file with a dynamic batch axis (input ``pixels``, outputs
+    ``cls`` and ``patches``); ``bench.int8_candidates`` exports its candidates with it too."""
+    example = torch.zeros(1, 3, *input_size)  # [1, 3, H, W]
+    with warnings.catch_warnings(), torch.inference_mode(False):
+        warnings.simplefilter("ignore")  # the legacy exporter's notices and trace warnings
+        torch.onnx.export(
+            towers.eval(),
+            (example,),
+            str(path),
+            input_names=["pixels"],
+            output_names=["cls", "patches"],
+            dynamic_axes={"pixels": {0: "batch"}},
+            dynamo=False,
+            opset_version=17,
+        )
+
+
 def int8_towers(towers: torch.nn.Module, input_size: tuple[int, int]) -> Int8Towers:
     """Export ``towers`` (float32) and quantize its matrix products' weights to int8.
 
@@ -61,20 +79,8 @@ def int8_towers(towers: torch.nn.Module, input_size: tuple[int, int]) -> Int8Tow
     onnxruntime, quant_type, quantize_dynamic = _runtime()
     with tempfile.TemporaryDirectory(prefix="reward-service-int8-") as folder:
         exported, quantized = Path(folder) / "towers.onnx", Path(folder) / "towers-int8.onnx"
-        example = torch.zeros(1, 3, *input_size)  # [1, 3, H, W]
-        with warnings.catch_warnings(), torch.inference_mode(False):
-            warnings.simplefilter("ignore")  # the legacy exporter's notices and trace warnings
-            torch.onnx.export(
-                towers.eval(),
-                (example,),
-                str(exported),
-                input_names=["pixels"],
-                output_names=["cls", "patches"],
-                dynamic_axes={"pixels": {0: "batch"}},
-                dynamo=False,
-                opset_version=17,
-            )
-            quantize_dynamic(str(exported), str(quantized), weight_type=quant_type.QInt8)
+        export_towers(towers, exported, input_size)
+        quantize_dynamic(str(exported), str(quantized), weight_type=quant_type.QInt8)
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads = torch.get_num_threads()
         options.inter_op_num_threads = 1
