@@ -42,6 +42,7 @@ from .errors import InvalidInputError, NotObjectCentricError, UnknownOptionError
 from .hardware import resolve_precision
 from .models.checkpoint import LoadedModel, load_model
 from .models.config import MINECLIP_ATTN, MineCLIPConfig
+from .models.int8 import Int8Towers
 from .models.mineclip import ImageTowers, MineCLIP
 from .options import (
     DEFAULT_CACHE_DIR,
@@ -243,8 +244,9 @@ class RewardEngine:
         return self._mineclip().model
 
     @property
-    def image_towers(self) -> ImageTowers:
-        """MineCLIP's image side in the precision it runs in (MineCLIP backend only)."""
+    def image_towers(self) -> ImageTowers | Int8Towers:
+        """MineCLIP's image side in the precision it runs in (MineCLIP backend only; an ONNX
+        Runtime session with ``dtype="int8"``)."""
         return self._mineclip().image_towers
 
     @property
