@@ -28,7 +28,9 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import signal
 import statistics
+import sys
 import tempfile
 import time
 import warnings
@@ -38,11 +40,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.machine import machine_facts
+from bench.machine import load_average, machine_facts
 from bench.run import RESULTS, interleaved
 from reward_service.engine import RewardEngine, RewardOptions
 from reward_service.models.checkpoint import LoadedModel
 from reward_service.models.config import MINECLIP_ATTN
+from reward_service.models.int8 import export_towers
 from reward_service.models.preprocess import preprocess
 from reward_service.models.synthetic import synthetic_model
 from reward_service.rewards.confidence import score_vocabulary
@@ -52,6 +55,10 @@ GOLDEN_DIR = REPO / "tests" / "data" / "mineclip_reference"  # read as data
 FRAMES_DIR = REPO / "tests" / "data" / "frames"
 TARGETS = ("cow", "pig", "sheep")
 EXTRA = ("mooshroom",)  # the goldens' vocabulary has it beside the default one
+# Frames per towers call in the fp32 comparison: OpenVINO's NNCF-quantized model answered a
+# 32-frame call with CLS features of the wrong shape (issue 28's run); the speed figures are at
+# batch 4, so fidelity is measured at the batch the speed is.
+CHUNK_FRAMES = 4
 Towers = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 
 
@@ -106,16 +113,7 @@ def build_candidates(
 
     def export() -> None:
         if not onnx_path.exists():
-            torch.onnx.export(
-                towers,
-                (calibration[:1],),
-                str(onnx_path),
-                input_names=["pixels"],
-                output_names=["cls", "patches"],
-                dynamic_axes={"pixels": {0: "batch"}},
-                dynamo=False,
-                opset_version=17,
-            )
+            export_towers(towers, onnx_path, (calibration.shape[2], calibration.shape[3]))
 
     def ort_session(path: Path) -> Towers:
         import onnxruntime as ort
@@ -191,14 +189,19 @@ def fidelity(
         )
         delta = np.abs(result.rewards - golden["focal_reward_gaussian_plain"][row])
         worst_reward = max(worst_reward, float(delta.max()))
-    shipped = engine.encode_frames(reference["frames"])
     fp32_map = fp32_reward = 0.0
-    for target in TARGETS:
-        result = engine.score(shipped, [target] * len(shipped), RewardOptions())
-        fp32_map = max(fp32_map, float(np.abs(result.maps - reference[target].maps).max()))
-        fp32_reward = max(
-            fp32_reward, float(np.abs(result.rewards - reference[target].rewards).max())
-        )
+    frames = reference["frames"]
+    for start in range(0, len(frames), CHUNK_FRAMES):
+        rows = slice(start, start + CHUNK_FRAMES)
+        shipped = engine.encode_frames(frames[rows])
+        for target in TARGETS:
+            result = engine.score(shipped, [target] * len(shipped), RewardOptions())
+            fp32_map = max(
+                fp32_map, float(np.abs(result.maps - reference[target].maps[rows]).max())
+            )
+            fp32_reward = max(
+                fp32_reward, float(np.abs(result.rewards - reference[target].rewards[rows]).max())
+            )
     return {
         "goldens_max_abs_vocabulary_probability": float(
             np.abs(probs - golden["patch_probs"]).max()
@@ -207,7 +210,7 @@ def fidelity(
         "goldens_max_abs_reward": worst_reward,
         "fp32_max_abs_map": fp32_map,
         "fp32_max_abs_reward": fp32_reward,
-        "fp32_frames": len(shipped),
+        "fp32_frames": len(frames),
     }
 
 
@@ -227,12 +230,18 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=None, help="wall time of the rounds")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--output", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--cache-dir", type=Path, default=None, help="text-feature cache (default: a new one)"
+    )
     args = parser.parse_args()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # a timeout still runs `finally`
+    load_before = load_average()
     args.seconds = args.seconds or (10.0 if args.quick else 40.0)
     torch.set_num_threads(args.threads)
 
     loaded = LoadedModel(synthetic_model(MINECLIP_ATTN), "synthetic", "synthetic:0", "synthetic:0")
-    engine = RewardEngine(loaded, dtype="float32", cache_dir=Path(tempfile.mkdtemp()) / "text")
+    cache = args.cache_dir or Path(tempfile.mkdtemp()) / "text"
+    engine = RewardEngine(loaded, dtype="float32", cache_dir=cache)
     fp32_towers = engine.backend.image_towers
     frames = shipped_frames(8 if args.quick else None)
     calibration = preprocess(torch.from_numpy(frames[::4][:8]), (160, 256), torch.device("cpu"))
@@ -282,6 +291,8 @@ def main() -> None:
         "what": "MineCLIP image towers (synthetic weights) per int8 candidate; ratios to torch "
         "fp32 in the same run; fidelity of whole maps and rewards",
         "machine": machine_facts("cpu", args.threads),
+        "load_before": load_before,
+        "load_after": load_average(),
         "batch": args.batch,
         "candidates": rows,
         "not_built": failed,
