@@ -251,15 +251,15 @@ MUTATIONS = (
     Mutation(
         "cohort heuristic expects only the last batch's size",
         BATCHING,
-        "self._expected_items = max(1, self._peak_in_flight)",
-        "self._expected_items = max(1, len(batch))",
+        "self.policy.batch_done(self._peak_in_flight)",
+        "self.policy.batch_done(len(batch))",
         ("tests/test_batching.py", "-k", "cohort"),
     ),
     Mutation(
         "batcher never waits for company (max_wait ignored)",
         BATCHING,
-        "if wait > 0 and self._should_wait():",
-        "if False:",
+        "            if wait > 0:",
+        "            if False:",
         ("tests/test_batching.py", "-k", "max_wait"),
     ),
     Mutation(

@@ -11,7 +11,10 @@ loop keeps serving health checks and decoding while it computes. Everything is b
   never computed, and an item whose caller went away (cancelled future) is skipped.
 
 It knows nothing of models: it batches any ``process(items) -> results`` callable, so it is tested
-with plain lambdas.
+with plain lambdas. When a batch starts is policy, not mechanism: a :class:`BatchPolicy` decides
+how long the next batch waits for more items (:class:`CohortPolicy`, the default, waits for the
+callers that were active together last time); the batcher keeps the queue, its bounds, the
+lifecycle and the stats.
 """
 
 from __future__ import annotations
@@ -19,12 +22,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Generic, TypeVar
+from typing import Generic, Protocol, TypeVar
 
 from .errors import InferenceError, NotReadyError, OverloadedError, RewardServiceError
 from .options import (
@@ -52,6 +56,74 @@ class BatcherStats:
     failed_batches: int = 0
     last_batch_units: int = 0
     busy_seconds: float = 0.0
+
+
+@dataclass(frozen=True)
+class QueueState:
+    """What a :class:`BatchPolicy` sees when the next batch could start (times on the batcher's
+    clock, seconds).
+
+    Attributes:
+        items: callers queued.
+        units: their units (frames).
+        max_units: the batcher's ``max_batch_size``: a batch never holds more.
+        first_enqueued: when the oldest queued item arrived.
+        idle_since: when the last batch finished (0 before the first).
+    """
+
+    items: int
+    units: int
+    max_units: int
+    first_enqueued: float
+    idle_since: float
+
+
+class BatchPolicy(Protocol):
+    """When the next batch starts: the batcher asks :meth:`flush_at` whenever the queue changes
+    (and when the wait it was given ends) and tells :meth:`batch_done` after each batch."""
+
+    def flush_at(self, queue: QueueState) -> float:
+        """The clock time until which the next batch waits for more items; at or before now
+        (``-inf`` included): start it now with what is queued."""
+        ...
+
+    def batch_done(self, cohort: int) -> None:
+        """A batch ran; ``cohort`` callers were in flight at once while it ran (those in it
+        plus those that queued behind it)."""
+        ...
+
+
+class CohortPolicy:
+    """Wait up to ``max_wait_ms`` for the expected cohort, never for more (the default policy).
+
+    The cohort is the most callers that were waiting at once while the previous batch ran
+    (those in it plus those queued behind it). A batch waits only while it is smaller than that
+    cohort and not full, and at most ``max_wait`` from when it could first have started (so
+    items that queued behind the previous batch wait for the rest of their cohort too). A lone
+    caller never pays ``max_wait`` after the first batch; N callers in lockstep are gathered
+    into one batch. Expecting only the last batch's size instead lets N callers split for good
+    into a large and a small alternating cohort (the first few to come back start a batch, the
+    rest queue behind it, and so on): half-size batches, measurably slower per frame.
+
+    Args:
+        max_wait_ms: the longest a batch waits for its cohort.
+    """
+
+    def __init__(self, max_wait_ms: float = DEFAULT_MAX_WAIT_MS) -> None:
+        if max_wait_ms < 0:
+            raise ValueError("max_wait_ms must be >= 0")
+        self.max_wait_s = max_wait_ms / 1000.0
+        self.expected_items: int | None = None  # until a batch has run: wait the full max_wait
+
+    def flush_at(self, queue: QueueState) -> float:
+        if queue.units >= queue.max_units:
+            return -math.inf  # full
+        if self.expected_items is not None and queue.items >= self.expected_items:
+            return -math.inf  # the whole cohort is here
+        return max(queue.first_enqueued, queue.idle_since) + self.max_wait_s
+
+    def batch_done(self, cohort: int) -> None:
+        self.expected_items = max(1, cohort)
 
 
 @dataclass
@@ -82,8 +154,8 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         process: called in the worker thread with a list of items; returns one result per item,
             in order. An exception fails every item of that batch (and only those).
         max_batch_size: units per call (a single item larger than this runs alone).
-        max_wait_ms: how long a batch may wait, from when it could start, for the rest of the
-            expected cohort (see :meth:`_should_wait`) to join.
+        max_wait_ms: the default policy's longest wait (:class:`CohortPolicy`); ignored when
+            ``policy`` is given.
         max_queue_size: units allowed to wait; more → ``OverloadedError``.
         size_of: units of an item (frames of a request); default 1.
         on_batch: optional callback ``(units, seconds)`` after each batch, for metrics.
@@ -91,6 +163,8 @@ class MicroBatcher(Generic[ItemT, ResultT]):
             owns the model when other model work must share its one thread.
         clock: seconds for waits, deadlines and timings (a fake one in tests, so they need no
             sleeping and no wall-clock thresholds); the shutdown drain stays on real time.
+        policy: when a batch starts (:class:`BatchPolicy`; default
+            ``CohortPolicy(max_wait_ms)``).
 
     Example:
         >>> async def demo():
@@ -115,17 +189,16 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         retry_after_s: float = RETRY_AFTER_S,
         executor: Executor | None = None,
         clock: Callable[[], float] = time.monotonic,
+        policy: BatchPolicy | None = None,
     ) -> None:
         if max_batch_size < 1:
             raise ValueError("max_batch_size must be >= 1")
-        if max_wait_ms < 0:
-            raise ValueError("max_wait_ms must be >= 0")
         if max_queue_size < max_batch_size:
             raise ValueError("max_queue_size must be >= max_batch_size")
         self._process = process
         self._clock = clock
+        self.policy: BatchPolicy = policy if policy is not None else CohortPolicy(max_wait_ms)
         self.max_batch_size = max_batch_size
-        self.max_wait_s = max_wait_ms / 1000.0
         self.max_queue_size = max_queue_size
         self._size_of = size_of
         self._on_batch = on_batch
@@ -138,7 +211,6 @@ class MicroBatcher(Generic[ItemT, ResultT]):
         self._owns_executor = executor is None
         self._accepting = False
         self._in_flight = 0
-        self._expected_items = max_batch_size  # until a batch has run: wait the full max_wait
         self._peak_in_flight = 0  # most callers waiting at once while the current batch ran
         self._idle_since = 0.0  # when the last batch finished
         self.stats = BatcherStats()
@@ -253,17 +325,16 @@ class MicroBatcher(Generic[ItemT, ResultT]):
             units += pending.size
         return batch
 
-    def _should_wait(self) -> bool:
-        """Wait for more only while the batch is smaller than the expected cohort and not full.
-
-        The cohort is the most callers that were waiting at once while the previous batch ran
-        (those in it plus those queued behind it). A lone caller never pays ``max_wait``; N
-        callers in lockstep are gathered into one batch. Expecting only the last batch's size
-        instead lets N callers split for good into a large and a small alternating cohort (the
-        first few to come back start a batch, the rest queue behind it, and so on): half-size
-        batches, measurably slower per frame.
-        """
-        return self._queued_units < self.max_batch_size and len(self._queue) < self._expected_items
+    def _flush_at(self) -> float:
+        """The policy's answer for the queue as it is now (not empty)."""
+        state = QueueState(
+            items=len(self._queue),
+            units=self._queued_units,
+            max_units=self.max_batch_size,
+            first_enqueued=self._queue[0].enqueued,
+            idle_since=self._idle_since,
+        )
+        return self.policy.flush_at(state)
 
     async def _run(self) -> None:
         assert self._wakeup is not None
@@ -273,16 +344,13 @@ class MicroBatcher(Generic[ItemT, ResultT]):
                 self._wakeup.clear()
                 await self._wakeup.wait()
                 continue
-            # The batch may wait max_wait from when it could first have started: items that
-            # queued behind the previous batch wait for the rest of their cohort too.
-            flush_at = max(self._queue[0].enqueued, self._idle_since) + self.max_wait_s
-            wait = flush_at - self._clock()
-            if wait > 0 and self._should_wait():
+            wait = self._flush_at() - self._clock()
+            if wait > 0:
                 self._wakeup.clear()
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._wakeup.wait(), timeout=wait)
-                if self._should_wait() and flush_at > self._clock():
-                    continue
+                if self._queue and self._flush_at() > self._clock():
+                    continue  # more came, or the wait ended early: ask the policy again
             batch = self._take_batch()
             if batch:
                 await self._run_batch(loop, batch)
@@ -318,7 +386,7 @@ class MicroBatcher(Generic[ItemT, ResultT]):
             self.stats.last_batch_units = units
             for pending in batch:
                 pending.finished, pending.batch_units = finished, units
-        self._expected_items = max(1, self._peak_in_flight)
+        self.policy.batch_done(self._peak_in_flight)
         self.stats.batches += 1
         self.stats.items += len(batch)
         self.stats.units += units

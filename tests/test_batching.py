@@ -1,4 +1,5 @@
-"""MicroBatcher with plain functions: mapping, flush rules, bounds, deadlines, failures, shutdown.
+"""MicroBatcher with plain functions: mapping, flush rules, bounds, deadlines, failures, shutdown,
+and its batch policy (the default cohort policy with plain numbers, another one of lambdas).
 
 pytest-asyncio is not used: each test runs its own scenario with ``asyncio.run``.
 """
@@ -6,14 +7,16 @@ pytest-asyncio is not used: each test runs its own scenario with ``asyncio.run``
 from __future__ import annotations
 
 import asyncio
+import math
 import threading
 import time
 from collections.abc import Awaitable, Callable, Sequence
+from types import SimpleNamespace
 from typing import Any, TypeVar
 
 import pytest
 
-from reward_service.batching import BatchTiming, MicroBatcher
+from reward_service.batching import BatchTiming, CohortPolicy, MicroBatcher, QueueState
 from reward_service.errors import (
     InferenceError,
     InvalidInputError,
@@ -226,6 +229,63 @@ def test_batcher_merges_a_cohort_split_by_a_long_batch(running: int, queued: int
     assert [len(batch) for batch in recorder.batches] == [running, everyone]
     want = [f"a{i}-1" for i in range(running)] + [f"b{i}-0" for i in range(queued)]
     assert sorted(recorder.batches[1]) == want
+
+
+# ---------------------------------------------------------------------------- policy
+
+
+def queued(items: int, units: int, *, idle_since: float = 0.0) -> QueueState:
+    """A queue whose oldest item arrived at 1000 s, in a batcher of 8 units."""
+    return QueueState(items, units, 8, first_enqueued=1000.0, idle_since=idle_since)
+
+
+def test_batcher_cohort_policy_waits_max_wait_until_a_batch_has_run():
+    policy = CohortPolicy(max_wait_ms=50)
+    assert policy.flush_at(queued(3, 3)) == pytest.approx(1000.05)  # no cohort known yet
+    assert policy.flush_at(queued(2, 8)) == -math.inf  # full: start now
+
+
+def test_batcher_cohort_policy_waits_only_for_the_expected_cohort():
+    policy = CohortPolicy(max_wait_ms=50)
+    policy.batch_done(3)  # three callers were in flight together
+    assert policy.flush_at(queued(3, 3)) == -math.inf  # all three are here
+    assert policy.flush_at(queued(2, 2)) == pytest.approx(1000.05)
+    # queued behind a batch that finished later: max_wait counts from when it could start
+    assert policy.flush_at(queued(2, 2, idle_since=1000.2)) == pytest.approx(1000.25)
+    policy.batch_done(0)
+    assert policy.flush_at(queued(1, 1)) == -math.inf  # a lone caller never waits
+
+
+def test_batcher_follows_the_policy_it_is_given():
+    """A policy of two lambdas holds the batch until three callers are queued (the default
+    would start at once: max_wait_ms=0) and hears how many were in flight together."""
+    recorder, clock = Recorder(), FakeClock()
+    seen: list[QueueState] = []
+    cohorts: list[int] = []
+    policy = SimpleNamespace(
+        flush_at=lambda queue: (
+            seen.append(queue) or (-math.inf if queue.items >= 3 else clock.now + LONG_WAIT_S)
+        ),
+        batch_done=cohorts.append,
+    )
+
+    async def scenario() -> None:
+        batcher = await started(
+            MicroBatcher(recorder, max_batch_size=8, max_wait_ms=0, clock=clock, policy=policy)
+        )
+        try:
+            first = [asyncio.create_task(batcher.submit(i)) for i in range(2)]
+            await settle()
+            assert recorder.batches == [] and not any(task.done() for task in first)
+            last = batcher.submit(2)
+            await asyncio.wait_for(asyncio.gather(*first, last), timeout=LONG_WAIT_S / 20)
+        finally:
+            await batcher.stop()
+
+    run(scenario)
+    assert recorder.batches == [[0, 1, 2]]
+    assert cohorts == [3]
+    assert seen[-1] == QueueState(3, 3, 8, first_enqueued=1000.0, idle_since=0.0)
 
 
 def test_batcher_size_of_units_respected():
