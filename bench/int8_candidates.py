@@ -40,6 +40,7 @@ import torch
 
 from bench.machine import machine_facts
 from bench.run import RESULTS, interleaved
+from reward_service.backends.mineclip import place
 from reward_service.engine import RewardEngine, RewardOptions
 from reward_service.models.checkpoint import LoadedModel
 from reward_service.models.config import MINECLIP_ATTN
@@ -180,8 +181,8 @@ def fidelity(
     features = engine.encode_frames(golden["frames_uint8"].transpose(0, 2, 3, 1))
     probs = score_vocabulary(
         features.patch_features,
-        engine.vocabulary_features(list(meta["vocab"])),
-        engine.logit_scale,
+        engine.text.vocabulary_features(list(meta["vocab"])),
+        engine.backend.logit_scale,
     ).probs.numpy()
     worst_map = worst_reward = 0.0
     for row, target in enumerate(meta["targets"]):
@@ -232,7 +233,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
 
     loaded = LoadedModel(synthetic_model(MINECLIP_ATTN), "synthetic", "synthetic:0", "synthetic:0")
-    engine = RewardEngine(loaded, dtype="float32", cache_dir=Path(tempfile.mkdtemp()) / "text")
+    engine = RewardEngine(place(loaded), cache_dir=Path(tempfile.mkdtemp()) / "text")
     fp32_towers = engine.backend.image_towers
     frames = shipped_frames(8 if args.quick else None)
     calibration = preprocess(torch.from_numpy(frames[::4][:8]), (160, 256), torch.device("cpu"))

@@ -33,7 +33,7 @@ REPO = Path(__file__).resolve().parent.parent
 FOCAL = "reward_service/rewards/focal.py"
 CONFIDENCE = "reward_service/rewards/confidence.py"
 VIDEO = "reward_service/rewards/video.py"
-ENGINE = "reward_service/engine.py"
+TEXT_FEATURES = "reward_service/text_features.py"
 CONTRACT_OPTIONS = "tests/contract/test_rewards.py::test_rewards_options_match_engine"
 BREAKER = "client/reward_client/_breaker.py"
 WRAPPERS_UNIT = "tests/client/test_wrappers_unit.py"
@@ -123,8 +123,8 @@ MUTATIONS = (
     ),
     Mutation(
         "video reward: default negatives dropped",
-        ENGINE,
-        "            negatives = self._video_backend().negative_prompts",
+        TEXT_FEATURES,
+        "            negatives = self.negative_prompts",
         "            negatives = ()",
         ("tests/test_engine.py", "-k", "mineclip"),
     ),

@@ -29,6 +29,7 @@ import torch
 from bench.machine import machine_facts
 from bench.naive_copl import NaiveCOPL
 from reward_client import RewardClient
+from reward_service.backends.mineclip import place
 from reward_service.engine import RewardEngine
 from reward_service.models.checkpoint import LoadedModel
 from reward_service.models.config import MINECLIP_ATTN
@@ -231,7 +232,7 @@ def run(args: argparse.Namespace) -> dict:
     loaded = LoadedModel(model, "synthetic", "synthetic:0", "synthetic:0")
     cache = Path(args.cache_dir or tempfile.mkdtemp(prefix="bench-cache-"))
     engines = {
-        dtype: RewardEngine(loaded, dtype=dtype, device=device, cache_dir=cache / "text")
+        dtype: RewardEngine(place(loaded, device=device, dtype=dtype), cache_dir=cache / "text")
         for dtype in ("float32", "bfloat16")
     }
     print("text ensemble (cold, float32, truncated) ...", flush=True)
@@ -239,13 +240,13 @@ def run(args: argparse.Namespace) -> dict:
     engines["float32"].warm_up()
     report["text_warm_up_cold_s"] = time.perf_counter() - t0
     engines["bfloat16"].warm_up()
-    fresh = RewardEngine(loaded, dtype="float32", device=device, cache_dir=cache / "text")
+    fresh = RewardEngine(place(loaded, device=device), cache_dir=cache / "text")
     t0 = time.perf_counter()
     fresh.warm_up()  # a new engine on the same cache directory: what a restart reads from disk
     report["text_warm_up_from_disk_s"] = time.perf_counter() - t0
     words = ["cow", "oak wood or birch wood"]
 
-    prompts = [t.format(w) for w in words for t in engines["float32"].templates]
+    prompts = [t.format(w) for w in words for t in engines["float32"].backend.prompt_templates]
     tokens = get_tokenizer().tokenize(prompts).to(device)
     with torch.inference_mode():
         full = timed(lambda: model.encode_text(tokens, truncate=False), 0, min_calls=1)
@@ -256,7 +257,7 @@ def run(args: argparse.Namespace) -> dict:
     }
 
     naive = NaiveCOPL(model)
-    text = engines["float32"].vocabulary_features(default_vocabulary()).to(device)
+    text = engines["float32"].text.vocabulary_features(default_vocabulary()).to(device)
     envs = frames_batch(4)
 
     def naive_step() -> None:

@@ -74,7 +74,7 @@ def build_engine(settings: Settings) -> RewardEngine:
         resolver=TargetResolver(llm=llm, domain=kind.domain),
     )
     if settings.vocabulary_file is not None:
-        engine.backend.default_vocabulary = read_vocabulary_file(settings.vocabulary_file)
+        engine.text.default_vocabulary = read_vocabulary_file(settings.vocabulary_file)
     return engine
 
 

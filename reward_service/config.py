@@ -39,7 +39,11 @@ class BatchingSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     max_batch_frames: int = Field(
-        DEFAULT_MAX_BATCH_FRAMES, ge=1, le=1024, description="frames per model call"
+        DEFAULT_MAX_BATCH_FRAMES,
+        ge=1,
+        le=1024,
+        description="frames per model batch, at most the backend's own maximum (a larger "
+        "value is reported at startup)",
     )
     max_wait_ms: float = Field(  # why 20 ms: options.DEFAULT_MAX_WAIT_MS
         DEFAULT_MAX_WAIT_MS,

@@ -18,7 +18,7 @@ import torch
 from .rewards.confidence import score_vocabulary
 from .rewards.focal import focal_rewards
 
-__all__ = ["ScoredFrames", "TopWords", "score_frames", "target_maps"]
+__all__ = ["RewardResult", "ScoredFrames", "TopWords", "score_frames"]
 
 WordFeatures = Callable[[Sequence[str]], torch.Tensor]
 """words → normalised float32 [V, E] (e.g. :meth:`TextFeatures.vocabulary_features`)."""
@@ -57,6 +57,27 @@ class ScoredFrames:
     rewards: np.ndarray
     maps: np.ndarray
     masks: np.ndarray
+    top_words: list[TopWords] | None = None
+
+
+@dataclass(frozen=True)
+class RewardResult:
+    """The engine's answer: per-frame outputs, in frame order.
+
+    Attributes:
+        rewards: float32 [N] focal rewards.
+        maps: float32 [N, rows, cols] target probability per patch (after denoising, if asked).
+        targets: the target of each frame.
+        embeddings: float32 [N, E] CLS embeddings, when asked for.
+        synthetic: the weights are untrained: these numbers are not a real reward.
+        top_words: per frame, the most likely words at each patch, when asked for.
+    """
+
+    rewards: np.ndarray
+    maps: np.ndarray
+    targets: list[str]
+    embeddings: np.ndarray | None
+    synthetic: bool
     top_words: list[TopWords] | None = None
 
 
@@ -102,30 +123,6 @@ def _score_group(
     masks = labels == words[:, None, None]
     top = _top_words(scores.probs, vocabulary, top_words) if top_words > 0 else None
     return _GroupScores(maps.numpy().astype(np.float32, copy=False), masks.numpy(), top)
-
-
-def target_maps(
-    patch_features: torch.Tensor,
-    vocab_features: torch.Tensor,
-    target_index: Sequence[int],
-    logit_scale: float,
-    *,
-    denoise: float | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Confidence maps of frames that share one vocabulary.
-
-    Args:
-        patch_features: [n, rows, cols, E] unit patch features.
-        vocab_features: [V, E] unit word features.
-        target_index: for each frame, its target's position in the vocabulary.
-        logit_scale: the softmax temperature (the backend's).
-        denoise: COPL's prompt-denoising threshold, or ``None``.
-
-    Returns:
-        (maps float32 [n, rows, cols], argmax masks bool [n, rows, cols]).
-    """
-    group = _score_group(patch_features, vocab_features, target_index, logit_scale, denoise=denoise)
-    return group.maps, group.masks
 
 
 def score_frames(

@@ -148,7 +148,7 @@ class RewardService:
         batching = settings.batching
         self.batcher: MicroBatcher[RewardJob, JobOutcome] = MicroBatcher(
             self._run_jobs,
-            max_batch_size=batching.max_batch_frames,
+            max_batch_size=batch_frames(batching.max_batch_frames, engine),
             max_wait_ms=batching.max_wait_ms,
             max_queue_size=batching.max_queue_frames,
             size_of=lambda job: job.count,
@@ -231,8 +231,8 @@ class RewardService:
     def stats(self) -> ServiceStats:
         """Counters for metrics (read without locks: they only ever grow)."""
         caches = {
-            "words": self.engine.word_features.stats,
-            "prompts": self.engine.prompt_embeddings.stats,
+            "words": self.engine.text.words.stats,
+            "prompts": self.engine.text.prompts.stats,
         }
         return ServiceStats(caches, self.batcher.stats, self.batcher.queued_units)
 
@@ -286,7 +286,9 @@ class RewardService:
     async def resolve(self, instruction: str | None) -> Resolution:
         """Resolve one instruction (rules, or the LLM within its deadline) off the event loop."""
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self.resolve_pool, self.engine.resolve, instruction)
+        return await loop.run_in_executor(
+            self.resolve_pool, self.engine.resolver.resolve, instruction
+        )
 
     async def _resolve(
         self,
@@ -297,7 +299,7 @@ class RewardService:
     ) -> list[str]:
         """One target per frame, and the features of the request's new words in the cache."""
         resolve = partial(
-            self.engine.resolve_targets, count, targets=targets, instructions=instructions
+            self.engine.resolver.per_frame, count, targets=targets, instructions=instructions
         )
         # Explicit targets are only normalised (microseconds: no thread hop); instructions may
         # go to an LLM resolver, so they resolve in a thread.
@@ -306,9 +308,10 @@ class RewardService:
             if instructions is None
             else await asyncio.get_running_loop().run_in_executor(self.resolve_pool, resolve)
         )
-        new_words = self.engine.uncached_words(self.engine.vocabulary_words(resolved, options))
+        text = self.engine.text
+        new_words = text.uncached_words(text.vocabulary_words(resolved, options))
         limit = self.settings.limits.max_new_words_per_request
-        await self._cache_texts(new_words, limit, "words", self.engine.cache_word)
+        await self._cache_texts(new_words, limit, "words", text.cache_word)
         return resolved
 
     # ------------------------------------------------- 3. encode + 4. score (model thread)
@@ -373,7 +376,7 @@ class RewardService:
         self._refuse_when_draining()
         started = time.perf_counter()
         frames = frames if isinstance(frames, np.ndarray) else list(frames)
-        count = self.engine.count_frames(frames)  # validation without torch (event loop)
+        count = frame_input.count_frames(frames)  # validation without torch (event loop)
         resolved = await self._resolve(count, targets, instructions, options)
         resolved_at = time.perf_counter()
         job = RewardJob(frames, count, resolved, options, return_embeddings, top_words)
@@ -395,7 +398,7 @@ class RewardService:
         self._refuse_when_draining()
         started = time.perf_counter()
         frames = frames if isinstance(frames, np.ndarray) else list(frames)
-        count = self.engine.count_frames(frames)  # validation without torch (event loop)
+        count = frame_input.count_frames(frames)  # validation without torch (event loop)
         job = RewardJob(frames, count, None, RewardOptions(), return_embeddings=True)
         outcome, timing = await self.batcher.submit(
             job, timeout_s=self.settings.batching.request_timeout_s
@@ -411,11 +414,10 @@ class RewardService:
     ) -> np.ndarray:
         """The MineCLIP video reward of windows of CLS embeddings: float32 [B]."""
         self._refuse_when_draining()
-        prompts = self.engine.video_prompts(prompt, negative_prompts)
+        text = self.engine.text
+        prompts = text.video_prompts(prompt, negative_prompts)
         limit = self.settings.limits.max_new_prompts_per_request
-        await self._cache_texts(
-            self.engine.uncached_prompts(prompts), limit, "prompts", self.engine.cache_prompt
-        )
+        await self._cache_texts(text.uncached_prompts(prompts), limit, "prompts", text.cache_prompt)
         rewards = await self.on_model_thread(
             self.engine.mineclip_rewards, embeddings, prompt, negative_prompts
         )
@@ -448,6 +450,25 @@ class RewardService:
         self.text_budget.take(len(new), client_key.get())  # 429 past the client's budget
         for text in new:
             await self.on_model_thread(cache, text)
+
+
+def batch_frames(configured: int, engine: RewardEngine) -> int:
+    """Frames one model batch gathers: ``batching.max_batch_frames`` within the backend's own
+    ``max_batch_frames``. A setting above the backend's maximum is reported (one warning line,
+    at startup) and the maximum used: larger batches would only be split into calls of that
+    size again, while the batcher's callers wait for the whole batch."""
+    most = engine.backend.max_batch_frames
+    if configured <= most:
+        return configured
+    log.warning(
+        "batching.max_batch_frames=%d is more than the %s backend takes in one call (its "
+        "max_batch_frames, %d): model batches hold at most %d frames",
+        configured,
+        engine.backend.info.name,
+        most,
+        most,
+    )
+    return most
 
 
 def model_thread() -> ThreadPoolExecutor:

@@ -1,5 +1,8 @@
 """Text features: what the vocabulary words and prompts of a request look like to the model.
 
+:class:`TextFeatures` is the engine's whole text side (``engine.text``): which words a target
+competes with (its vocabulary), their features, and the prompts of the video reward.
+
 Two kinds, each cached in memory and on disk (:class:`~reward_service.text_cache.TextFeatureCache`)
 under a namespace of the weights and templates:
 
@@ -20,16 +23,31 @@ import hashlib
 import re
 import sys
 import threading
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .backends import VideoRewardBackend, VisionLanguageBackend
+from .errors import InvalidInputError, UnknownOptionError
+from .options import DEFAULT_CACHE_DIR, MAX_INSTRUCTION_CHARS, RewardOptions
 from .text_cache import TextFeatureCache
+from .vocabulary import build_vocabulary
 
-__all__ = ["TextFeatures", "cache_namespace", "ensemble_feature", "ensemble_mean"]
+__all__ = [
+    "DEFAULT_TEXT_CACHE_DIR",
+    "TextFeatures",
+    "cache_namespace",
+    "ensemble_feature",
+    "ensemble_mean",
+    "normalize_prompt",
+]
+
+DEFAULT_TEXT_CACHE_DIR = DEFAULT_CACHE_DIR / "text"
+"""Where in-process engines keep text features by default: the server's location too."""
 
 EncodeTexts = Callable[[Sequence[str]], torch.Tensor]
 """Prompts → raw float32 [P, E] (a backend's ``encode_texts``)."""
@@ -71,6 +89,10 @@ class TextFeatures:
         max_concurrent_encodes: word ensembles computed at once (each is a large text batch).
         progress: show a progress bar on stderr when several words are computed at once (an
             in-process user's first call computes the whole default vocabulary).
+        default_vocabulary: the words a target competes with unless a request gives its own.
+        negative_prompts: the video reward's default competing prompts; ``None``: the model has
+            no video reward.
+        model: the model's name, for errors.
     """
 
     def __init__(
@@ -84,10 +106,16 @@ class TextFeatures:
         max_disk_bytes: int | None = None,
         max_concurrent_encodes: int = 2,
         progress: bool = False,
+        default_vocabulary: Sequence[str] = (),
+        negative_prompts: Sequence[str] | None = None,
+        model: str = "this",
     ) -> None:
         self._encode_texts = encode_texts
         self.templates = tuple(templates)
         self.progress = progress
+        self.default_vocabulary = tuple(default_vocabulary)
+        self.negative_prompts = None if negative_prompts is None else tuple(negative_prompts)
+        self.model = model
         self._encode_slots = threading.BoundedSemaphore(max_concurrent_encodes)
         self.words = TextFeatureCache(
             self._encode_word,
@@ -104,12 +132,68 @@ class TextFeatures:
             max_disk_bytes=max_disk_bytes,
         )
 
+    @classmethod
+    def of(cls, backend: VisionLanguageBackend, **options: Any) -> TextFeatures:
+        """The text side of ``backend``: its text tower, templates, vocabulary and (a
+        :class:`~reward_service.backends.VideoRewardBackend`) negative prompts, cached under a
+        namespace of its weights; ``options`` are the cache and progress arguments."""
+        info = backend.info
+        return cls(
+            backend.encode_texts,
+            backend.prompt_templates,
+            cache_namespace(info.fingerprint, info.name, backend.prompt_templates),
+            default_vocabulary=backend.default_vocabulary,
+            negative_prompts=(
+                backend.negative_prompts if isinstance(backend, VideoRewardBackend) else None
+            ),
+            model=info.name,
+            **options,
+        )
+
     def _encode_word(self, word: str) -> np.ndarray:
         with self._encode_slots:
             return ensemble_feature(self._encode_texts, self.templates, word)
 
     def _encode_prompt(self, prompt: str) -> np.ndarray:
         return self._encode_texts([prompt])[0].float().cpu().numpy()
+
+    def warm_up(
+        self, *, progress: bool = False, on_progress: Callable[[int, int], None] | None = None
+    ) -> None:
+        """Compute (or read from disk) the default vocabulary's words and the negative prompts.
+
+        Args:
+            progress: a progress bar on stderr.
+            on_progress: called ``(done, total)`` words, first with ``done=0``.
+        """
+        vocabulary = self.default_vocabulary
+        words: Sequence[str] | Iterator[str] = vocabulary
+        if progress:
+            from tqdm import tqdm
+
+            words = tqdm(words, desc="text ensemble", unit="word")
+        if on_progress is not None:
+            on_progress(0, len(vocabulary))
+        for done, word in enumerate(words, start=1):
+            self.cache_word(word)
+            if on_progress is not None:
+                on_progress(done, len(vocabulary))
+        if self.negative_prompts is not None:
+            self.prompt_features(self.negative_prompts)
+
+    # ------------------------------------------------------------------- vocabulary
+
+    def vocabulary(self, target: str, options: RewardOptions) -> tuple[str, ...]:
+        """The words ``target`` competes with under ``options`` (the target among them)."""
+        base = self.default_vocabulary if options.vocabulary is None else options.vocabulary
+        return build_vocabulary(target, base, options.extra_words)
+
+    def vocabulary_words(self, targets: Sequence[str], options: RewardOptions) -> list[str]:
+        """Every word scoring these targets needs features of, once each."""
+        words: dict[str, None] = {}
+        for target in dict.fromkeys(targets):
+            words.update(dict.fromkeys(self.vocabulary(target, options)))
+        return list(words)
 
     # ------------------------------------------------------------------------ words
 
@@ -139,6 +223,21 @@ class TextFeatures:
 
     # ---------------------------------------------------------------------- prompts
 
+    def video_prompts(self, prompt: str, negatives: Sequence[str] | None = None) -> list[str]:
+        """The normalised prompts of a video reward: the task's, then the negatives (default:
+        the model's own).
+
+        Raises:
+            UnknownOptionError: no negatives given and the model has no video reward.
+        """
+        if negatives is None:
+            if self.negative_prompts is None:
+                raise UnknownOptionError(
+                    f"the {self.model} backend has no video reward (MineCLIP has)"
+                )
+            negatives = self.negative_prompts
+        return [normalize_prompt(prompt), *(normalize_prompt(p) for p in negatives)]
+
     def prompt_features(self, prompts: Sequence[str]) -> np.ndarray:
         """Raw embeddings of ``prompts``: float32 [P, E]."""
         return self.prompts.features(prompts)
@@ -150,3 +249,12 @@ class TextFeatures:
     def cache_prompt(self, prompt: str) -> None:
         """Compute (or read from disk) one prompt's embedding into the cache."""
         self.prompts.feature(prompt)
+
+
+def normalize_prompt(prompt: object) -> str:
+    """A non-empty prompt of reasonable length (the tokenizer truncates at 75 tokens anyway)."""
+    if not isinstance(prompt, str) or not prompt.strip():
+        raise InvalidInputError("prompts must be non-empty strings")
+    if len(prompt) > MAX_INSTRUCTION_CHARS:
+        raise InvalidInputError(f"prompts are limited to {MAX_INSTRUCTION_CHARS} characters")
+    return " ".join(prompt.split())

@@ -150,11 +150,12 @@ def full_cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def full_engine(full_model, full_cache_dir: Path):
+    from reward_service.backends.mineclip import place
     from reward_service.engine import RewardEngine
     from reward_service.models.checkpoint import LoadedModel
 
     loaded = LoadedModel(full_model, "synthetic", "synthetic:0", "synthetic:0")
-    return RewardEngine(loaded, cache_dir=full_cache_dir / "text")
+    return RewardEngine(place(loaded), cache_dir=full_cache_dir / "text")
 
 
 @pytest.fixture(scope="session")
@@ -171,10 +172,10 @@ def tiny_engine(tiny_cache_dir: Path):
     every test server (``ServerProcess`` passes ``--dtype float32``), so it is the oracle for the
     numbers they return and the engine of in-process apps. One per session; a test that changes
     an engine's state (caches it counts, dtype, device, chunking) builds its own."""
-    from reward_service.engine import RewardEngine
+    from reward_service.backends.mineclip import from_checkpoint
     from reward_service.models.config import TINY
 
-    engine = RewardEngine.from_checkpoint(
+    engine = from_checkpoint(
         "synthetic:0", config=TINY, dtype="float32", cache_dir=tiny_cache_dir / "text"
     )
     engine.warm_up()
@@ -227,9 +228,9 @@ def assert_served_bf16(engine) -> None:
     once to bfloat16 and, where this CPU's oneDNN can, packed; not float32 under another name."""
     from reward_service.models.packed import PackedLinear, packing_supported
 
-    towers = engine.image_towers
+    towers = engine.backend.image_towers
     assert engine.info.dtype == "bfloat16"
     assert towers.dtype == torch.bfloat16
     assert all(p.dtype == torch.bfloat16 for p in towers.parameters())
-    if packing_supported(engine.device, torch.bfloat16):
+    if packing_supported(engine.backend.device, torch.bfloat16):
         assert any(isinstance(m, PackedLinear) for m in towers.modules())

@@ -112,7 +112,7 @@ report = {}
 settings = Settings(backend="colour", checkpoint="colour:1")
 engine = build_engine(settings)
 report["info"] = [engine.info.backend, engine.info.architecture, engine.resolver.domain]
-report["target"] = engine.resolve_targets(1, instructions="walk to the red box")[0]
+report["target"] = engine.resolver.per_frame(1, instructions="walk to the red box")[0]
 err = io.StringIO()
 with contextlib.redirect_stderr(err):
     report["serve"] = main(["serve", "--backend", "colour", "--checkpoint", "colour:2"])

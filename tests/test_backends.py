@@ -7,6 +7,8 @@ be worked out by hand.
 
 from __future__ import annotations
 
+import asyncio
+import logging
 from collections.abc import Sequence
 
 import numpy as np
@@ -21,12 +23,14 @@ from reward_service.backends import (
     VisionLanguageBackend,
 )
 from reward_service.backends.mineclip import MineCLIPBackend
+from reward_service.config import Settings
 from reward_service.engine import RewardEngine
-from reward_service.errors import InvalidInputError, UnknownOptionError
+from reward_service.errors import UnknownOptionError
 from reward_service.models.checkpoint import load_model
 from reward_service.models.config import TINY
 from reward_service.options import RewardOptions
 from reward_service.rewards.focal import focal_kernel
+from reward_service.service import RewardService
 
 WORDS = ("sky", "grass", "cow")
 
@@ -41,6 +45,7 @@ class ColourBackend:
     logit_scale = 100.0
     prompt_templates = ("{}", "a {}")
     default_vocabulary = WORDS
+    max_batch_frames = 32
     info = BackendInfo("colour", "test:colour", "synthetic", "test", "cpu", "float32")
 
     def __init__(self) -> None:
@@ -107,25 +112,48 @@ def test_backends_engine_resizes_to_the_backends_input_size(engine: RewardEngine
     np.testing.assert_allclose(
         engine.rewards(big, targets="cow").maps, engine.rewards(colour_frames(), targets="cow").maps
     )
-    assert engine.count_frames(list(big)) == 2
 
 
 def test_backends_engine_chunks_calls_and_uses_the_backends_vocabulary() -> None:
     backend = ColourBackend()
-    engine = RewardEngine(backend, max_frames_per_forward=1)
+    backend.max_batch_frames = 1  # the backend's own maximum: the engine keeps to it
+    engine = RewardEngine(backend)
     engine.rewards(colour_frames(), targets="sky")
     assert backend.frame_calls == [1, 1]
-    assert engine.vocabulary_words(["tree"], RewardOptions()) == [*WORDS, "tree"]
+    assert engine.text.vocabulary_words(["tree"], RewardOptions()) == [*WORDS, "tree"]
+
+
+def test_backends_maximum_bounds_the_services_batches(caplog: pytest.LogCaptureFixture) -> None:
+    """``batching.max_batch_frames`` above the backend's ``max_batch_frames`` is reported in
+    one line when the service starts, and no model batch gathers more than the backend takes."""
+    backend = ColourBackend()
+    backend.max_batch_frames = 2
+    frame = colour_frames()[:1]
+
+    async def scenario() -> tuple[RewardService, list[float]]:
+        service = RewardService(RewardEngine(backend), Settings(batching={"max_batch_frames": 8}))
+        await service.start(warm_up=False)
+        try:
+            outcomes = await asyncio.gather(*(service.embeddings(frame) for _ in range(6)))
+        finally:
+            await service.stop()
+        return service, [outcome.timings_ms["batch_frames"] for outcome in outcomes]
+
+    with caplog.at_level(logging.WARNING, logger="reward_service.service"):
+        service, batch_frames = asyncio.run(scenario())
+    assert service.batcher.max_batch_size == 2
+    assert max(batch_frames) <= 2 and backend.frame_calls and max(backend.frame_calls) <= 2
+    (line,) = [r.getMessage() for r in caplog.records if "max_batch_frames" in r.getMessage()]
+    assert "max_batch_frames=8" in line and "colour" in line and "at most 2 frames" in line
+    caplog.clear()
+    within = RewardService(RewardEngine(backend), Settings(batching={"max_batch_frames": 1}))
+    assert within.batcher.max_batch_size == 1 and not caplog.records  # no report: it fits
+    within.executor.shutdown()
 
 
 def test_backends_without_video_reward_refuse_it(engine: RewardEngine) -> None:
     with pytest.raises(UnknownOptionError, match="no video reward"):
         engine.mineclip_rewards(np.zeros((1, 2, 3), dtype=np.float32), "hunt a cow")
-
-
-def test_backends_placement_arguments_are_for_weights_only() -> None:
-    with pytest.raises(InvalidInputError, match="already placed"):
-        RewardEngine(ColourBackend(), dtype="bfloat16")
 
 
 def test_backends_mineclip_backend_members() -> None:

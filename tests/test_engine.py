@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 
+from reward_service.backends.mineclip import MineCLIPBackend, from_checkpoint, place
 from reward_service.engine import RewardEngine, RewardOptions
 from reward_service.errors import InvalidInputError, NotObjectCentricError, UnknownOptionError
 from reward_service.models.config import TINY
@@ -36,9 +37,7 @@ def cache_dir(tmp_path_factory, tiny_warm_text) -> Path:
 @pytest.fixture(scope="module")
 def engine(cache_dir) -> RewardEngine:
     """The TINY engine of this module, with a text cache directory the tests know."""
-    return RewardEngine.from_checkpoint(
-        "synthetic:0", config=TINY, dtype="float32", cache_dir=cache_dir
-    )
+    return from_checkpoint("synthetic:0", config=TINY, dtype="float32", cache_dir=cache_dir)
 
 
 @pytest.fixture(scope="module")
@@ -174,8 +173,10 @@ def test_engine_bad_target_raises(engine, frames, target):
 
 def _manual_map(engine: RewardEngine, frames: np.ndarray, words: list[str], target: str):
     patches = engine.encode_frames(frames).patch_features
-    logits = patches @ engine.vocabulary_features(words).T
-    return torch.softmax(engine.logit_scale * logits, dim=-1)[..., words.index(target)].numpy()
+    logits = patches @ engine.text.vocabulary_features(words).T
+    return torch.softmax(engine.backend.logit_scale * logits, dim=-1)[
+        ..., words.index(target)
+    ].numpy()
 
 
 def test_engine_vocabulary_replacement_changes_map(engine, frames):
@@ -298,11 +299,22 @@ def test_engine_score_wrong_target_count_raises(engine, frames):
 
 
 def test_engine_encode_frames_chunks_like_one_forward(engine, frames):
-    chunked = RewardEngine(engine.loaded, max_frames_per_forward=2)
+    """The backend's own ``max_batch_frames`` is what the engine chunks by."""
+    cpu = torch.device("cpu")
+    backend = MineCLIPBackend(engine.backend.loaded, cpu, "float32", max_batch_frames=2)
+    calls: list[int] = []
+    encode = backend.encode_frames
+
+    def counted(chunk: torch.Tensor):
+        calls.append(len(chunk))
+        return encode(chunk)
+
+    backend.encode_frames = counted  # type: ignore[method-assign]
     one = engine.encode_frames(frames)
-    two = chunked.encode_frames(frames)
+    two = RewardEngine(backend).encode_frames(frames)
     torch.testing.assert_close(two.patch_features, one.patch_features, rtol=0, atol=1e-6)
     torch.testing.assert_close(two.cls_embeddings, one.cls_embeddings, rtol=0, atol=1e-5)
+    assert calls == [2, 1]  # 3 frames in calls of at most 2
 
 
 # ------------------------------------------------------------------ text cache, ready
@@ -313,27 +325,30 @@ def test_engine_second_engine_reads_words_from_disk(engine, cache_dir):
     assert engine.ready
     assert len(list(cache_dir.rglob("*.npy"))) >= len(default_vocabulary())
 
-    second = RewardEngine.from_checkpoint("synthetic:0", config=TINY, cache_dir=cache_dir)
+    second = from_checkpoint("synthetic:0", config=TINY, cache_dir=cache_dir)
     assert not second.ready
     second.warm_up()
     assert second.ready
-    assert second.word_features.stats.computed == 0
-    assert second.word_features.stats.disk_hits == len(default_vocabulary())
-    assert second.prompt_embeddings.stats.computed == 0
+    assert second.text.words.stats.computed == 0
+    assert second.text.words.stats.disk_hits == len(default_vocabulary())
+    assert second.text.prompts.stats.computed == 0
     words = list(default_vocabulary()[:5])
     torch.testing.assert_close(
-        second.vocabulary_features(words), engine.vocabulary_features(words), rtol=0, atol=0
+        second.text.vocabulary_features(words),
+        engine.text.vocabulary_features(words),
+        rtol=0,
+        atol=0,
     )
 
 
 def test_engine_other_weights_do_not_share_text_cache(tmp_path):
-    first = RewardEngine.from_checkpoint("synthetic:0", config=TINY, cache_dir=tmp_path)
-    first.word_features.feature("cow")
-    other = RewardEngine.from_checkpoint("synthetic:1", config=TINY, cache_dir=tmp_path)
-    other.word_features.feature("cow")
-    assert other.word_features.stats.computed == 1
-    assert other.word_features.stats.disk_hits == 0
-    assert not np.allclose(other.word_features.feature("cow"), first.word_features.feature("cow"))
+    first = from_checkpoint("synthetic:0", config=TINY, cache_dir=tmp_path)
+    first.text.words.feature("cow")
+    other = from_checkpoint("synthetic:1", config=TINY, cache_dir=tmp_path)
+    other.text.words.feature("cow")
+    assert other.text.words.stats.computed == 1
+    assert other.text.words.stats.disk_hits == 0
+    assert not np.allclose(other.text.words.feature("cow"), first.text.words.feature("cow"))
 
 
 # ------------------------------------------------------------------ MineCLIP reward
@@ -423,7 +438,7 @@ def test_engine_mineclip_rewards_custom_negative_prompts(engine, window):
 def test_engine_bfloat16_on_cpu_close_to_float32(engine, frames, cache_dir):
     """The served bf16 towers run (and differ from float32) within about three times the
     deviation measured on the tiny model (maps 2.1e-3, rewards 4.6e-5 on these frames)."""
-    bf16 = RewardEngine(engine.loaded, dtype="bfloat16", cache_dir=cache_dir)
+    bf16 = RewardEngine(place(engine.backend.loaded, dtype="bfloat16"), cache_dir=cache_dir)
     assert_served_bf16(bf16)
     targets = ["pig", "cow", "pig"]
     options = {"vocabulary": VOCAB, "return_embeddings": True}
@@ -438,25 +453,25 @@ def test_engine_bfloat16_on_cpu_close_to_float32(engine, frames, cache_dir):
 
 
 def test_engine_auto_dtype_resolves_to_a_cpu_dtype(engine):
-    auto = RewardEngine(engine.loaded, dtype="auto")
+    auto = RewardEngine(place(engine.backend.loaded, dtype="auto"))
     assert auto.info.dtype in ("float32", "bfloat16")
-    assert auto.compute_dtype in (torch.float32, torch.bfloat16)
+    assert auto.backend.image_towers.dtype in (torch.float32, torch.bfloat16)
 
 
 def test_engine_float16_on_cpu_raises(engine):
     with pytest.raises(InvalidInputError, match="float16"):
-        RewardEngine(engine.loaded, dtype="float16")
+        place(engine.backend.loaded, dtype="float16")
 
 
 def test_engine_unknown_dtype_raises(engine):
     with pytest.raises(UnknownOptionError, match="float64"):
-        RewardEngine(engine.loaded, dtype="float64")
+        place(engine.backend.loaded, dtype="float64")
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
 def test_engine_cuda_without_cuda_raises(engine):
     with pytest.raises(InvalidInputError, match="CUDA"):
-        RewardEngine(engine.loaded, device="cuda")
+        place(engine.backend.loaded, device="cuda")
 
 
 @pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
@@ -464,7 +479,7 @@ def test_engine_batch_invariant_results_equal_each_frame_alone(engine, frames, c
     """``batch_invariant=True``: bit-identical maps, rewards and embeddings alone or in a
     batch, in float32 and in bf16 (whose default chunked path may differ by a rounding)."""
     invariant = RewardEngine(
-        engine.loaded, dtype=dtype, batch_invariant=True, cache_dir=cache_dir
+        place(engine.backend.loaded, dtype=dtype), batch_invariant=True, cache_dir=cache_dir
     )  # the text side is float32 in every image dtype: the module's warm words serve both
     batch = invariant.rewards(frames, targets="pig", return_embeddings=True)
     for index in range(len(frames)):
@@ -497,10 +512,10 @@ def test_engine_from_checkpoint_has_the_servers_defaults(
     for path in sorted(words_dir.glob("*.npy"))[:2]:
         path.unlink()
 
-    fresh = RewardEngine.from_checkpoint("synthetic:0", config=TINY)
+    fresh = from_checkpoint("synthetic:0", config=TINY)
     assert fresh.info.dtype == auto_dtype("cpu")
     fresh.rewards(np.zeros((1, 160, 256, 3), dtype=np.uint8), targets="cow")
     assert "text ensemble" in capsys.readouterr().err
-    stats = fresh.word_features.stats
+    stats = fresh.text.words.stats
     assert (stats.disk_hits, stats.computed) == (len(default_vocabulary()) - 2, 2)
     assert len(list(words_dir.glob("*.npy"))) == len(default_vocabulary())

@@ -35,7 +35,7 @@ def test_options_normalize_word_is_the_resolvers_spelling(given: str, expected: 
 def test_options_engine_targets_are_spelled_like_resolved_targets(tiny_engine) -> None:
     frames = np.zeros((1, 160, 256, 3), dtype=np.uint8)
     explicit = tiny_engine.rewards(frames, targets="Zombie_Pigman", vocabulary=["cow"])
-    assert explicit.targets == [tiny_engine.resolve(target="Zombie_Pigman").target]
+    assert explicit.targets == [tiny_engine.resolver.resolve(target="Zombie_Pigman").target]
     # A vocabulary word of another spelling is the same word: no third column in the softmax.
     listed = tiny_engine.rewards(
         frames, targets="zombie pigman", vocabulary=["cow", "Zombie_Pigman"]

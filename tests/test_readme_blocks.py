@@ -63,7 +63,7 @@ BLOCKS: dict[str, Runs | NotRun] = {
     "FocalRewardVecEnv(venv, RewardClient(": Runs(
         "tests/test_readme_gym.py::test_readme_sb3_ppo_snippet_trains_on_vizdoom"
     ),
-    'RewardEngine.from_checkpoint("synthetic:0")': Runs(
+    'engine = from_checkpoint("synthetic:0")': Runs(
         "tests/test_repo.py::test_repo_readme_in_process_example_runs"
     ),
     "reward-service inspect tests/data/frames/cow_hunt": Runs(

@@ -114,7 +114,7 @@ def test_repo_readme_in_process_example_runs(full_engine, full_cache_dir, tmp_pa
     same full-size ``synthetic:0`` weights, computed once by ``full_engine`` (the golden tests
     already need them). Cold computation is the text-cache tests' job; this one proves the
     example runs and prints what the README says, and no longer writes into the real home."""
-    example = next(block for block in code_blocks("python") if "RewardEngine.from_" in block)
+    example = next(block for block in code_blocks("python") if "from_checkpoint(" in block)
     full_engine.warm_up()
     (tmp_path / ".cache").mkdir()
     (tmp_path / ".cache" / "reward-service").symlink_to(full_cache_dir, target_is_directory=True)

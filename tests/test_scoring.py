@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 
 from reward_service.rewards.focal import focal_kernel
-from reward_service.scoring import score_frames, target_maps
+from reward_service.scoring import score_frames
 
 E = 4
 WORDS = ("cow", "pig", "sky", "tree")
@@ -24,9 +24,24 @@ def patches(labels: list[list[str]]) -> torch.Tensor:
     return torch.stack([torch.stack([FEATURES[w] for w in row]) for row in labels])[None]
 
 
-def test_scoring_target_maps_softmax_and_argmax_masks() -> None:
+def maps_and_masks(features, vocabulary, target, logit_scale, denoise=None):
+    """score_frames for frames that all have ``target`` and one ``vocabulary``."""
+    count, rows, cols = features.shape[:3]
+    scored = score_frames(
+        features,
+        [target] * count,
+        [tuple(vocabulary)] * count,
+        word_features,
+        logit_scale,
+        focal_kernel("none", (rows, cols)),
+        denoise=denoise,
+    )
+    return scored.maps, scored.masks
+
+
+def test_scoring_maps_softmax_and_argmax_masks() -> None:
     features = patches([["cow", "pig"], ["sky", "cow"]])
-    maps, masks = target_maps(features, word_features(WORDS[:3]), [0], 1.0)
+    maps, masks = maps_and_masks(features, WORDS[:3], "cow", 1.0)
     # cosine 1 for the shown word, 0 for the others: softmax over 3 words with scale 1
     winner, loser = np.e / (np.e + 2), 1 / (np.e + 2)
     np.testing.assert_allclose(maps[0], [[winner, loser], [loser, winner]], rtol=1e-6)
@@ -34,10 +49,10 @@ def test_scoring_target_maps_softmax_and_argmax_masks() -> None:
     assert maps.dtype == np.float32
 
 
-def test_scoring_target_maps_denoise_drops_absent_words() -> None:
+def test_scoring_maps_denoise_drops_absent_words() -> None:
     features = patches([["cow", "cow"], ["cow", "cow"]])
-    plain, _ = target_maps(features, word_features(WORDS), [0], 2.0)
-    denoised, _ = target_maps(features, word_features(WORDS), [0], 2.0, denoise=0.5)
+    plain, _ = maps_and_masks(features, WORDS, "cow", 2.0)
+    denoised, _ = maps_and_masks(features, WORDS, "cow", 2.0, denoise=0.5)
     assert plain[0, 0, 0] < 0.8  # three absent words keep a share
     np.testing.assert_allclose(denoised, np.ones_like(denoised), rtol=1e-6)
 

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 import torch
 
+from reward_service.errors import UnknownOptionError
+from reward_service.options import RewardOptions
 from reward_service.text_features import TextFeatures, cache_namespace, ensemble_feature
 
 TEMPLATES = ("a {}", "the {}", "{} here")
@@ -58,6 +60,25 @@ def test_text_features_prompts_are_raw_embeddings() -> None:
     text.cache_prompt("hunt a cow")
     np.testing.assert_array_equal(text.prompt_features(["hunt a cow"]), [[10.0, 2.0, 1.0]])
     assert text.uncached_prompts(["hunt a cow"]) == []
+
+
+def test_text_features_vocabularies_and_video_prompts() -> None:
+    """The engine's text side: each target's vocabulary, the video reward's prompts."""
+    text = TextFeatures(CountingTower(), TEMPLATES, "ns", default_vocabulary=("sky", "cow"))
+    assert text.vocabulary("pig", RewardOptions()) == ("sky", "cow", "pig")
+    assert text.vocabulary_words(["pig", "cow"], RewardOptions()) == ["sky", "cow", "pig"]
+    assert text.vocabulary("cow", RewardOptions(vocabulary=("tree",))) == ("tree", "cow")
+    with pytest.raises(UnknownOptionError, match="no video reward"):
+        text.video_prompts("hunt a cow")  # no negatives of its own
+    assert text.video_prompts(" hunt  a cow", ["a pig"]) == ["hunt a cow", "a pig"]
+    video = TextFeatures(
+        CountingTower(), TEMPLATES, "ns", default_vocabulary=("sky", "cow"), negative_prompts=["x"]
+    )
+    assert video.video_prompts("hunt a cow") == ["hunt a cow", "x"]
+    steps: list[tuple[int, int]] = []
+    video.warm_up(on_progress=lambda done, total: steps.append((done, total)))
+    assert steps == [(0, 2), (1, 2), (2, 2)]
+    assert video.uncached_words(["sky", "cow"]) == [] and video.uncached_prompts(["x"]) == []
 
 
 @pytest.mark.parametrize("progress", [True, False])

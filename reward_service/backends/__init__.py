@@ -13,13 +13,16 @@ Conventions shared by every member:
 * E is :attr:`~VisionLanguageBackend.embed_dim`; the grid is (rows, cols) =
   :attr:`~VisionLanguageBackend.grid`; every confidence map has that shape.
 * The backend never caches texts (:mod:`reward_service.text_features` does) and never chunks a
-  batch (the engine decides how many frames one call gets).
+  batch: it states the most frames one call may get
+  (:attr:`~VisionLanguageBackend.max_batch_frames`, as TEI's backends state ``max_batch_size``),
+  and the engine and the service's batcher keep to it.
 
 Example, a backend written in a few lines (what the protocol's tests do):
 
     >>> import torch
     >>> class Constant:
     ...     grid, embed_dim, input_size, logit_scale = (2, 3), 4, (32, 48), 100.0
+    ...     max_batch_frames = 8
     ...     prompt_templates, default_vocabulary = ("a {}",), ("sky", "cow")
     ...     info = BackendInfo("constant", "test:0", "synthetic", "test", "cpu", "float32")
     ...     def encode_frames(self, frames):
@@ -46,6 +49,7 @@ if TYPE_CHECKING:  # torch loads with a backend, not with the registry (config.p
 __all__ = [
     "BackendInfo",
     "FrameFeatures",
+    "ModelInfo",
     "VideoRewardBackend",
     "VisionLanguageBackend",
 ]
@@ -112,6 +116,50 @@ class BackendInfo:
         return self.weights == "synthetic"
 
 
+@dataclass(frozen=True)
+class ModelInfo:
+    """What an engine has loaded (its backend's :class:`BackendInfo`, grid and sizes, and the
+    text side's vocabulary and templates), and whether its rewards mean anything
+    (``synthetic`` = untrained): what ``GET /v1/model`` and every response's stamp say."""
+
+    name: str
+    fingerprint: str
+    weights: WeightsKind
+    synthetic: bool
+    source: str
+    grid: tuple[int, int]
+    embed_dim: int
+    vocabulary_size: int
+    templates: int
+    device: str
+    dtype: str
+    input_size: tuple[int, int]  # (H, W) every frame is resized to
+    backend: str = "custom"  # the backend's kind: mineclip, openclip
+    architecture: str = ""  # within that kind: mineclip-attn, ViT-B-16
+
+    @classmethod
+    def of(cls, backend: VisionLanguageBackend, *, vocabulary_size: int) -> ModelInfo:
+        """``backend`` described, its default vocabulary (as the engine holds it) of
+        ``vocabulary_size`` words."""
+        info = backend.info
+        return cls(
+            name=info.name,
+            fingerprint=info.fingerprint,
+            weights=info.weights,
+            synthetic=info.synthetic,
+            source=info.source,
+            grid=backend.grid,
+            embed_dim=backend.embed_dim,
+            vocabulary_size=vocabulary_size,
+            templates=len(backend.prompt_templates),
+            device=info.device,
+            dtype=info.dtype,
+            input_size=backend.input_size,
+            backend=info.backend,
+            architecture=info.architecture or info.name,
+        )
+
+
 @runtime_checkable
 class VisionLanguageBackend(Protocol):
     """A vision-language model seen as the focal reward needs it.
@@ -127,6 +175,9 @@ class VisionLanguageBackend(Protocol):
         prompt_templates: the prompt-ensemble templates, each with one ``{}`` for the word; a
             word's feature is the renormalised mean of its templates' normalised embeddings.
         default_vocabulary: the words a target competes against unless a request gives its own.
+        max_batch_frames: the most frames one :meth:`encode_frames` call may get (it bounds the
+            call's peak memory): the engine chunks longer inputs, and the service's batcher never
+            gathers more (a larger ``batching.max_batch_frames`` is reported at startup).
     """
 
     info: BackendInfo
@@ -136,10 +187,12 @@ class VisionLanguageBackend(Protocol):
     logit_scale: float
     prompt_templates: tuple[str, ...]
     default_vocabulary: tuple[str, ...]
+    max_batch_frames: int
 
     def encode_frames(self, frames: torch.Tensor) -> FrameFeatures:
-        """uint8 RGB [n, H, W, 3] on CPU, already of :attr:`input_size` (channels last, as
-        decoded) → :class:`FrameFeatures` (float32, CPU; patch features L2-normalised).
+        """uint8 RGB [n, H, W, 3] on CPU, n ≤ :attr:`max_batch_frames`, already of
+        :attr:`input_size` (channels last, as decoded) → :class:`FrameFeatures` (float32, CPU;
+        patch features L2-normalised).
 
         The backend does its own normalisation (mean/std), device transfer and precision. A
         frame's features must not depend on the other frames of the call beyond the

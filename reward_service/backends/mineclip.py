@@ -14,25 +14,44 @@ precision.
 
 from __future__ import annotations
 
+import logging
+import time
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import torch
 
 from ..errors import CheckpointError
 from ..hardware import resolve_precision
 from ..models.checkpoint import LoadedModel, check_checkpoint, load_model
-from ..models.config import PRESETS
+from ..models.config import MINECLIP_ATTN, PRESETS, MineCLIPConfig
 from ..models.mineclip import ImageTowers, MineCLIP
 from ..models.preprocess import preprocess
 from ..models.tokenizer import get_tokenizer
+from ..text_features import DEFAULT_TEXT_CACHE_DIR
 from ..vocabulary import default_vocabulary, negative_prompts, prompt_templates
 from . import BackendInfo, FrameFeatures
 
 if TYPE_CHECKING:
     from ..config import Settings
+    from ..engine import RewardEngine
 
-__all__ = ["TORCH_DTYPES", "MineCLIPBackend", "build", "check", "resolve_checkpoint"]
+__all__ = [
+    "MAX_BATCH_FRAMES",
+    "TORCH_DTYPES",
+    "MineCLIPBackend",
+    "build",
+    "check",
+    "from_checkpoint",
+    "place",
+    "resolve_checkpoint",
+]
+
+log = logging.getLogger(__name__)
+
+MAX_BATCH_FRAMES = 32
+"""Frames per image-tower call: bounds the peak activation memory of one call."""
 
 TORCH_DTYPES: dict[str, torch.dtype] = {
     "float32": torch.float32,
@@ -48,15 +67,24 @@ class MineCLIPBackend:
         loaded: the weights (:func:`reward_service.models.checkpoint.load_model`).
         device: a torch device (checked by :func:`reward_service.hardware.resolve_precision`).
         dtype: a concrete image-side precision (not ``auto``): a key of :data:`TORCH_DTYPES`.
+        max_batch_frames: the most frames one :meth:`encode_frames` call gets.
     """
 
-    def __init__(self, loaded: LoadedModel, device: torch.device, dtype: str) -> None:
+    def __init__(
+        self,
+        loaded: LoadedModel,
+        device: torch.device,
+        dtype: str,
+        *,
+        max_batch_frames: int = MAX_BATCH_FRAMES,
+    ) -> None:
+        if max_batch_frames < 1:
+            raise ValueError("max_batch_frames must be >= 1")
         self.loaded = loaded
         self.device = torch.device(device)
         self.model: MineCLIP = loaded.model.to(self.device).eval()
-        self.dtype_name = dtype
-        self.compute_dtype = TORCH_DTYPES[dtype]
-        self.image_towers: ImageTowers = self.model.image_towers(self.compute_dtype)
+        self.image_towers: ImageTowers = self.model.image_towers(TORCH_DTYPES[dtype])
+        self.max_batch_frames = max_batch_frames
         config = self.model.config
         self.grid: tuple[int, int] = self.model.grid
         self.embed_dim: int = config.embed_dim
@@ -99,6 +127,59 @@ class MineCLIPBackend:
         return self.model.video_logits(video, texts.to(self.device)).float().cpu()
 
 
+# ----------------------------------------------------------------------- in-process entry points
+
+
+def place(loaded: LoadedModel, *, device: str = "cpu", dtype: str = "float32") -> MineCLIPBackend:
+    """MineCLIP weights on ``device`` in ``dtype`` (``auto``: the fastest precision the
+    hardware runs well; :func:`reward_service.hardware.resolve_precision` refuses the rest)."""
+    placed, concrete = resolve_precision(device, dtype)
+    return MineCLIPBackend(loaded, placed, concrete)
+
+
+def from_checkpoint(
+    checkpoint: str | Path,
+    *,
+    config: MineCLIPConfig = MINECLIP_ATTN,
+    allow_unknown_weights: bool = False,
+    device: str = "cpu",
+    dtype: str = "auto",
+    cache_dir: Path | None = DEFAULT_TEXT_CACHE_DIR,
+    progress: bool = True,
+    **engine_options: Any,
+) -> RewardEngine:
+    """Load MineCLIP weights (``"synthetic:<seed>"`` or a path to ``attn.pth``) and build an
+    engine with the server's defaults: ``auto`` precision and the disk text cache where
+    ``reward-service serve`` keeps it (so a second run reads the vocabulary instead of
+    recomputing it); a progress bar while words are computed. ``cache_dir=None`` keeps
+    features in memory only; ``engine_options`` go to the engine.
+
+    Example:
+        >>> import numpy as np
+        >>> from reward_service.models.config import TINY
+        >>> engine = from_checkpoint("synthetic:0", config=TINY, cache_dir=None)
+        >>> frames = np.zeros((2, 160, 256, 3), dtype=np.uint8)
+        >>> result = engine.rewards(frames, instructions=["hunt a cow", "shear a sheep"])
+        >>> result.targets, result.maps.shape, result.synthetic
+        (['cow', 'sheep'], (2, 10, 16), True)
+    """
+    from ..engine import RewardEngine  # the one upward import: this builds the in-process API
+
+    started = time.perf_counter()
+    loaded = load_model(checkpoint, config=config, allow_unknown_weights=allow_unknown_weights)
+    log.info(
+        "loaded %s weights from %s (%s) in %.1f s",
+        loaded.kind,
+        loaded.source,
+        loaded.fingerprint,
+        time.perf_counter() - started,
+    )
+    if cache_dir is not None:
+        cache_dir = Path(cache_dir).expanduser()
+    backend = place(loaded, device=device, dtype=dtype)
+    return RewardEngine(backend, cache_dir=cache_dir, progress=progress, **engine_options)
+
+
 # ------------------------------------------------------- the registry's row (backends/registry.py)
 
 
@@ -137,5 +218,4 @@ def build(settings: Settings) -> MineCLIPBackend:
         config=PRESETS[settings.model_preset],
         allow_unknown_weights=settings.allow_unknown_weights,
     )
-    placed, dtype = resolve_precision(settings.device, settings.dtype)
-    return MineCLIPBackend(loaded, placed, dtype)
+    return place(loaded, device=settings.device, dtype=settings.dtype)

@@ -51,6 +51,7 @@ if TYPE_CHECKING:
 __all__ = [
     "DEFAULT_VOCABULARY",
     "DEMO_CHECKPOINTS",
+    "MAX_BATCH_FRAMES",
     "TINY_ARCH",
     "LoadedOpenCLIP",
     "OpenCLIPBackend",
@@ -73,6 +74,9 @@ DEFAULT_VOCABULARY: tuple[str, ...] = (
 )  # fmt: skip
 """Words a target competes with by default: the scenery and things of first-person games, no
 Minecraft vocabulary (the reference's vocabulary)."""
+
+MAX_BATCH_FRAMES = 32
+"""The backend's ``max_batch_frames``: frames per call of the image tower (its peak memory)."""
 
 TINY_ARCH = "reward-service-tiny-vit"
 """A two-layer 64-wide ViT/16 at 64×64 (a 4×4 grid), registered through open_clip's own model
@@ -412,6 +416,7 @@ class OpenCLIPBackend:
             tower runs in it (a converted copy; the loaded model stays float32) and the text
             tower stays float32, so cached text features do not depend on it.
         input_size: (height, width), multiples of the patch size; ``None`` = the model's own.
+        max_batch_frames: the most frames one :meth:`encode_frames` call gets.
     """
 
     def __init__(
@@ -420,6 +425,8 @@ class OpenCLIPBackend:
         device: torch.device | str = "cpu",
         dtype: str = "float32",
         input_size: tuple[int, int] | None = None,
+        *,
+        max_batch_frames: int = MAX_BATCH_FRAMES,
     ) -> None:
         if dtype not in TORCH_DTYPES:
             raise InvalidInputError(f"dtype must be one of {', '.join(TORCH_DTYPES)}, not {dtype}")
@@ -453,6 +460,7 @@ class OpenCLIPBackend:
             t("{}") for t in open_clip.OPENAI_IMAGENET_TEMPLATES
         )
         self.default_vocabulary: tuple[str, ...] = DEFAULT_VOCABULARY
+        self.max_batch_frames = max_batch_frames
         self.tokenizer = tokenizer_for(loaded.arch)
         mean = torch.tensor(open_clip.OPENAI_DATASET_MEAN, device=self.device)
         std = torch.tensor(open_clip.OPENAI_DATASET_STD, device=self.device)

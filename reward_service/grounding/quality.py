@@ -3,7 +3,7 @@
 The maps come from what ``reward-service serve`` runs: :meth:`OpenCLIPBackend.encode_frames`
 (after the service's resize), the prompt ensemble of
 :class:`~reward_service.text_features.TextFeatures` over the backend's templates, and
-:func:`~reward_service.scoring.target_maps` against the backend's default vocabulary plus the
+:func:`~reward_service.scoring.score_frames` against the backend's default vocabulary plus the
 target. The items and metrics are ``reward-service evaluate``'s (every frame of an episode that
 shows the word, :func:`reward_service.evaluation.metrics.scores`); ``evaluate`` measures the
 same over HTTP and is the reference, this is its quick in-process twin.
@@ -21,7 +21,7 @@ from ..backends.openclip import OpenCLIPBackend
 from ..evaluation.metrics import scores
 from ..frames import frames_to_tensor
 from ..rewards.focal import focal_kernel
-from ..scoring import target_maps
+from ..scoring import score_frames
 from ..text_features import TextFeatures
 from ..vocabulary import build_vocabulary
 from .data import PatchTargets
@@ -50,8 +50,10 @@ class Quality:
 
 
 @torch.inference_mode()
-def map_quality(backend: OpenCLIPBackend, targets: PatchTargets, batch: int = 64) -> Quality:
-    """Pointing, AUROC, IoU and focal Spearman of ``backend``'s maps on ``targets``."""
+def map_quality(backend: OpenCLIPBackend, targets: PatchTargets) -> Quality:
+    """Pointing, AUROC, IoU and focal Spearman of ``backend``'s maps on ``targets`` (frames
+    encoded in calls of the backend's ``max_batch_frames``, as the engine makes them)."""
+    batch = backend.max_batch_frames
     text = TextFeatures(backend.encode_texts, backend.prompt_templates, "quality")
     frames = frames_to_tensor(targets.frames, backend.input_size)  # the service's resize
     patches = torch.cat(
@@ -69,12 +71,15 @@ def map_quality(backend: OpenCLIPBackend, targets: PatchTargets, batch: int = 64
         if not items.any():
             continue
         vocabulary = build_vocabulary(word, backend.default_vocabulary)
-        maps, _ = target_maps(
+        shown_items = int(items.sum())
+        maps = score_frames(
             patches[torch.from_numpy(items)],
-            text.vocabulary_features(vocabulary),
-            [vocabulary.index(word)] * int(items.sum()),
+            [word] * shown_items,
+            [vocabulary] * shown_items,
+            text.vocabulary_features,
             backend.logit_scale,
-        )  # [n, rows, cols]
+            kernel,
+        ).maps  # [n, rows, cols]
         out[word] = scores(maps, fractions[items], None, kernel, POSITIVE_FRACTION)
         all_maps.append(maps)
         all_fractions.append(fractions[items])

@@ -20,11 +20,12 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal, get_args
 
-from ..errors import InvalidInputError
-from ..options import MAX_INSTRUCTION_CHARS, Domain
+from ..errors import InvalidInputError, NotObjectCentricError
+from ..options import MAX_INSTRUCTION_CHARS, Domain, normalize_word
 from . import pos
 from .general import resolve_general
 from .rules import resolve_rules
@@ -157,6 +158,47 @@ class TargetResolver:
                 while len(self._cache) > self.cache_size:
                     self._cache.popitem(last=False)
         return result
+
+    def per_frame(
+        self,
+        count: int,
+        *,
+        targets: str | Sequence[str] | None = None,
+        instructions: str | Sequence[str] | None = None,
+    ) -> list[str]:
+        """One target per frame of ``count`` from exactly one of ``targets`` / ``instructions``
+        (one for every frame, or one per frame): explicit targets normalised, instructions
+        resolved (each distinct one once).
+
+        Raises:
+            InvalidInputError: both or neither given, or not one per frame.
+            NotObjectCentricError: an instruction names no object to centre on.
+        """
+        if (targets is None) == (instructions is None):
+            raise InvalidInputError("give exactly one of targets or instructions")
+        given = targets if targets is not None else instructions
+        items = [given] * count if isinstance(given, str) else list(given or [])
+        if len(items) != count:
+            kind = "targets" if targets is not None else "instructions"
+            raise InvalidInputError(f"got {len(items)} {kind} for {count} frames")
+        resolved: dict[str, str] = {}
+        out = []
+        for index, item in enumerate(items):
+            if targets is not None:
+                field = "target" if isinstance(given, str) else f"targets[{index}]"
+                out.append(normalize_word(item, field=field))
+                continue
+            if item not in resolved:
+                resolution = self.resolve(item)
+                if not resolution.object_centric or resolution.target is None:
+                    raise NotObjectCentricError(
+                        f"instruction {item!r} is not object-centric (no object to approach); "
+                        "a focal reward would be meaningless — pass an explicit target instead",
+                        details={"instruction": item, "index": index},
+                    )
+                resolved[item] = resolution.target
+            out.append(resolved[item])
+        return out
 
     def cache_info(self) -> dict[str, int]:
         """Current and maximum cache size (for metrics and tests)."""

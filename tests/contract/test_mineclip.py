@@ -40,7 +40,7 @@ def prompt_windows(engine: RewardEngine, prompt: str) -> np.ndarray:
     model (reward exactly 0), which would let a service that drops the negatives pass; these beat
     chance by different margins, so every expected reward is non-zero and distinct.
     """
-    text = engine.prompt_embeddings.features([prompt])[0]  # [E]
+    text = engine.text.prompts.features([prompt])[0]  # [E]
     noise = np.random.default_rng(0).standard_normal((3, 4, text.shape[0]))
     scale = np.array([0.0, 0.1, 0.2])[:, None, None]
     return (text + scale * noise).astype(np.float32)

@@ -35,10 +35,12 @@ K = 4
 
 def softmax_of(engine: RewardEngine, batch: list[np.ndarray], target: str) -> tuple[Any, list]:
     """The target's vocabulary softmax [N, rows, cols, V] and that vocabulary, computed here."""
-    vocabulary = engine.vocabulary_words([target], RewardOptions())
+    vocabulary = engine.text.vocabulary_words([target], RewardOptions())
     features = engine.encode_frames(engine.prepare_frames(batch))
     probs = score_vocabulary(
-        features.patch_features, engine.vocabulary_features(vocabulary), engine.logit_scale
+        features.patch_features,
+        engine.text.vocabulary_features(vocabulary),
+        engine.backend.logit_scale,
     ).probs
     return probs.numpy(), vocabulary
 

@@ -31,7 +31,7 @@ def test_targets_resolves_object_centric_instruction(api: Api, engine: RewardEng
         "resolver": "rules-minecraft",
     }
     wool = api.post("/v1/targets", json={"instruction": "obtain wool with shears"}).json()
-    expected = engine.resolve("obtain wool with shears")
+    expected = engine.resolver.resolve("obtain wool with shears")
     assert wool == {
         "target": expected.target,
         "object_centric": expected.object_centric,

@@ -144,6 +144,7 @@ def test_compose_weights_import_takes_a_downloaded_file_into_the_volume_if_its_m
 
 
 def test_compose_rewards_equal_the_in_process_engine(stack, full_model, full_cache_dir):
+    from reward_service.backends.mineclip import place
     from reward_service.engine import RewardEngine
     from reward_service.models.checkpoint import LoadedModel
 
@@ -160,7 +161,7 @@ def test_compose_rewards_equal_the_in_process_engine(stack, full_model, full_cac
     loaded = LoadedModel(full_model, "synthetic", "synthetic:0", "synthetic:0")
     # full_engine's text cache: the full-size vocabulary is computed once per session (text
     # features are float32 whatever the served image dtype)
-    engine = RewardEngine(loaded, dtype=dtype, cache_dir=full_cache_dir / "text")
+    engine = RewardEngine(place(loaded, dtype=dtype), cache_dir=full_cache_dir / "text")
     expected = engine.rewards(frames, targets=list(FRAMES.values()))
     assert [r["target"] for r in served] == expected.targets
     served_maps = np.array([r["map"] for r in served], dtype=np.float32)

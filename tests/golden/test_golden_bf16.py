@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from reward_service.backends.mineclip import place
 from reward_service.engine import RewardEngine, RewardOptions
 from reward_service.models.checkpoint import LoadedModel
 from reward_service.rewards.confidence import score_vocabulary
@@ -31,8 +32,8 @@ EXTRA = ("mooshroom",)
 @pytest.fixture(scope="module")
 def bf16_engine(full_model, full_engine):
     loaded = LoadedModel(full_model, "synthetic", "synthetic:0", "synthetic:0")
-    engine = RewardEngine(loaded, dtype="bfloat16")
-    engine.word_features = full_engine.word_features  # text features are float32 either way
+    engine = RewardEngine(place(loaded, dtype="bfloat16"))
+    engine.text.words = full_engine.text.words  # text features are float32 either way
     assert_served_bf16(engine)
     return engine
 
@@ -41,7 +42,9 @@ def test_golden_bf16_probabilities_and_rewards_within_bound(bf16_engine, golden,
     features = bf16_engine.encode_frames(golden["frames_uint8"].transpose(0, 2, 3, 1))
     vocab = list(golden_meta["vocab"])
     probs = score_vocabulary(
-        features.patch_features, bf16_engine.vocabulary_features(vocab), bf16_engine.logit_scale
+        features.patch_features,
+        bf16_engine.text.vocabulary_features(vocab),
+        bf16_engine.backend.logit_scale,
     ).probs.numpy()
     worst_vocabulary = float(np.abs(probs - golden["patch_probs"]).max())
     cls = features.cls_embeddings.numpy()

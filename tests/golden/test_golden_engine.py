@@ -39,12 +39,16 @@ def features(full_engine, golden):
 @pytest.fixture(scope="module")
 def scores(full_engine, features, vocab):
     return score_vocabulary(
-        features.patch_features, full_engine.vocabulary_features(vocab), full_engine.logit_scale
+        features.patch_features,
+        full_engine.text.vocabulary_features(vocab),
+        full_engine.backend.logit_scale,
     )
 
 
 def test_golden_vocabulary_ensemble_features(full_engine, golden, vocab):
-    assert max_abs(full_engine.vocabulary_features(vocab), golden["vocab_text_features"]) <= 1e-6
+    assert (
+        max_abs(full_engine.text.vocabulary_features(vocab), golden["vocab_text_features"]) <= 1e-6
+    )
 
 
 def test_golden_engine_patch_features_and_cls(features, golden):
@@ -69,7 +73,7 @@ def test_golden_target_maps_and_masks(full_engine, features, golden, golden_meta
         assert max_abs(result.maps, golden["target_prob_maps"][row]) <= 2e-5
     for row, target in enumerate(golden_meta["targets"]):
         logits = score_vocabulary(
-            features.patch_features, full_engine.vocabulary_features(vocab), 100.0
+            features.patch_features, full_engine.text.vocabulary_features(vocab), 100.0
         ).logits
         word = vocab.index(target)
         assert max_abs(logits[..., word], golden["target_logit_maps"][row]) <= 2e-6
@@ -104,8 +108,8 @@ def test_golden_prompt_denoising(
     assert max_abs(max_prob, golden["denoise_max_prob_per_class"]) <= 2e-5
     denoised = score_vocabulary(
         features.patch_features,
-        full_engine.vocabulary_features(vocab),
-        full_engine.logit_scale,
+        full_engine.text.vocabulary_features(vocab),
+        full_engine.backend.logit_scale,
         denoise=threshold,
     )
     np.testing.assert_array_equal(

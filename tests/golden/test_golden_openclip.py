@@ -61,7 +61,7 @@ def engine(backends: dict[str, OpenCLIPBackend]) -> RewardEngine:
 def word_features(engine: RewardEngine, meta: dict) -> dict[str, np.ndarray]:
     """Each word's 80-template ensemble, computed once through the engine's text features."""
     words = meta["vocabulary_with_targets"]
-    return dict(zip(words, engine.vocabulary_features(words).numpy(), strict=True))
+    return dict(zip(words, engine.text.vocabulary_features(words).numpy(), strict=True))
 
 
 @pytest.fixture(scope="module")

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from reward_service.app import create_app
+from reward_service.backends.mineclip import from_checkpoint
 from reward_service.config import Settings
-from reward_service.engine import RewardEngine
 from reward_service.models.config import TINY
 from tests.conftest import copy_warm_text
 
@@ -23,7 +23,7 @@ GOOD = {"Authorization": f"Bearer {KEY}"}
 @pytest.fixture(scope="module")
 def engine(tmp_path_factory, tiny_warm_text):
     cache = copy_warm_text(tiny_warm_text, tmp_path_factory.mktemp("auth-cache"))
-    engine = RewardEngine.from_checkpoint("synthetic:0", config=TINY, cache_dir=cache)
+    engine = from_checkpoint("synthetic:0", config=TINY, cache_dir=cache)
     engine.warm_up()
     return engine
 

@@ -22,6 +22,7 @@ import pytest
 import uvicorn
 
 from reward_service.app import create_app
+from reward_service.backends.mineclip import from_checkpoint
 from reward_service.cli import draining_server_class, sigterm_drains
 from reward_service.config import Settings
 from reward_service.engine import RewardEngine
@@ -144,7 +145,7 @@ def test_drain_sigterm_finishes_queued_requests_refuses_new_ones_and_exits_0(
 @pytest.fixture(scope="module")
 def engine(tmp_path_factory: pytest.TempPathFactory, tiny_warm_text: Path) -> RewardEngine:
     cache = copy_warm_text(tiny_warm_text, tmp_path_factory.mktemp("drain-cache"))
-    engine = RewardEngine.from_checkpoint("synthetic:0", config=TINY, cache_dir=cache)
+    engine = from_checkpoint("synthetic:0", config=TINY, cache_dir=cache)
     engine.warm_up()
     return engine
 

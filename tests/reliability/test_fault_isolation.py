@@ -19,8 +19,10 @@ import pytest
 import torch
 
 from reward_service.app import create_app
+from reward_service.backends.mineclip import place
 from reward_service.config import Settings
 from reward_service.engine import FrameFeatures, RewardEngine
+from reward_service.models.checkpoint import load_model
 from reward_service.models.config import TINY
 from tests.conftest import copy_warm_text
 
@@ -45,7 +47,8 @@ class FaultyEngine(RewardEngine):
 @pytest.fixture(scope="module")
 def engine(tmp_path_factory: pytest.TempPathFactory, tiny_warm_text: Path) -> FaultyEngine:
     cache = copy_warm_text(tiny_warm_text, tmp_path_factory.mktemp("fault-cache"))
-    engine = FaultyEngine.from_checkpoint("synthetic:0", config=TINY, cache_dir=cache)
+    backend = place(load_model("synthetic:0", config=TINY), dtype="auto")
+    engine = FaultyEngine(backend, cache_dir=cache)
     engine.warm_up()
     return engine
 
