@@ -42,6 +42,7 @@ import torch
 
 from bench.machine import load_average, machine_facts
 from bench.run import RESULTS, interleaved
+from reward_service.backends.mineclip import place
 from reward_service.engine import RewardEngine, RewardOptions
 from reward_service.models.checkpoint import LoadedModel
 from reward_service.models.config import MINECLIP_ATTN
@@ -178,8 +179,8 @@ def fidelity(
     features = engine.encode_frames(golden["frames_uint8"].transpose(0, 2, 3, 1))
     probs = score_vocabulary(
         features.patch_features,
-        engine.vocabulary_features(list(meta["vocab"])),
-        engine.logit_scale,
+        engine.text.vocabulary_features(list(meta["vocab"])),
+        engine.backend.logit_scale,
     ).probs.numpy()
     worst_map = worst_reward = 0.0
     for row, target in enumerate(meta["targets"]):
@@ -241,7 +242,7 @@ def main() -> None:
 
     loaded = LoadedModel(synthetic_model(MINECLIP_ATTN), "synthetic", "synthetic:0", "synthetic:0")
     cache = args.cache_dir or Path(tempfile.mkdtemp()) / "text"
-    engine = RewardEngine(loaded, dtype="float32", cache_dir=cache)
+    engine = RewardEngine(place(loaded), cache_dir=cache)
     fp32_towers = engine.backend.image_towers
     frames = shipped_frames(8 if args.quick else None)
     calibration = preprocess(torch.from_numpy(frames[::4][:8]), (160, 256), torch.device("cpu"))

@@ -33,7 +33,7 @@ REPO = Path(__file__).resolve().parent.parent
 FOCAL = "reward_service/rewards/focal.py"
 CONFIDENCE = "reward_service/rewards/confidence.py"
 VIDEO = "reward_service/rewards/video.py"
-ENGINE = "reward_service/engine.py"
+TEXT_FEATURES = "reward_service/text_features.py"
 CONTRACT_OPTIONS = "tests/contract/test_rewards.py::test_rewards_options_match_engine"
 BREAKER = "client/reward_client/_breaker.py"
 WRAPPERS_UNIT = "tests/client/test_wrappers_unit.py"
@@ -123,8 +123,8 @@ MUTATIONS = (
     ),
     Mutation(
         "video reward: default negatives dropped",
-        ENGINE,
-        "            negatives = self._video_backend().negative_prompts",
+        TEXT_FEATURES,
+        "            negatives = self.negative_prompts",
         "            negatives = ()",
         ("tests/test_engine.py", "-k", "mineclip"),
     ),
@@ -265,15 +265,15 @@ MUTATIONS = (
     Mutation(
         "cohort heuristic expects only the last batch's size",
         BATCHING,
-        "self._expected_items = max(1, self._peak_in_flight)",
-        "self._expected_items = max(1, len(batch))",
+        "self.policy.batch_done(self._peak_in_flight)",
+        "self.policy.batch_done(len(batch))",
         ("tests/test_batching.py", "-k", "cohort"),
     ),
     Mutation(
         "batcher never waits for company (max_wait ignored)",
         BATCHING,
-        "if wait > 0 and self._should_wait():",
-        "if False:",
+        "            if wait > 0:",
+        "            if False:",
         ("tests/test_batching.py", "-k", "max_wait"),
     ),
     Mutation(

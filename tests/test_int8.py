@@ -34,14 +34,14 @@ def test_int8_is_never_what_auto_picks_on_cpu():
 
 def test_int8_engine_serves_quantized_towers_close_to_float32(golden):
     pytest.importorskip("onnxruntime", reason="the int8 extra")
-    from reward_service.engine import RewardEngine
+    from reward_service.backends.mineclip import from_checkpoint
     from reward_service.models.config import TINY
     from reward_service.models.int8 import Int8Towers
 
-    int8 = RewardEngine.from_checkpoint(
+    int8 = from_checkpoint(
         "synthetic:0", config=TINY, dtype="int8", cache_dir=None, progress=False
     )
-    fp32 = RewardEngine.from_checkpoint(
+    fp32 = from_checkpoint(
         "synthetic:0", config=TINY, dtype="float32", cache_dir=None, progress=False
     )
     towers = int8.backend.image_towers

@@ -49,5 +49,6 @@ async def mineclip_rewards(request: Request, service: ServiceDep) -> Response:
         embeddings = embedding_windows_from_lists(parsed.embeddings)
         task = parsed
     rewards = await service.mineclip_rewards(embeddings, task.prompt, task.negative_prompts)
-    payload = partial(mineclip_rewards_payload, rewards, model)
-    return await reply(request, payload, model, service=service)
+    return await reply(
+        request, partial(mineclip_rewards_payload, rewards, model), model, service=service
+    )
