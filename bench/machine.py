@@ -12,7 +12,7 @@ from pathlib import Path
 
 import torch
 
-from reward_service.hardware import cpu_has_fast_bf16
+from reward_service.backends.hardware import cpu_has_fast_bf16
 
 # The flags that decide which kernels run: fp32 SIMD width, int8 dot products, bf16 units.
 FLAGS = (

@@ -36,7 +36,7 @@ from reward_service.models.preprocess import preprocess
 from reward_service.models.synthetic import synthetic_model
 from reward_service.models.tokenizer import get_tokenizer
 from reward_service.testing import ServerProcess
-from reward_service.vocabulary import default_vocabulary
+from reward_service.text.vocabulary import default_vocabulary
 
 RESULTS = Path(__file__).parent / "results"
 PEAK_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}

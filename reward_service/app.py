@@ -30,9 +30,9 @@ from .api.routes import ROUTERS
 from .backends.registry import backend_kind
 from .config import Settings
 from .engine import RewardEngine
-from .service import RewardService, model_thread
+from .serving.service import RewardService, model_thread
 from .targets import LLMResolver, TargetResolver
-from .vocabulary import read_vocabulary_file
+from .text.vocabulary import read_vocabulary_file
 
 log = logging.getLogger("reward_service")
 

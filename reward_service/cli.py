@@ -230,7 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_settings_arguments(score, only=ENGINE_SETTINGS)
 
-    from .relabel import add_arguments as add_relabel_arguments
+    from .tools.relabel import add_arguments as add_relabel_arguments
 
     relabel = commands.add_parser(
         "relabel", help="score recorded episodes into reward files (resumable; --ray: Ray Data)"
@@ -369,7 +369,7 @@ def sigterm_drains(server: Any) -> Iterator[None]:
 
 
 def cmd_serve(settings: Settings) -> int:
-    from .listen_check import check_listen_address
+    from .server.listen_check import check_listen_address
 
     check_listen_address(settings.host, settings.port, settings.uds)  # before the model loads
     import torch
@@ -377,8 +377,8 @@ def cmd_serve(settings: Settings) -> int:
 
     from .app import create_app
     from .backends.registry import backend_kind
-    from .connections import ACCEPT_BACKLOG, bounded_protocol, install_repeated_log_filter
-    from .startup_errors import StartupErrors
+    from .server.connections import ACCEPT_BACKLOG, bounded_protocol, install_repeated_log_filter
+    from .server.startup_errors import StartupErrors
 
     # Fail now, in one line that names the fix, rather than as a lifespan traceback in uvicorn:
     # each backend checks its own checkpoint spec.
@@ -459,7 +459,7 @@ def cmd_score(args: argparse.Namespace, settings: Settings) -> int:
 
 def cmd_inspect(args: argparse.Namespace, settings: Settings) -> int:
     from .app import build_engine
-    from .inspect import load_episode, score_episode, write_report
+    from .tools.inspect_episodes import load_episode, score_episode, write_report
 
     episodes = [load_episode(path, args.max_frames) for path in args.episodes]  # fail early
     engine = build_engine(settings)
@@ -557,7 +557,7 @@ def settings_from_environment() -> Settings | None:
 
 
 def cmd_weights_fetch(args: argparse.Namespace) -> int:
-    from .weights_fetch import OFFICIAL_ATTN_MD5, fetch_weights
+    from .weights.fetch import OFFICIAL_ATTN_MD5, fetch_weights
 
     settings = settings_from_environment()
     if settings is None:
@@ -578,7 +578,7 @@ def cmd_weights_fetch(args: argparse.Namespace) -> int:
 
 
 def cmd_weights_import(args: argparse.Namespace) -> int:
-    from .weights_import import import_weights
+    from .weights.importing import import_weights
 
     settings = settings_from_environment()
     if settings is None:
@@ -621,7 +621,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             assert settings is not None
             return cmd_inspect(args, settings)
         if args.command == "relabel":
-            from .relabel import run as cmd_relabel
+            from .tools.relabel import run as cmd_relabel
 
             assert settings is not None
             return cmd_relabel(args, settings, reward_option_values(args))

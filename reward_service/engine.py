@@ -36,10 +36,10 @@ import torch
 
 from . import frames as frame_input
 from .backends import FrameFeatures, VideoRewardBackend, VisionLanguageBackend
+from .backends.hardware import resolve_precision
 from .backends.mineclip import TORCH_DTYPES, MineCLIPBackend
 from .backends.registry import resolver_domain
 from .errors import InvalidInputError, NotObjectCentricError, UnknownOptionError
-from .hardware import resolve_precision
 from .models.checkpoint import LoadedModel, load_model
 from .models.config import MINECLIP_ATTN, MineCLIPConfig
 from .models.mineclip import ImageTowers, MineCLIP
@@ -51,12 +51,12 @@ from .options import (
     check_top_words,
 )
 from .rewards.focal import focal_kernel
+from .rewards.scoring import TopWords, score_frames
 from .rewards.video import video_reward
-from .scoring import TopWords, score_frames
 from .targets import Resolution, TargetResolver
-from .text_cache import TextFeatureCache
-from .text_features import TextFeatures, cache_namespace
-from .vocabulary import build_vocabulary, normalize_word
+from .text.cache import TextFeatureCache
+from .text.features import TextFeatures, cache_namespace
+from .text.vocabulary import build_vocabulary, normalize_word
 
 __all__ = [
     "DEFAULT_TEXT_CACHE_DIR",

@@ -13,13 +13,13 @@ from typing import Any, TypeVar
 
 import pytest
 
-from reward_service.batching import BatchTiming, MicroBatcher
 from reward_service.errors import (
     InferenceError,
     InvalidInputError,
     NotReadyError,
     OverloadedError,
 )
+from reward_service.serving.batching import BatchTiming, MicroBatcher
 
 T = TypeVar("T")
 # A max_wait no test may reach: what must not wait for it gets a small fraction of it to finish.

@@ -478,7 +478,7 @@ def test_cli_serve_socket_in_use_is_one_line_naming_uds(tmp_path):
 
 def test_listen_check_passes_a_free_port_and_a_stale_socket_file(tmp_path):
     from reward_service.errors import ListenAddressError
-    from reward_service.listen_check import check_listen_address
+    from reward_service.server.listen_check import check_listen_address
 
     stale = tmp_path / "stale.sock"
     with socket.socket(socket.AF_UNIX) as dead:

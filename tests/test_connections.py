@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import time
 
-from reward_service.connections import RepeatedLogFilter
+from reward_service.server.connections import RepeatedLogFilter
 
 
 def record(msg: str, name: str = "uvicorn.error") -> logging.LogRecord:

@@ -17,7 +17,7 @@ from reward_service.engine import RewardEngine, RewardOptions
 from reward_service.errors import InvalidInputError, NotObjectCentricError, UnknownOptionError
 from reward_service.models.config import TINY
 from reward_service.rewards.focal import focal_kernel, focal_rewards
-from reward_service.vocabulary import default_vocabulary
+from reward_service.text.vocabulary import default_vocabulary
 from tests.conftest import assert_served_bf16, copy_warm_text, read_frame
 
 GRID = (10, 16)
@@ -486,8 +486,8 @@ def test_engine_from_checkpoint_has_the_servers_defaults(
     The server's location is seeded with the warm vocabulary less two words: the engine reads
     the rest from there (so it is the server's directory it uses) and computes those two with
     the bar showing, instead of the whole vocabulary cold."""
+    from reward_service.backends.hardware import auto_dtype
     from reward_service.config import Settings
-    from reward_service.hardware import auto_dtype
 
     monkeypatch.setenv("HOME", str(tmp_path))
     server_dir = Settings(checkpoint="synthetic:0").cache_dir / "text"

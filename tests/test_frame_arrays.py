@@ -14,9 +14,9 @@ import pytest
 
 from reward_service.cli import main
 from reward_service.errors import InvalidInputError
-from reward_service.frame_arrays import MAX_FRAMES_BYTES, read_frames_array
-from reward_service.inspect import load_episode
-from reward_service.relabel import read_episode
+from reward_service.tools.frame_arrays import MAX_FRAMES_BYTES, read_frames_array
+from reward_service.tools.inspect_episodes import load_episode
+from reward_service.tools.relabel import read_episode
 
 TINY_FLAGS = ["--checkpoint", "synthetic:0", "--model-preset", "tiny", "--dtype", "float32"]
 BOMB_SHAPE = (700, 160, 256, 3)  # 86 MB of zeros (over RATIO_CHECKED_BYTES): an 84 kB member

@@ -18,8 +18,13 @@ import numpy as np
 import pytest
 
 from reward_service.cli import main
-from reward_service.inspect import CURVE_ROWS, VIDEO_WINDOW, load_episode, report_name
 from reward_service.overlay import render_overlay
+from reward_service.tools.inspect_episodes import (
+    CURVE_ROWS,
+    VIDEO_WINDOW,
+    load_episode,
+    report_name,
+)
 from tests.conftest import FRAMES_DIR, read_frame
 
 TINY_FLAGS = ["--checkpoint", "synthetic:0", "--model-preset", "tiny", "--dtype", "float32"]
@@ -148,7 +153,7 @@ def test_inspect_refuses_what_it_cannot_read(tmp_path, capsys) -> None:
 def test_inspect_csv_cells_never_start_a_formula() -> None:
     """A frame or target name starting with =, +, -, @ (a file named ``=HYPERLINK(...).png``)
     is written as text (a leading '), so a spreadsheet never runs it; numbers stay numbers."""
-    from reward_service.inspect import Episode, EpisodeReport, rewards_csv
+    from reward_service.tools.inspect_episodes import Episode, EpisodeReport, rewards_csv
 
     names = ['=HYPERLINK("http://x").png', "+1.png", "@sum.png", "plain.png"]
     frames = [np.zeros((4, 4, 3), np.uint8)] * len(names)

@@ -18,7 +18,7 @@ from reward_service.labelled.episodes import (
     patch_fractions,
 )
 from reward_service.labelled.words import load_words
-from reward_service.relabel import find_episodes, read_episode
+from reward_service.tools.relabel import find_episodes, read_episode
 
 from .labelled_checks import checked_objects, episode_disagreements, mutations
 

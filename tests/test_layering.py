@@ -65,7 +65,7 @@ def loaded_after(code: str) -> set[str]:
 
 def test_repo_layering_models_do_not_import_the_downloader():
     """Loading a checkpoint needs its md5, not the HTTP client that fetches one."""
-    downloader = {"reward_service.weights_fetch", "reward_service.drive_page", "httpx"}
+    downloader = {"reward_service.weights.fetch", "reward_service.weights.drive_page", "httpx"}
     for path in modules(PACKAGE / "models"):
         for name, _, line in imports(path):
             assert not any(name == d or name.startswith(d + ".") for d in downloader), (
@@ -125,7 +125,7 @@ def test_repo_layering_the_package_root_still_exports_the_engine():
     [
         "import reward_service.config",
         "import reward_service.errors",
-        "import reward_service.batching",
+        "import reward_service.serving.batching",
         "import reward_service.testing",
         "import contextlib\nfrom reward_service.cli import main\n"
         "with contextlib.suppress(SystemExit):\n    main(['--help'])",
@@ -147,7 +147,12 @@ def test_repo_layering_light_entry_points_do_not_load_torch(code):
 def test_repo_layering_the_settings_do_not_import_the_downloader():
     """``config.py`` knows where the official weights live and where they come from
     (``options.py``), not how they are fetched."""
-    downloader = {"reward_service.weights_fetch", "reward_service.drive_page", "httpx", "tqdm"}
+    downloader = {
+        "reward_service.weights.fetch",
+        "reward_service.weights.drive_page",
+        "httpx",
+        "tqdm",
+    }
     imported = {name for name, _, _ in imports(PACKAGE / "config.py")}
     assert not imported & downloader, sorted(imported & downloader)
     assert not loaded_after("import reward_service.config") & downloader

@@ -443,7 +443,7 @@ def test_models_do_not_import_the_downloader() -> None:
 
     code = (
         "import sys, reward_service.models.checkpoint; "
-        "print(sorted(m for m in ('reward_service.weights_fetch', 'httpx') if m in sys.modules))"
+        "print(sorted(m for m in ('reward_service.weights.fetch', 'httpx') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"

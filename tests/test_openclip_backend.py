@@ -259,7 +259,7 @@ def test_openclip_engine_in_process(tiny) -> None:
 
 
 def test_vocabulary_file_read_like_request_words(tmp_path: Path) -> None:
-    from reward_service.vocabulary import MAX_VOCABULARY_WORDS, read_vocabulary_file
+    from reward_service.text.vocabulary import MAX_VOCABULARY_WORDS, read_vocabulary_file
 
     path = tmp_path / "words.txt"
     path.write_text("# doom\nImp\n  health_pack \n\nimp\n")
@@ -273,8 +273,8 @@ def test_vocabulary_file_read_like_request_words(tmp_path: Path) -> None:
 
 
 def test_openclip_backend_spec_is_checked() -> None:
+    from reward_service.backends.hardware import auto_dtype
     from reward_service.backends.openclip import openclip_backend
-    from reward_service.hardware import auto_dtype
 
     with pytest.raises(InvalidInputError, match="openclip:<arch>"):
         openclip_backend("clip:ViT-B-16", "synthetic:0")

@@ -14,7 +14,7 @@ import pytest
 from reward_service.app import build_engine
 from reward_service.config import Settings
 from reward_service.engine import RewardEngine
-from reward_service.relabel import RelabelJob, find_episodes, read_episode, relabel
+from reward_service.tools.relabel import RelabelJob, find_episodes, read_episode, relabel
 
 
 def tiny_settings(cache_dir: Path) -> Settings:

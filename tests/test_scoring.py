@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 
 from reward_service.rewards.focal import focal_kernel
-from reward_service.scoring import score_frames, target_maps
+from reward_service.rewards.scoring import score_frames, target_maps
 
 E = 4
 WORDS = ("cow", "pig", "sky", "tree")

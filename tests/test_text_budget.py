@@ -6,7 +6,7 @@ import pytest
 
 from reward_service.api.errors import STATUS_BY_CODE, retry_after
 from reward_service.errors import RateLimitedError
-from reward_service.text_budget import MAX_CLIENTS, TextBudget
+from reward_service.text.budget import MAX_CLIENTS, TextBudget
 
 
 class FakeClock:

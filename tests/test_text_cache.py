@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reward_service.text_cache import TextFeatureCache
+from reward_service.text.cache import TextFeatureCache
 
 DIM = 8
 NAMESPACE = "weights-a/words"
@@ -148,7 +148,7 @@ def test_text_cache_corrupt_file_is_ignored_and_recomputed(encoder, tmp_path, ca
 
     second_encoder = CountingEncoder()
     second = TextFeatureCache(second_encoder, NAMESPACE, cache_dir=tmp_path)
-    with caplog.at_level(logging.WARNING, logger="reward_service.text_cache"):
+    with caplog.at_level(logging.WARNING, logger="reward_service.text.cache"):
         value = second.feature("cow")
     assert second_encoder.calls == ["cow"]
     np.testing.assert_allclose(value, word_vector("cow"), rtol=1e-6)
@@ -166,7 +166,7 @@ def test_text_cache_unwritable_dir_still_serves(encoder, tmp_path, caplog):
     blocker = tmp_path / "not-a-dir"
     blocker.write_text("a regular file where the cache directory's parent should be")
     cache = TextFeatureCache(encoder, NAMESPACE, cache_dir=blocker / "cache")
-    with caplog.at_level(logging.WARNING, logger="reward_service.text_cache"):
+    with caplog.at_level(logging.WARNING, logger="reward_service.text.cache"):
         value = cache.feature("cow")
     np.testing.assert_allclose(value, word_vector("cow"), rtol=1e-6)
     assert "cannot write text-cache file" in caplog.text

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from reward_service.text_features import TextFeatures, cache_namespace, ensemble_feature
+from reward_service.text.features import TextFeatures, cache_namespace, ensemble_feature
 
 TEMPLATES = ("a {}", "the {}", "{} here")
 

@@ -15,7 +15,7 @@ from reward_service.errors import InvalidInputError
 from reward_service.options import MAX_TOP_WORDS, check_top_words
 from reward_service.rewards.confidence import score_vocabulary
 from reward_service.rewards.focal import focal_kernel
-from reward_service.scoring import score_frames
+from reward_service.rewards.scoring import score_frames
 
 E = 8
 WORDS = ("cow", "pig", "sheep", "sky", "tree", "water", "sand")

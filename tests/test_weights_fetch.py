@@ -23,7 +23,7 @@ import pytest
 
 from reward_service.errors import WeightsFetchError
 from reward_service.options import OFFICIAL_ATTN_FILENAME, default_weights_path
-from reward_service.weights_fetch import fetch_weights, file_md5
+from reward_service.weights.fetch import fetch_weights, file_md5
 from tests.servers import QuietHTTPServer
 
 DRIVE_ID = "1uaZM1ZLBz2dZWcn85rZmjP7LV6Sg5PZW"
@@ -441,7 +441,7 @@ def test_weights_fetch_never_writes_through_a_planted_part_symlink(
     assert victim.read_bytes() == b"precious"
     assert not server.requests
     # A link planted after the check (a race) is not followed either: O_NOFOLLOW.
-    from reward_service.weights_fetch import _open_part
+    from reward_service.weights.fetch import _open_part
 
     for mode in ("wb", "ab"):
         with pytest.raises(OSError, match=r"symbolic links|Too many levels"):

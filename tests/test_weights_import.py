@@ -10,8 +10,8 @@ import pytest
 
 from reward_service.cli import main
 from reward_service.errors import CheckpointError
-from reward_service.weights_fetch import OFFICIAL_ATTN_MD5
-from reward_service.weights_import import import_weights
+from reward_service.weights.fetch import OFFICIAL_ATTN_MD5
+from reward_service.weights.importing import import_weights
 
 
 @pytest.fixture(autouse=True)

@@ -12,7 +12,7 @@ import hashlib
 import hmac
 from collections.abc import Sequence
 
-from ..text_budget import client_key
+from ..text.budget import client_key
 from .errors import send_error
 from .guard import ASGIApp, Receive, Scope, Send
 

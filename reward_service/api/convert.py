@@ -18,7 +18,7 @@ from fastapi.responses import JSONResponse
 
 from ..engine import ModelInfo, RewardResult, TopWords
 from ..options import REWARD_OPTION_NAMES, RewardOptions
-from ..service import ServiceInfo
+from ..serving.service import ServiceInfo
 from ..targets import Resolution
 from .codecs import MEDIA_MSGPACK, float32_field, pack_msgpack, uint16_field, wants_msgpack
 from .schemas import (

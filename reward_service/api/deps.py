@@ -9,7 +9,7 @@ from pydantic import BaseModel, ValidationError
 
 from ..config import Settings
 from ..errors import InvalidInputError, NotReadyError
-from ..service import RewardService
+from ..serving.service import RewardService
 from .codecs import MsgpackLimits, check_json_values, unpack_msgpack
 from .errors import MAX_REPORTED_ERRORS, errors_note, first_errors, readable_message
 

@@ -10,7 +10,7 @@ from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, gene
 from prometheus_client.core import CounterMetricFamily, Metric
 from prometheus_client.registry import Collector
 
-from ..service import RewardService
+from ..serving.service import RewardService
 
 HANDLE_METHOD = "handle"
 """The ``method`` label of calls through a Ray Serve handle (``reward_service.ray``): counted with

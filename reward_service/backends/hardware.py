@@ -13,8 +13,8 @@ from pathlib import Path
 
 import torch
 
-from .errors import InvalidInputError
-from .options import check_precision
+from ..errors import InvalidInputError
+from ..options import check_precision
 
 
 @functools.cache

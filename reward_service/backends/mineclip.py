@@ -20,14 +20,14 @@ from typing import TYPE_CHECKING
 import torch
 
 from ..errors import CheckpointError
-from ..hardware import resolve_precision
 from ..models.checkpoint import LoadedModel, check_checkpoint, load_model
 from ..models.config import PRESETS
 from ..models.mineclip import ImageTowers, MineCLIP
 from ..models.preprocess import preprocess
 from ..models.tokenizer import get_tokenizer
-from ..vocabulary import default_vocabulary, negative_prompts, prompt_templates
+from ..text.vocabulary import default_vocabulary, negative_prompts, prompt_templates
 from . import BackendInfo, FrameFeatures
+from .hardware import resolve_precision
 
 if TYPE_CHECKING:
     from ..config import Settings

@@ -38,10 +38,10 @@ import torch
 import torch.nn.functional as F
 
 from ..errors import CheckpointError, InvalidInputError
-from ..hardware import resolve_precision
 from ..models.digest import file_md5
 from ..options import WeightsKind
 from . import BackendInfo, FrameFeatures
+from .hardware import resolve_precision
 from .mineclip import TORCH_DTYPES
 from .openclip_import import import_open_clip
 

@@ -21,9 +21,9 @@ from ..backends.openclip import OpenCLIPBackend
 from ..evaluation.metrics import scores
 from ..frames import frames_to_tensor
 from ..rewards.focal import focal_kernel
-from ..scoring import target_maps
-from ..text_features import TextFeatures
-from ..vocabulary import build_vocabulary
+from ..rewards.scoring import target_maps
+from ..text.features import TextFeatures
+from ..text.vocabulary import build_vocabulary
 from .data import PatchTargets
 
 __all__ = ["POSITIVE_FRACTION", "Quality", "map_quality"]

@@ -62,7 +62,7 @@ from ..backends.openclip import (
 )
 from ..frames import frames_to_tensor
 from ..labelled.words import WordTable
-from ..text_features import ensemble_mean
+from ..text.features import ensemble_mean
 from .config import TrainConfig
 from .data import PatchTargets, episode_files, load_patch_targets
 

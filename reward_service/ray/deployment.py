@@ -44,7 +44,7 @@ from ..app import build_engine, create_app
 from ..config import Settings
 from ..engine import RewardEngine
 from ..errors import InvalidInputError, NotReadyError, RewardServiceError
-from ..service import RewardService
+from ..serving.service import RewardService
 
 log = logging.getLogger("reward_service.ray")
 

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .rewards.confidence import score_vocabulary
-from .rewards.focal import focal_rewards
+from .confidence import score_vocabulary
+from .focal import focal_rewards
 
 __all__ = ["ScoredFrames", "TopWords", "score_frames", "target_maps"]
 

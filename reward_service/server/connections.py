@@ -33,8 +33,8 @@ from typing import Any
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
-from .api.errors import STATUS_BY_CODE, error_json, retry_after
-from .config import ConnectionSettings
+from ..api.errors import STATUS_BY_CODE, error_json, retry_after
+from ..config import ConnectionSettings
 
 log = logging.getLogger("reward_service")
 

@@ -18,7 +18,7 @@ import socket
 import stat
 from pathlib import Path
 
-from .errors import ListenAddressError
+from ..errors import ListenAddressError
 
 __all__ = ["check_listen_address"]
 

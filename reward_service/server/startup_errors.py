@@ -14,7 +14,7 @@ import sys
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 
-from .errors import RewardServiceError
+from ..errors import RewardServiceError
 
 Message = MutableMapping[str, Any]
 Receive = Callable[[], Awaitable[Message]]

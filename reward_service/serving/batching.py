@@ -26,8 +26,8 @@ from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
-from .errors import InferenceError, NotReadyError, OverloadedError, RewardServiceError
-from .options import (
+from ..errors import InferenceError, NotReadyError, OverloadedError, RewardServiceError
+from ..options import (
     DEFAULT_MAX_BATCH_FRAMES,
     DEFAULT_MAX_QUEUE_FRAMES,
     DEFAULT_MAX_WAIT_MS,

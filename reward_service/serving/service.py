@@ -35,15 +35,15 @@ from typing import Any, TypeVar
 import numpy as np
 import torch
 
-from . import frames as frame_input
+from .. import frames as frame_input
+from ..config import RequestLimits, Settings
+from ..engine import FrameFeatures, ModelInfo, RewardEngine, RewardOptions, RewardResult
+from ..errors import InvalidInputError, NotReadyError, RewardServiceError
+from ..targets import Resolution
+from ..text.budget import TextBudget, client_key
+from ..text.cache import CacheStats
+from ..text.warm_up import WarmUpProgress
 from .batching import BatcherStats, BatchTiming, MicroBatcher
-from .config import RequestLimits, Settings
-from .engine import FrameFeatures, ModelInfo, RewardEngine, RewardOptions, RewardResult
-from .errors import InvalidInputError, NotReadyError, RewardServiceError
-from .targets import Resolution
-from .text_budget import TextBudget, client_key
-from .text_cache import CacheStats
-from .warm_up import WarmUpProgress
 
 log = logging.getLogger(__name__)
 

@@ -21,7 +21,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from contextvars import ContextVar
 
-from .errors import RateLimitedError
+from ..errors import RateLimitedError
 
 client_key: ContextVar[str | None] = ContextVar("client_key", default=None)
 """The authenticated client of the current request (a key digest), or ``None`` (auth off)."""

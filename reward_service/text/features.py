@@ -27,7 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .text_cache import TextFeatureCache
+from .cache import TextFeatureCache
 
 __all__ = ["TextFeatures", "cache_namespace", "ensemble_feature", "ensemble_mean"]
 

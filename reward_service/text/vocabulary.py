@@ -10,8 +10,8 @@ import functools
 import importlib.resources
 from pathlib import Path
 
-from .errors import InvalidInputError
-from .options import MAX_VOCABULARY_WORDS, MAX_WORD_CHARS, normalize_word
+from ..errors import InvalidInputError
+from ..options import MAX_VOCABULARY_WORDS, MAX_WORD_CHARS, normalize_word
 
 __all__ = [
     "MAX_VOCABULARY_WORDS",

@@ -19,7 +19,7 @@ from typing import IO
 
 import numpy as np
 
-from .errors import InvalidInputError
+from ..errors import InvalidInputError
 
 MAX_FRAMES_BYTES = 4 * 1024**3
 """Most bytes of frames read from one array file (4 GiB: ~27,000 frames of 160×256)."""

@@ -35,10 +35,10 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from .engine import RewardEngine
-from .errors import InvalidInputError
+from ..engine import RewardEngine
+from ..errors import InvalidInputError
+from ..overlay import MapScale, render_overlay
 from .frame_arrays import read_frames_array
-from .overlay import MapScale, render_overlay
 
 IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg"})
 ARRAY_SUFFIXES = frozenset({".npz", ".npy"})

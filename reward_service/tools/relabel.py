@@ -29,11 +29,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .errors import InvalidInputError
+from ..errors import InvalidInputError
 
 if TYPE_CHECKING:
-    from .config import Settings
-    from .engine import RewardEngine
+    from ..config import Settings
+    from ..engine import RewardEngine
 
 log = logging.getLogger(__name__)
 
@@ -91,7 +91,7 @@ def find_episodes(paths: Sequence[Path]) -> list[Path]:
 
 
 def is_episode(path: Path) -> bool:
-    from .inspect import ARRAY_SUFFIXES, IMAGE_SUFFIXES
+    from .inspect_episodes import ARRAY_SUFFIXES, IMAGE_SUFFIXES
 
     if path.is_dir():
         return any(child.suffix.lower() in IMAGE_SUFFIXES for child in path.iterdir())
@@ -102,7 +102,7 @@ def is_episode(path: Path) -> bool:
 
 def read_episode(path: Path) -> np.ndarray:
     """An episode's frames: uint8 RGB [T, H, W, 3] (the inspector's reader, every frame)."""
-    from .inspect import load_episode  # imports the engine: only once there is work
+    from .inspect_episodes import load_episode  # imports the engine: only once there is work
 
     return np.stack(load_episode(path, max_frames=MAX_EPISODE_FRAMES).frames)
 
@@ -199,8 +199,8 @@ class EpisodeScorer:
     """A Ray Data actor: one engine, scoring the episodes of each batch it is given."""
 
     def __init__(self, settings: dict[str, Any], job: RelabelJob) -> None:
-        from .app import build_engine
-        from .config import Settings
+        from ..app import build_engine
+        from ..config import Settings
 
         self.engine = build_engine(Settings(**settings))
         self.job = job
@@ -312,7 +312,7 @@ def run(args: argparse.Namespace, settings: Settings, options: dict[str, Any]) -
             progress=progress,
         )
     else:
-        from .app import build_engine
+        from ..app import build_engine
 
         summary = relabel(episodes, job, engine=build_engine(settings), progress=progress)
     print(

@@ -23,10 +23,10 @@ from typing import BinaryIO
 import httpx
 from tqdm import tqdm
 
+from ..errors import WeightsFetchError
+from ..models.digest import OFFICIAL_ATTN_MD5, file_md5, md5_of
+from ..options import OFFICIAL_ATTN_FILENAME, OFFICIAL_ATTN_URL
 from .drive_page import HostPage, looks_like_html, read_host_page
-from .errors import WeightsFetchError
-from .models.digest import OFFICIAL_ATTN_MD5, file_md5, md5_of
-from .options import OFFICIAL_ATTN_FILENAME, OFFICIAL_ATTN_URL
 
 logger = logging.getLogger(__name__)
 

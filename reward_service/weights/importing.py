@@ -18,8 +18,8 @@ import tempfile
 from pathlib import Path
 from typing import BinaryIO
 
-from .errors import CheckpointError
-from .weights_fetch import OFFICIAL_ATTN_MD5, file_md5, fsync_dir, progress_bar
+from ..errors import CheckpointError
+from .fetch import OFFICIAL_ATTN_MD5, file_md5, fsync_dir, progress_bar
 
 logger = logging.getLogger(__name__)
 

@@ -10,8 +10,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from reward_service import service as service_module
 from reward_service.frames import ASPECT_TOLERANCE, aspect_changed, stretch_warnings
+from reward_service.serving import service as service_module
 
 from .conftest import AsgiApi
 from .helpers import MSGPACK_HEADERS, b64, frames, packb, png_bytes, raw_block, raw_frame
@@ -117,7 +117,7 @@ def test_frame_warnings_logged_once_per_size_and_bounded(
             answers.append(response.json()["warnings"])
         return answers
 
-    with caplog.at_level(logging.WARNING, logger="reward_service.service"):
+    with caplog.at_level(logging.WARNING, logger="reward_service.serving.service"):
         answers = run_app(send)
     lines = [r.getMessage() for r in caplog.records if "are stretched" in r.getMessage()]
     assert sum("frames of 8×20 " in line for line in lines) == 1

@@ -11,7 +11,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from reward_service.warm_up import WarmUpProgress
+from reward_service.text.warm_up import WarmUpProgress
 from tests.servers import ServerProcess
 
 

@@ -13,7 +13,7 @@ import torch
 from reward_service.engine import RewardOptions
 from reward_service.rewards.confidence import score_vocabulary
 from reward_service.rewards.focal import focal_kernel
-from reward_service.vocabulary import default_vocabulary, negative_prompts
+from reward_service.text.vocabulary import default_vocabulary, negative_prompts
 
 EXTRA = ("mooshroom",)
 

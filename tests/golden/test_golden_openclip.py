@@ -20,7 +20,7 @@ from reward_service.backends.openclip import OpenCLIPBackend, load_openclip, par
 from reward_service.engine import RewardEngine
 from reward_service.rewards.confidence import score_vocabulary
 from reward_service.rewards.focal import focal_kernel
-from reward_service.scoring import score_frames
+from reward_service.rewards.scoring import score_frames
 from reward_service.targets import TargetResolver
 
 REFERENCE = Path(__file__).resolve().parents[1] / "data/openclip_reference"

@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("ray", reason="the ray extra is not installed")
 
 from reward_service.config import Settings
-from reward_service.relabel import RelabelJob, find_episodes, relabel, relabel_with_ray
+from reward_service.tools.relabel import RelabelJob, find_episodes, relabel, relabel_with_ray
 from tests.ray.conftest import tiny_settings
 from tests.test_relabel import write_episodes
 

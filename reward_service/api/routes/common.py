@@ -18,7 +18,7 @@ from ...options import (
     MAX_VOCABULARY_WORDS,
     MAX_WINDOW_FRAMES,
 )
-from ...service import RewardService
+from ...serving.service import RewardService
 from ..codecs import (
     MEDIA_JSON,
     MSGPACK_ALIASES,
