@@ -5,9 +5,10 @@ composition of four units, each replaceable on its own:
 
 * a **backend** (:class:`~reward_service.backends.VisionLanguageBackend`; MineCLIP by default):
   frames → per-patch features, texts → embeddings;
-* **text features** (:class:`~reward_service.text_features.TextFeatures`): prompt ensembles of
+* **text features** (:class:`~reward_service.text.features.TextFeatures`): prompt ensembles of
   vocabulary words and prompt embeddings, cached in memory and on disk;
-* **scoring** (:mod:`reward_service.scoring`): pure functions from features to maps and rewards;
+* **scoring** (:mod:`reward_service.rewards.scoring`): pure functions from features to maps and
+  rewards;
 * a **target resolver** (:class:`~reward_service.targets.TargetResolver`): instruction → target.
 
 Work is split the way a batching server needs it:

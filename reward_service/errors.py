@@ -93,7 +93,7 @@ class OverloadedError(RewardServiceError):
 
 
 class RateLimitedError(RewardServiceError):
-    """A client's budget of new text encodings is spent (:mod:`reward_service.text_budget`);
+    """A client's budget of new text encodings is spent (:mod:`reward_service.text.budget`);
     the caller should retry after ``retry_after_s``."""
 
     code = "rate_limited"

@@ -66,7 +66,7 @@ def default_weights_path(cache_dir: Path) -> Path:
 
 DtypeName = Literal["auto", "float32", "bfloat16", "float16"]
 """Image-encoder precision; ``auto`` = the fastest one within the documented fidelity bound on
-the device (:func:`reward_service.hardware.auto_dtype`)."""
+the device (:func:`reward_service.backends.hardware.auto_dtype`)."""
 DTYPE_NAMES: tuple[str, ...] = get_args(DtypeName)
 DeviceName = Literal["cpu", "cuda"]
 DEVICE_NAMES: tuple[str, ...] = get_args(DeviceName)
@@ -74,7 +74,7 @@ DEVICE_NAMES: tuple[str, ...] = get_args(DeviceName)
 
 def check_precision(device_type: str, dtype: str) -> None:
     """Refuse a device/precision pair that cannot run, whatever the machine (no torch needed;
-    :func:`reward_service.hardware.check_device` checks what this machine has).
+    :func:`reward_service.backends.hardware.check_device` checks what this machine has).
 
     Raises:
         UnknownOptionError: an unknown dtype or device type.

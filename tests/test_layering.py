@@ -40,7 +40,7 @@ def imports(path: Path) -> list[tuple[str, bool, int]]:
             base = package[: len(package) - node.level + 1] if node.level else []
             name = ".".join([*base, *([node.module] if node.module else [])])
             found.append((name, node.level > 0, node.lineno))
-            # `from . import weights_fetch` names a module too
+            # `from . import fetch` names a module too
             found += [(f"{name}.{alias.name}", node.level > 0, node.lineno) for alias in node.names]
     return found
 

@@ -1,4 +1,5 @@
-"""``reward_service.relabel`` in-process: episodes of every input kind, atomic outputs, resuming.
+"""``reward_service.tools.relabel`` in-process: episodes of every input kind, atomic outputs,
+resuming.
 
 (The Ray Data path is compared with this one in tests/ray/test_relabel_ray.py.)
 """

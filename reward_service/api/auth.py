@@ -49,7 +49,7 @@ class ApiKeyAuth:
         headers = {key.lower(): value for key, value in scope.get("headers", [])}
         presented = presented_key(headers)
         if presented is not None and key_matches(presented, self.keys):
-            # the client, for per-client budgets (text_budget): a digest, never the key itself
+            # the client, for per-client budgets (text/budget.py): a digest, never the key itself
             client_key.set(hashlib.sha256(presented).hexdigest()[:16])
             await self.app(scope, receive, send)
             return

@@ -104,7 +104,7 @@ class Metrics:
         self.latency.labels(route, method).observe(seconds)
 
     def observe_batch(self, frames: int, seconds: float) -> None:
-        """The service's :data:`~reward_service.service.BatchObserver`: one model batch."""
+        """The service's :data:`~reward_service.serving.service.BatchObserver`: one model batch."""
         self.batch_frames.observe(frames)
         self.model_seconds.observe(seconds)
         self.frames.inc(frames)

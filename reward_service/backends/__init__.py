@@ -12,7 +12,7 @@ Conventions shared by every member:
   float32. Moving to and from the accelerator (pinned copies included) is the backend's job.
 * E is :attr:`~VisionLanguageBackend.embed_dim`; the grid is (rows, cols) =
   :attr:`~VisionLanguageBackend.grid`; every confidence map has that shape.
-* The backend never caches texts (:mod:`reward_service.text_features` does) and never chunks a
+* The backend never caches texts (:mod:`reward_service.text.features` does) and never chunks a
   batch (the engine decides how many frames one call gets).
 
 Example, a backend written in a few lines (what the protocol's tests do):

@@ -2,7 +2,7 @@
 
 Wraps the modules of :mod:`reward_service.models` (ViT-B/16 on 160×256 frames, a 10×16 patch
 grid, 512-d joint space, COPL's MaskCLIP-style dense features through the temporal encoder) and
-the Minecraft vocabulary files (:mod:`reward_service.vocabulary`: COPL's 66 keywords, 85 prompt
+the Minecraft vocabulary files (:mod:`reward_service.text.vocabulary`: COPL's 66 keywords, 85 prompt
 templates, 31 negative prompts). Also a :class:`~reward_service.backends.VideoRewardBackend`:
 MineCLIP's temporal encoder and reward head score windows of frames against prompts.
 
@@ -46,7 +46,8 @@ class MineCLIPBackend:
 
     Args:
         loaded: the weights (:func:`reward_service.models.checkpoint.load_model`).
-        device: a torch device (checked by :func:`reward_service.hardware.resolve_precision`).
+        device: a torch device (checked by
+            :func:`reward_service.backends.hardware.resolve_precision`).
         dtype: a concrete image-side precision (not ``auto``): a key of :data:`TORCH_DTYPES`.
     """
 

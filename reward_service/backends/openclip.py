@@ -261,7 +261,8 @@ def openclip_backend(
 ) -> OpenCLIPBackend:
     """The service's ``--backend openclip:<arch> --checkpoint ... --input-size HxW``.
 
-    ``dtype="auto"`` follows MineCLIP's rule (:func:`reward_service.hardware.resolve_precision`):
+    ``dtype="auto"`` follows MineCLIP's rule
+    (:func:`reward_service.backends.hardware.resolve_precision`):
     bfloat16 on CUDA and on CPUs with AMX/AVX-512-BF16, float32 where bf16 would be emulated.
 
     Example:

@@ -2,9 +2,9 @@
 
 The maps come from what ``reward-service serve`` runs: :meth:`OpenCLIPBackend.encode_frames`
 (after the service's resize), the prompt ensemble of
-:class:`~reward_service.text_features.TextFeatures` over the backend's templates, and
-:func:`~reward_service.scoring.target_maps` against the backend's default vocabulary plus the
-target. The items and metrics are ``reward-service evaluate``'s (every frame of an episode that
+:class:`~reward_service.text.features.TextFeatures` over the backend's templates, and
+:func:`~reward_service.rewards.scoring.target_maps` against the backend's default vocabulary plus
+the target. The items and metrics are ``reward-service evaluate``'s (every frame of an episode that
 shows the word, :func:`reward_service.evaluation.metrics.scores`); ``evaluate`` measures the
 same over HTTP and is the reference, this is its quick in-process twin.
 """

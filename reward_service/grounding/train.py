@@ -10,7 +10,7 @@ What makes it useful to the service is that it is trained *through the service's
 path*, left unchanged: frames go through :meth:`OpenCLIPBackend.pixels`, patches through
 :func:`~reward_service.backends.openclip.dense_features` (the last block's value path), words
 through the backend's prompt templates, :func:`~reward_service.backends.openclip.encode_text`
-and :func:`~reward_service.text_features.ensemble_mean`, and the per-patch softmax is the one
+and :func:`~reward_service.text.features.ensemble_mean`, and the per-patch softmax is the one
 :func:`~reward_service.rewards.confidence.score_vocabulary` computes at serve time, with the
 model's own logit scale. The losses:
 

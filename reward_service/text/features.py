@@ -1,6 +1,6 @@
 """Text features: what the vocabulary words and prompts of a request look like to the model.
 
-Two kinds, each cached in memory and on disk (:class:`~reward_service.text_cache.TextFeatureCache`)
+Two kinds, each cached in memory and on disk (:class:`~reward_service.text.cache.TextFeatureCache`)
 under a namespace of the weights and templates:
 
 * **words** — COPL's prompt ensemble: every template with the word through the text tower, each

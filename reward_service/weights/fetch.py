@@ -74,7 +74,8 @@ def fetch_weights(
     interrupted), hashed on the fly, fsynced and atomically renamed, so the final name only ever
     holds a complete, verified file. A host's HTML answer is read, not saved: Google Drive's
     "can't scan this file for viruses" form is submitted (cookies kept), its quota page is an
-    error that says so (see :mod:`reward_service.drive_page`), and any other page is refused.
+    error that says so (see :mod:`reward_service.weights.drive_page`), and any other page is
+    refused.
 
     Args:
         dest_dir: Directory to store the file in; created if missing.

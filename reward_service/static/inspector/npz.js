@@ -1,7 +1,7 @@
 // Frames from a NumPy .npz (np.savez or np.savez_compressed) or .npy file: uint8 [T, H, W, 3],
 // row-major. A .npz is a zip archive of .npy files; its "frames" array is used, or its only one.
 // Only that member is inflated, and only its header and first maxFrames frames, within
-// MAX_ARRAY_BYTES (like `reward-service inspect`'s reader, frame_arrays.py; smaller: a tab).
+// MAX_ARRAY_BYTES (like `reward-service inspect`'s reader, tools/frame_arrays.py; smaller: a tab).
 
 // Most bytes of frames read from one array file: a zip bomb (a few MB that inflate to GBs)
 // must not take the tab's memory. 512 frames of 160×256 are 63 MB.
