@@ -178,3 +178,112 @@ def test_repo_layering_the_client_loads_without_torch_or_the_server():
     )
     assert "reward_client" in loaded
     assert not loaded & {"torch", "reward_service", "fastapi", "starlette"}, sorted(loaded)
+
+
+# The layer packages of docs/architecture.md ("The layers"): what each must never import,
+# lazily or under TYPE_CHECKING included (a name here is a package or a root module).
+UPPER = {"app", "cli", "ray"}
+LAYER_RULES = {
+    # the process around the app: uvicorn plumbing, no model and no offline command
+    "server": {"tools", "weights", "engine", "backends", "models", "serving"},
+    # HTTP translation: not the process plumbing nor the commands
+    "api": UPPER | {"server", "tools", "weights"},
+    # the service knows no HTTP and no offline command
+    "serving": UPPER | {"api", "server", "tools", "weights"},
+    # below the engine and the backends (MineCLIP's reads its vocabulary from here)
+    "text": UPPER | {"api", "server", "serving", "engine", "backends", "tools", "weights"},
+    # fetching weights needs the md5 (models.digest), nothing that serves or scores
+    "weights": UPPER | {"api", "server", "serving", "engine", "backends", "text", "tools"},
+    # offline commands score in process (the engine), never through the server's layers
+    "tools": {"api", "server", "serving", "ray"},
+}
+
+
+def package_of(name: str) -> str | None:
+    """``reward_service.text.cache`` → ``text``; ``reward_service.app`` → ``app``."""
+    parts = name.split(".")
+    return parts[1] if parts[0] == "reward_service" and len(parts) > 1 else None
+
+
+@pytest.mark.parametrize("layer", sorted(LAYER_RULES))
+def test_repo_layering_each_layer_package_imports_only_downwards(layer):
+    """A layer imports what is below it: e.g. a ``RewardService`` that imported ``api/`` would
+    tie the in-process Ray replica to FastAPI, and ``text/`` importing the engine would make
+    the backends (which read their vocabulary from ``text/``) a cycle."""
+    forbidden = LAYER_RULES[layer]
+    for path in modules(PACKAGE / layer):
+        for name, _, line in imports(path):
+            assert package_of(name) not in forbidden, (
+                f"{path.relative_to(REPO)}:{line} imports {name} (above {layer}/)"
+            )
+
+
+def import_time_lines(node: ast.AST) -> set[int]:
+    """The lines of the imports that run when the module is imported (none in a function)."""
+    lines = set()
+    for child in ast.iter_child_nodes(node):
+        if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef):
+            continue  # runs when called
+        if isinstance(child, ast.Import | ast.ImportFrom):
+            lines.add(child.lineno)
+        lines |= import_time_lines(child)
+    return lines
+
+
+def test_repo_layering_tools_and_weights_are_only_the_cli_s_and_only_when_run():
+    """``tools/`` (inspect, relabel) and ``weights/`` (fetch, import, with httpx and tqdm) are
+    subcommands: only ``cli.py`` imports them, inside the command that runs them, so neither
+    ``reward-service serve`` nor ``--help`` pays for them."""
+    commands = {"tools", "weights"}
+    for path in modules(PACKAGE):
+        home = package_of(module_name(path))
+        for name, _, line in imports(path):
+            if package_of(name) in commands and package_of(name) != home:
+                assert path == PACKAGE / "cli.py", f"{path.relative_to(REPO)}:{line} imports {name}"
+    cli = PACKAGE / "cli.py"
+    at_import = import_time_lines(ast.parse(cli.read_text()))
+    eager = [
+        f"{name} (line {line})"
+        for name, _, line in imports(cli)
+        if line in at_import and package_of(name) in commands
+    ]
+    assert not eager, f"cli.py imports {eager} at import time"
+
+
+ROOT_MODULES = {
+    # public entry points: `reward-service`, the uvicorn factory, the in-process API
+    "cli",
+    "cli_parser",
+    "app",
+    "engine",
+    # leaves every layer uses
+    "config",
+    "errors",
+    "options",
+    "frames",
+    "overlay",
+    # the ServerProcess that tests, bench and evaluate start servers with
+    "testing",
+}
+
+
+def test_repo_layering_the_root_holds_only_entry_points_and_leaves():
+    """The tree shows the layers: a new module goes into the package of its layer
+    (docs/architecture.md), or here with the reason it is an entry point or a leaf."""
+    root = {path.stem for path in PACKAGE.glob("*.py")} - {"__init__"}
+    assert root == ROOT_MODULES, (
+        f"new: {sorted(root - ROOT_MODULES)}, gone: {sorted(ROOT_MODULES - root)}"
+    )
+
+
+def test_repo_layering_the_server_loads_no_tools_and_no_downloader():
+    """What ``reward-service serve`` imports (the app, the service, the server plumbing) in a
+    fresh interpreter: neither ``tools/`` nor ``weights/``, nor indirectly."""
+    loaded = loaded_after(
+        "import reward_service.app, reward_service.serving.service\n"
+        "import reward_service.server.connections, reward_service.server.listen_check\n"
+        "import reward_service.server.startup_errors"
+    )
+    assert "reward_service.serving.service" in loaded
+    commands = {name for name in loaded if package_of(name) in {"tools", "weights"}}
+    assert not commands, sorted(commands)
