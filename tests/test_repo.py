@@ -100,7 +100,7 @@ def test_repo_layering_fastapi_only_in_api_and_app_and_models_know_no_http():
             assert not roots & {"fastapi", "starlette"}, f"{relative} imports the web framework"
         if relative.startswith(("models/", "rewards/", "targets/")):
             assert not any(
-                name.lstrip(".").startswith(("api", "app", "service", "batching", "engine"))
+                name.lstrip(".").startswith(("api", "app", "serving", "server", "tools", "engine"))
                 for name in imported
             ), f"{relative} imports an upper layer"
         if relative not in ("config.py",):
