@@ -20,7 +20,6 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
 
 from . import __version__
-from .allocator import AllocatorTrimmer
 from .api import schemas
 from .api.auth import ApiKeyAuth
 from .api.errors import install_error_handlers
@@ -32,9 +31,10 @@ from .backends.registry import backend_kind
 from .config import Settings
 from .engine import RewardEngine
 from .options import HEAP_CHECK_S, HEAP_MAX_FREE_BYTES
-from .service import RewardService, model_thread
+from .server.allocator import AllocatorTrimmer
+from .serving.service import RewardService, model_thread
 from .targets import LLMResolver, TargetResolver
-from .vocabulary import read_vocabulary_file
+from .text.vocabulary import read_vocabulary_file
 
 log = logging.getLogger("reward_service")
 

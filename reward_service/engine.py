@@ -4,9 +4,9 @@ The HTTP service is a thin layer over this class; RL code can use it directly
 (:func:`reward_service.backends.mineclip.from_checkpoint`). It composes four replaceable units:
 a **backend** (:class:`~reward_service.backends.VisionLanguageBackend`: frames → patch features,
 texts → embeddings), the **text side** (``engine.text``,
-:class:`~reward_service.text_features.TextFeatures`: each target's vocabulary and the cached
-features of its words and prompts), **scoring** (:mod:`reward_service.scoring`, pure functions)
-and a **target resolver** (:class:`~reward_service.targets.TargetResolver`).
+:class:`~reward_service.text.features.TextFeatures`: each target's vocabulary and the cached
+features of its words and prompts), **scoring** (:mod:`reward_service.rewards.scoring`, pure
+functions) and a **target resolver** (:class:`~reward_service.targets.TargetResolver`).
 
 Work is split the way a batching server needs it: :meth:`RewardEngine.encode_frames` is the
 expensive, option-independent part (frames of many requests share one call),
@@ -33,10 +33,10 @@ from .backends.registry import resolver_domain
 from .errors import InvalidInputError, UnknownOptionError
 from .options import RewardOptions, check_top_words
 from .rewards.focal import focal_kernel
+from .rewards.scoring import RewardResult, TopWords, score_frames
 from .rewards.video import video_reward, video_windows
-from .scoring import RewardResult, TopWords, score_frames
 from .targets import TargetResolver
-from .text_features import TextFeatures
+from .text.features import TextFeatures, cache_namespace
 
 __all__ = [  # the engine with the types of its answers: the in-process API in one import
     "FrameFeatures",
@@ -57,7 +57,7 @@ class RewardEngine:
         backend: already placed (:func:`reward_service.backends.mineclip.place` places MineCLIP).
         cache_dir, text_cache_size, text_cache_disk_bytes, max_concurrent_encodes, progress:
             the text side's disk cache (``None``: memory only), bounds and progress bar
-            (:class:`~reward_service.text_features.TextFeatures`).
+            (:class:`~reward_service.text.features.TextFeatures`).
         resolver: instruction → target; by default the rules of the backend kind's domain
             (:func:`~reward_service.backends.registry.resolver_domain`), no LLM.
         batch_invariant: encode every frame in its own backend call, so a frame's features are
@@ -85,8 +85,15 @@ class RewardEngine:
         # the backend kind's own rules (registry) unless the caller brings a resolver
         self.resolver = resolver or TargetResolver(domain=resolver_domain(backend.info.backend))
         self.batch_invariant = batch_invariant
-        self.text = TextFeatures.of(
-            backend,
+        info, templates = backend.info, backend.prompt_templates
+        negatives = backend.negative_prompts if isinstance(backend, VideoRewardBackend) else None
+        self.text = TextFeatures(  # the backend's text side, cached under its weights' namespace
+            backend.encode_texts,
+            templates,
+            cache_namespace(info.fingerprint, info.name, templates),
+            default_vocabulary=backend.default_vocabulary,
+            negative_prompts=negatives,
+            model=info.name,
             cache_dir=cache_dir,
             cache_size=text_cache_size,
             max_disk_bytes=text_cache_disk_bytes,

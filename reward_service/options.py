@@ -66,8 +66,9 @@ def default_weights_path(cache_dir: Path) -> Path:
 
 DtypeName = Literal["auto", "float32", "bfloat16", "float16", "int8"]
 """Image-encoder precision; ``auto`` = the fastest one within the documented fidelity bound on
-the device (:func:`reward_service.hardware.auto_dtype`). ``int8`` (CPU, MineCLIP, opt-in: the
-``int8`` extra) quantizes the image towers' matrix products (:mod:`reward_service.models.int8`)."""
+the device (:func:`reward_service.backends.hardware.auto_dtype`). ``int8`` (CPU, MineCLIP,
+opt-in: the ``int8`` extra) quantizes the image towers' matrix products
+(:mod:`reward_service.models.int8`)."""
 DTYPE_NAMES: tuple[str, ...] = get_args(DtypeName)
 DeviceName = Literal["cpu", "cuda"]
 DEVICE_NAMES: tuple[str, ...] = get_args(DeviceName)
@@ -75,7 +76,7 @@ DEVICE_NAMES: tuple[str, ...] = get_args(DeviceName)
 
 def check_precision(device_type: str, dtype: str) -> None:
     """Refuse a device/precision pair that cannot run, whatever the machine (no torch needed;
-    :func:`reward_service.hardware.check_device` checks what this machine has).
+    :func:`reward_service.backends.hardware.check_device` checks what this machine has).
 
     Raises:
         UnknownOptionError: an unknown dtype or device type.
@@ -175,8 +176,8 @@ RETRY_AFTER_S = 1.0
 
 HEAP_MAX_FREE_BYTES = 64 * 1024 * 1024
 """Free bytes the C allocator's heaps may keep resident before they are trimmed
-(:mod:`reward_service.allocator`): without a bound they keep the high-water mark of every burst
-of large requests or answers."""
+(:mod:`reward_service.server.allocator`): without a bound they keep the high-water mark of
+every burst of large requests or answers."""
 HEAP_CHECK_S = 10.0
 """How often the heaps' free bytes are read."""
 

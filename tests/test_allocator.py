@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from reward_service.allocator import AllocatorTrimmer
+from reward_service.server.allocator import AllocatorTrimmer
 
 MB = 1 << 20
 

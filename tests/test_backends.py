@@ -30,7 +30,7 @@ from reward_service.models.checkpoint import load_model
 from reward_service.models.config import TINY
 from reward_service.options import RewardOptions
 from reward_service.rewards.focal import focal_kernel
-from reward_service.service import RewardService
+from reward_service.serving.service import RewardService
 
 WORDS = ("sky", "grass", "cow")
 
@@ -139,7 +139,7 @@ def test_backends_maximum_bounds_the_services_batches(caplog: pytest.LogCaptureF
             await service.stop()
         return service, [outcome.timings_ms["batch_frames"] for outcome in outcomes]
 
-    with caplog.at_level(logging.WARNING, logger="reward_service.service"):
+    with caplog.at_level(logging.WARNING, logger="reward_service.serving.service"):
         service, batch_frames = asyncio.run(scenario())
     assert service.batcher.max_batch_size == 2
     assert max(batch_frames) <= 2 and backend.frame_calls and max(backend.frame_calls) <= 2

@@ -16,13 +16,13 @@ from typing import Any, TypeVar
 
 import pytest
 
-from reward_service.batching import BatchTiming, CohortPolicy, MicroBatcher, QueueState
 from reward_service.errors import (
     InferenceError,
     InvalidInputError,
     NotReadyError,
     OverloadedError,
 )
+from reward_service.serving.batching import BatchTiming, CohortPolicy, MicroBatcher, QueueState
 
 T = TypeVar("T")
 # A max_wait no test may reach: what must not wait for it gets a small fraction of it to finish.

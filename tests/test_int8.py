@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
+from reward_service.backends.hardware import auto_dtype
 from reward_service.config import Settings
 from reward_service.errors import InvalidInputError
-from reward_service.hardware import auto_dtype
 from reward_service.options import check_precision
 
 
@@ -38,9 +38,7 @@ def test_int8_engine_serves_quantized_towers_close_to_float32(golden):
     from reward_service.models.config import TINY
     from reward_service.models.int8 import Int8Towers
 
-    int8 = from_checkpoint(
-        "synthetic:0", config=TINY, dtype="int8", cache_dir=None, progress=False
-    )
+    int8 = from_checkpoint("synthetic:0", config=TINY, dtype="int8", cache_dir=None, progress=False)
     fp32 = from_checkpoint(
         "synthetic:0", config=TINY, dtype="float32", cache_dir=None, progress=False
     )

@@ -1,4 +1,5 @@
-"""``reward_service.relabel`` in-process: episodes of every input kind, atomic outputs, resuming.
+"""``reward_service.tools.relabel`` in-process: episodes of every input kind, atomic outputs,
+resuming.
 
 (The Ray Data path is compared with this one in tests/ray/test_relabel_ray.py.)
 """
@@ -14,7 +15,7 @@ import pytest
 from reward_service.app import build_engine
 from reward_service.config import Settings
 from reward_service.engine import RewardEngine
-from reward_service.relabel import RelabelJob, find_episodes, read_episode, relabel
+from reward_service.tools.relabel import RelabelJob, find_episodes, read_episode, relabel
 
 
 def tiny_settings(cache_dir: Path) -> Settings:

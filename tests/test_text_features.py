@@ -11,7 +11,7 @@ import torch
 
 from reward_service.errors import UnknownOptionError
 from reward_service.options import RewardOptions
-from reward_service.text_features import TextFeatures, cache_namespace, ensemble_feature
+from reward_service.text.features import TextFeatures, cache_namespace, ensemble_feature
 
 TEMPLATES = ("a {}", "the {}", "{} here")
 

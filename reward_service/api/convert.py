@@ -20,7 +20,7 @@ from fastapi import Request, Response
 
 from ..engine import ModelInfo, RewardResult, TopWords
 from ..options import JSON_OFF_LOOP_VALUES, REWARD_OPTION_NAMES, RewardOptions
-from ..service import RewardService, ServiceInfo
+from ..serving.service import RewardService, ServiceInfo
 from ..targets import Resolution
 from .codecs import (
     MEDIA_JSON,

@@ -10,7 +10,7 @@ from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, gene
 from prometheus_client.core import CounterMetricFamily, Metric
 from prometheus_client.registry import Collector
 
-from ..service import RewardService
+from ..serving.service import RewardService
 
 HANDLE_METHOD = "handle"
 """The ``method`` label of calls through a Ray Serve handle (``reward_service.ray``): counted with
@@ -104,7 +104,7 @@ class Metrics:
         self.latency.labels(route, method).observe(seconds)
 
     def observe_batch(self, frames: int, seconds: float) -> None:
-        """The service's :data:`~reward_service.service.BatchObserver`: one model batch."""
+        """The service's :data:`~reward_service.serving.service.BatchObserver`: one model batch."""
         self.batch_frames.observe(frames)
         self.model_seconds.observe(seconds)
         self.frames.inc(frames)

@@ -2,7 +2,7 @@
 
 Wraps the modules of :mod:`reward_service.models` (ViT-B/16 on 160×256 frames, a 10×16 patch
 grid, 512-d joint space, COPL's MaskCLIP-style dense features through the temporal encoder) and
-the Minecraft vocabulary files (:mod:`reward_service.vocabulary`: COPL's 66 keywords, 85 prompt
+the Minecraft vocabulary files (:mod:`reward_service.text.vocabulary`: COPL's 66 keywords, 85 prompt
 templates, 31 negative prompts). Also a :class:`~reward_service.backends.VideoRewardBackend`:
 MineCLIP's temporal encoder and reward head score windows of frames against prompts.
 
@@ -23,16 +23,16 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from ..errors import CheckpointError
-from ..hardware import resolve_precision
 from ..models.checkpoint import LoadedModel, check_checkpoint, load_model
 from ..models.config import MINECLIP_ATTN, PRESETS, MineCLIPConfig
 from ..models.int8 import Int8Towers, int8_towers
 from ..models.mineclip import ImageTowers, MineCLIP
 from ..models.preprocess import preprocess
 from ..models.tokenizer import get_tokenizer
-from ..text_features import DEFAULT_TEXT_CACHE_DIR
-from ..vocabulary import default_vocabulary, negative_prompts, prompt_templates
+from ..text.features import DEFAULT_TEXT_CACHE_DIR
+from ..text.vocabulary import default_vocabulary, negative_prompts, prompt_templates
 from . import BackendInfo, FrameFeatures
+from .hardware import resolve_precision
 
 if TYPE_CHECKING:
     from ..config import Settings
@@ -67,7 +67,8 @@ class MineCLIPBackend:
 
     Args:
         loaded: the weights (:func:`reward_service.models.checkpoint.load_model`).
-        device: a torch device (checked by :func:`reward_service.hardware.resolve_precision`).
+        device: a torch device (checked by
+            :func:`reward_service.backends.hardware.resolve_precision`).
         dtype: a concrete image-side precision (not ``auto``): a key of :data:`TORCH_DTYPES`.
         max_batch_frames: the most frames one :meth:`encode_frames` call gets.
     """
@@ -138,7 +139,8 @@ class MineCLIPBackend:
 
 def place(loaded: LoadedModel, *, device: str = "cpu", dtype: str = "float32") -> MineCLIPBackend:
     """MineCLIP weights on ``device`` in ``dtype`` (``auto``: the fastest precision the
-    hardware runs well; :func:`reward_service.hardware.resolve_precision` refuses the rest)."""
+    hardware runs well; :func:`reward_service.backends.hardware.resolve_precision` refuses the
+    rest)."""
     placed, concrete = resolve_precision(device, dtype)
     return MineCLIPBackend(loaded, placed, concrete)
 

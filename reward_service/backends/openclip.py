@@ -38,10 +38,10 @@ import torch
 import torch.nn.functional as F
 
 from ..errors import CheckpointError, InvalidInputError
-from ..hardware import resolve_precision
 from ..models.digest import file_md5
 from ..options import WeightsKind
 from . import BackendInfo, FrameFeatures
+from .hardware import resolve_precision
 from .mineclip import TORCH_DTYPES
 from .openclip_import import import_open_clip
 
@@ -265,7 +265,8 @@ def openclip_backend(
 ) -> OpenCLIPBackend:
     """The service's ``--backend openclip:<arch> --checkpoint ... --input-size HxW``.
 
-    ``dtype="auto"`` follows MineCLIP's rule (:func:`reward_service.hardware.resolve_precision`):
+    ``dtype="auto"`` follows MineCLIP's rule
+    (:func:`reward_service.backends.hardware.resolve_precision`):
     bfloat16 on CUDA and on CPUs with AMX/AVX-512-BF16, float32 where bf16 would be emulated.
 
     Example:

@@ -2,11 +2,11 @@
 
 The maps come from what ``reward-service serve`` runs: :meth:`OpenCLIPBackend.encode_frames`
 (after the service's resize), the prompt ensemble of
-:class:`~reward_service.text_features.TextFeatures` over the backend's templates, and
-:func:`~reward_service.scoring.score_frames` against the backend's default vocabulary plus the
-target. The items and metrics are ``reward-service evaluate``'s (every frame of an episode that
-shows the word, :func:`reward_service.evaluation.metrics.scores`); ``evaluate`` measures the
-same over HTTP and is the reference, this is its quick in-process twin.
+:class:`~reward_service.text.features.TextFeatures` over the backend's templates, and
+:func:`~reward_service.rewards.scoring.score_frames` against the backend's default vocabulary
+plus the target. The items and metrics are ``reward-service evaluate``'s (every frame of an
+episode that shows the word, :func:`reward_service.evaluation.metrics.scores`); ``evaluate``
+measures the same over HTTP and is the reference, this is its quick in-process twin.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ from ..backends.openclip import OpenCLIPBackend
 from ..evaluation.metrics import scores
 from ..frames import frames_to_tensor
 from ..rewards.focal import focal_kernel
-from ..scoring import score_frames
-from ..text_features import TextFeatures
-from ..vocabulary import build_vocabulary
+from ..rewards.scoring import score_frames
+from ..text.features import TextFeatures
+from ..text.vocabulary import build_vocabulary
 from .data import PatchTargets
 
 __all__ = ["POSITIVE_FRACTION", "Quality", "map_quality"]

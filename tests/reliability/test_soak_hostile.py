@@ -2,9 +2,10 @@
 
 Large answers and bodies (JSON answers with top words, raw frame blocks, msgpack and JSON bombs
 refused from their headers, half-open connections, aborted uploads) leave glibc's heaps holding
-hundreds of MB of freed blocks; before the allocator trimmer (``reward_service/allocator.py``)
-the server's RSS stayed at that high-water mark. Here the RSS after the soak, once the trimmer
-has had two turns, must be back within ``BOUND_MB`` of the RSS before it (normal traffic only).
+hundreds of MB of freed blocks; before the allocator trimmer
+(``reward_service/server/allocator.py``) the server's RSS stayed at that high-water mark. Here
+the RSS after the soak, once the trimmer has had two turns, must be back within ``BOUND_MB`` of
+the RSS before it (normal traffic only).
 ``REWARD_HOSTILE_SOAK_SECONDS`` sets the soak's length (default 60).
 """
 

@@ -14,7 +14,7 @@ from typing import Any
 
 from fastapi import APIRouter, Request, Response
 
-from ...service import RewardService
+from ...serving.service import RewardService
 from ..convert import HANDLE, WireForm, embeddings_payload, reply
 from ..deps import ServiceDep, SettingsDep
 from ..errors import ERROR_RESPONSES

@@ -9,7 +9,7 @@ from typing import Any, cast
 
 from fastapi import APIRouter, Request, Response
 
-from ...service import RewardService
+from ...serving.service import RewardService
 from ..convert import HANDLE, WireForm, reply, reward_options, rewards_payload, rewards_values
 from ..deps import ServiceDep, SettingsDep, validate
 from ..errors import ERROR_RESPONSES

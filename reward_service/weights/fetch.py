@@ -23,10 +23,10 @@ from typing import BinaryIO
 import httpx
 from tqdm import tqdm
 
+from ..errors import WeightsFetchError
+from ..models.digest import OFFICIAL_ATTN_MD5, file_md5, md5_of
+from ..options import OFFICIAL_ATTN_FILENAME, OFFICIAL_ATTN_URL
 from .drive_page import HostPage, looks_like_html, read_host_page
-from .errors import WeightsFetchError
-from .models.digest import OFFICIAL_ATTN_MD5, file_md5, md5_of
-from .options import OFFICIAL_ATTN_FILENAME, OFFICIAL_ATTN_URL
 
 logger = logging.getLogger(__name__)
 
@@ -74,7 +74,8 @@ def fetch_weights(
     interrupted), hashed on the fly, fsynced and atomically renamed, so the final name only ever
     holds a complete, verified file. A host's HTML answer is read, not saved: Google Drive's
     "can't scan this file for viruses" form is submitted (cookies kept), its quota page is an
-    error that says so (see :mod:`reward_service.drive_page`), and any other page is refused.
+    error that says so (see :mod:`reward_service.weights.drive_page`), and any other page is
+    refused.
 
     Args:
         dest_dir: Directory to store the file in; created if missing.

@@ -3,7 +3,7 @@
 :class:`TextFeatures` is the engine's whole text side (``engine.text``): which words a target
 competes with (its vocabulary), their features, and the prompts of the video reward.
 
-Two kinds, each cached in memory and on disk (:class:`~reward_service.text_cache.TextFeatureCache`)
+Two kinds, each cached in memory and on disk (:class:`~reward_service.text.cache.TextFeatureCache`)
 under a namespace of the weights and templates:
 
 * **words** — COPL's prompt ensemble: every template with the word through the text tower, each
@@ -25,16 +25,14 @@ import sys
 import threading
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .backends import VideoRewardBackend, VisionLanguageBackend
-from .errors import InvalidInputError, UnknownOptionError
-from .options import DEFAULT_CACHE_DIR, MAX_INSTRUCTION_CHARS, RewardOptions
-from .text_cache import TextFeatureCache
+from ..errors import InvalidInputError, UnknownOptionError
+from ..options import DEFAULT_CACHE_DIR, MAX_INSTRUCTION_CHARS, RewardOptions
+from .cache import TextFeatureCache
 from .vocabulary import build_vocabulary
 
 __all__ = [
@@ -130,24 +128,6 @@ class TextFeatures:
             cache_dir,
             cache_size,
             max_disk_bytes=max_disk_bytes,
-        )
-
-    @classmethod
-    def of(cls, backend: VisionLanguageBackend, **options: Any) -> TextFeatures:
-        """The text side of ``backend``: its text tower, templates, vocabulary and (a
-        :class:`~reward_service.backends.VideoRewardBackend`) negative prompts, cached under a
-        namespace of its weights; ``options`` are the cache and progress arguments."""
-        info = backend.info
-        return cls(
-            backend.encode_texts,
-            backend.prompt_templates,
-            cache_namespace(info.fingerprint, info.name, backend.prompt_templates),
-            default_vocabulary=backend.default_vocabulary,
-            negative_prompts=(
-                backend.negative_prompts if isinstance(backend, VideoRewardBackend) else None
-            ),
-            model=info.name,
-            **options,
         )
 
     def _encode_word(self, word: str) -> np.ndarray:
