@@ -26,7 +26,7 @@ from tests.ray.conftest import deployed, tiny_settings
 from tests.reliability.helpers import metric
 from tests.servers import REPO, NginxProcess
 
-pytestmark = pytest.mark.ray
+pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
 APP_NAME = "reward-service-proxy"
 HALF_OPEN = 200  # the test nginx has 256 worker connections (tests/servers.py)
