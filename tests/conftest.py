@@ -30,6 +30,9 @@ from tests.paths import DATA, TESTS
 
 GOLDEN_DIR = DATA / "mineclip_reference"
 FRAMES_DIR = DATA / "frames"
+MINECRAFT_SCENES = ("cow_hunt", "pig_hunt")
+"""The real MineDojo frames under ``FRAMES_DIR`` (its ``vizdoom`` folder holds ViZDoom frames of
+another size, for the demo model)."""
 
 torch.set_num_threads(min(2, torch.get_num_threads()))
 

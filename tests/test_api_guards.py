@@ -124,3 +124,55 @@ def test_observer_replaces_any_other_caller_request_id(caller_id: bytes):
     echoed = echoed_id(caller_id)
     assert echoed != caller_id.decode("latin-1")
     assert len(echoed) == 32 and all(c in "0123456789abcdef" for c in echoed)  # a fresh uuid4
+
+
+# --------------------------------------------------------------------------- 499 or 500
+
+
+class ProxyFetchCancelled(Exception):
+    """What Ray Serve's replica-side ``receive`` raises when its proxy's fetch of the body is
+    cancelled because the client left mid-upload (``ray.exceptions.TaskCancelledError``)."""
+
+
+def recorded_statuses(app: Any, receive: Any) -> list[str]:
+    """The status labels ``RequestObserver`` counted for one request through ``app``."""
+    metrics = Metrics()
+    scope = {"type": "http", "method": "POST", "path": "/v1/rewards", "headers": []}
+
+    async def send(message: dict) -> None:
+        pass
+
+    with pytest.raises(Exception):  # noqa: B017 (the failure propagates, whichever it is)
+        asyncio.run(RequestObserver(app, metrics=metrics)(scope, receive, send))
+    return [
+        sample.labels["status"]
+        for family in metrics.requests.collect()
+        for sample in family.samples
+        if sample.name.endswith("_total") and sample.value == 1
+    ]
+
+
+async def reading_app(scope: dict[str, Any], receive: Any, send: Any) -> None:
+    await receive()
+    raise AssertionError("unreachable: receive raised")
+
+
+async def failing_app(scope: dict[str, Any], receive: Any, send: Any) -> None:
+    raise RuntimeError("the service failed")
+
+
+def test_observer_counts_a_body_that_broke_off_in_receive_as_499():
+    """Ray Serve's proxy raises from ``receive`` when the client leaves mid-upload: the
+    client's doing (499), not the service failing (500), as with uvicorn's disconnect."""
+
+    async def broken_receive() -> dict:
+        raise ProxyFetchCancelled()
+
+    assert recorded_statuses(reading_app, broken_receive) == ["499"]
+
+
+def test_observer_counts_an_app_failure_before_any_answer_as_500():
+    async def receive() -> dict:
+        return {"type": "http.request", "body": b"{}", "more_body": False}
+
+    assert recorded_statuses(failing_app, receive) == ["500"]

@@ -137,7 +137,7 @@ def test_repo_readme_client_and_curl_examples_run_against_a_server(
     tiny_engine, tiny_cache_dir, tmp_path
 ):
     client_example = next(block for block in code_blocks("python") if "RewardClient(" in block)
-    curl_example = next(block for block in code_blocks("bash") if "base64 -w0" in block)
+    curl_example = next(block for block in code_blocks("bash") if "/tmp/req.json" in block)
     # tiny_engine filled the shared text cache: the server warms up from disk
     with ServerProcess(tiny_cache_dir, log_path=tmp_path / "server.log") as server:
         port = str(server.port)

@@ -62,7 +62,14 @@ class RequestObserver:
 
         async def receive_watching() -> Message:
             nonlocal disconnected
-            message = await receive()
+            try:
+                message = await receive()
+            except BaseException:
+                # The request's input broke off, which is the client's doing too: Ray Serve's
+                # proxy raises its cancelled fetch of the body (TaskCancelledError) here when
+                # the client leaves mid-upload, rather than cancelling the request.
+                disconnected = True
+                raise
             if message["type"] == "http.disconnect":
                 disconnected = True
             return message

@@ -74,9 +74,13 @@ def test_golden_bf16_probabilities_and_rewards_within_bound(bf16_engine, golden,
 
 def test_golden_bf16_close_to_fp32_on_all_shared_minecraft_frames(bf16_engine, full_engine):
     """The bound on every frame we ship (real MineDojo frames), for the three animal targets."""
-    from tests.conftest import FRAMES_DIR, read_frame
+    from tests.conftest import FRAMES_DIR, MINECRAFT_SCENES, read_frame
 
-    names = sorted(p.relative_to(FRAMES_DIR).as_posix() for p in FRAMES_DIR.rglob("*.png"))
+    names = sorted(
+        p.relative_to(FRAMES_DIR).as_posix()
+        for scene in MINECRAFT_SCENES
+        for p in (FRAMES_DIR / scene).glob("*.png")
+    )
     frames = np.stack([read_frame(name) for name in names])
     # each engine encodes the frames once (as ``rewards`` does) and scores every target on them
     exact_features = full_engine.encode_frames(frames)
