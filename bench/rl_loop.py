@@ -85,11 +85,20 @@ class InProcessClient:
     def __init__(self, engine: RewardEngine) -> None:
         self.engine = engine
 
-    def rewards(self, frames: Any, *, targets: list[str], retry: Any = None, **options: Any):
+    def rewards(
+        self,
+        frames: Any,
+        *,
+        targets: list[str],
+        retry: Any = None,
+        return_maps: bool = True,
+        **options: Any,
+    ):
         result = self.engine.rewards(frames, targets=targets, **options)
         info = self.engine.info
         model = ModelSummary(info.name, info.fingerprint, info.weights, result.synthetic)
-        return RewardResult(result.rewards, result.maps, result.targets, None, model, {})
+        maps = result.maps if return_maps else None  # a wire option: what the reply carries
+        return RewardResult(result.rewards, maps, result.targets, None, model, {})
 
     def config(self) -> dict[str, Any]:
         return {"in_process": True}
