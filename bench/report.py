@@ -6,7 +6,8 @@ python -m bench.report --write   # replace the text between each section's marke
 python -m bench.report --add bench/results/bench.json --write   # commit a fresh run, render
 
 Each section renders one bench's runs (:data:`SECTIONS`): ``python -m bench.run`` (MineCLIP),
-``bench.openclip_backends``, ``bench.int8_candidates``, ``bench.rl_loop`` and ``bench.learning``.
+``bench.openclip_backends``, ``bench.int8_candidates``, ``bench.rl_loop``, ``bench.omp_wait`` and
+``bench.learning``.
 Speed depends on the CPU kind more than on anything else (bf16 is native with AMX, emulated on
 AVX2), so the speed sections keep one run per kind side by side: ``--add`` files a fresh run as
 ``<stem>-<kind>.json`` from the CPU it records.
@@ -24,7 +25,17 @@ from pathlib import Path
 from typing import NamedTuple
 
 from bench.machine import describe
-from bench.report_speed import INT8_END, INT8_START, RL_END, RL_START, render_int8, render_rl_loop
+from bench.report_speed import (
+    INT8_END,
+    INT8_START,
+    OMP_END,
+    OMP_START,
+    RL_END,
+    RL_START,
+    render_int8,
+    render_omp_wait,
+    render_rl_loop,
+)
 from bench.run import DENSE_GFLOP_PER_FRAME, peak_for
 
 REPO = Path(__file__).resolve().parent.parent
@@ -362,6 +373,15 @@ SECTIONS = (
     ),
     Section(
         "rl_loop.json", RL_START, RL_END, render_rl_loop, "python -m bench.rl_loop", "RL loop", True
+    ),
+    Section(
+        "omp_wait.json",
+        OMP_START,
+        OMP_END,
+        render_omp_wait,
+        "python -m bench.omp_wait",
+        "OpenMP wait policy",
+        True,
     ),
     Section(
         "learning.json", LEARNING_START, LEARNING_END, render_learning, "python -m bench.learning"

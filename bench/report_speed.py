@@ -1,4 +1,5 @@
-"""The generated sections of the CPU-speed benches (issue 28): int8 candidates and the RL loop.
+"""The generated sections of the CPU-speed benches (issue 28): int8 candidates, the RL loop and
+the OpenMP wait policy.
 
 Rendered through :mod:`bench.report` (its ``SECTIONS``), one run per CPU kind.
 """
@@ -10,6 +11,7 @@ from bench.machine import describe
 
 INT8_START, INT8_END = "<!-- perf-int8:start -->", "<!-- perf-int8:end -->"
 RL_START, RL_END = "<!-- perf-rl-loop:start -->", "<!-- perf-rl-loop:end -->"
+OMP_START, OMP_END = "<!-- perf-omp:start -->", "<!-- perf-omp:end -->"
 
 # bf16's tested bound against the goldens (docs/fidelity.md, tests/golden/test_golden_bf16.py):
 # the bound a precision must keep for ``--dtype auto`` to pick it.
@@ -116,6 +118,32 @@ process (1 env only: that is where per-request overhead shows).
 
 | model | envs | reward from | bare env-steps/s | env-steps/s | share of bare | waiting | ms / step in `rewards` | ms / step over in-process |
 | --- | --- | --- | --- | --- | --- | --- | --- | --- |
+{chr(10).join(rows)}
+{notes(report)}
+"""
+
+
+def render_omp_wait(report: dict, source: str, name: str = "omp_wait") -> str:
+    """Single-frame calls with each OpenMP wait policy, quiet and under load."""
+    policies = ("libgomp", "short-spin", "passive")
+    rows = []
+    for model, conditions in report["models"].items():
+        for row in conditions.values():
+            busy = row["busy_processes"]
+            cells = [model, "quiet" if busy == 0 else f"{busy} busy processes"]
+            cells += [f"{row[p]['ms_per_call_median']:.1f}" for p in policies]
+            cells += [f"{row[p]['speed_vs_libgomp']:.2f}×" for p in policies[1:]]
+            cells += [f"{row[p]['server_cpu_ms_per_call_median']:.1f}" for p in policies]
+            rows.append("| " + " | ".join(cells) + " |")
+    return f"""One run of `python -m bench.omp_wait` (rendered by `python -m bench.report --write`;
+raw numbers: [`{source}/{name}.json`]({source}/{name}.json)) on {describe(report["machine"])}.{load_note(report)}
+One frame per `/v1/rewards` call (msgpack, loopback TCP) to three servers started alike but for
+`--omp-wait-policy`, called in alternating rounds; "busy processes" spin on the cores for the
+whole measurement, as an RL loop's envs and trainer would. Speed is the median per-round ratio
+of call rates to `libgomp`'s; server CPU counts all the server's threads.
+
+| model | machine | ms / call: libgomp | short-spin | passive | speed: short-spin | passive | server CPU ms / call: libgomp | short-spin | passive |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
 {chr(10).join(rows)}
 {notes(report)}
 """

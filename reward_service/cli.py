@@ -372,6 +372,9 @@ def cmd_serve(settings: Settings) -> int:
     from .server.listen_check import check_listen_address
 
     check_listen_address(settings.host, settings.port, settings.uds)  # before the model loads
+    from .server.omp import omp_wait_policy
+
+    omp_wait_policy(settings.omp_wait_policy)  # before torch loads libgomp, which reads it once
     import torch
     import uvicorn
 

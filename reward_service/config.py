@@ -317,6 +317,13 @@ class Settings(BaseSettings):
         30.0, ge=0.0, description="on SIGTERM, how long in-flight requests may take to finish"
     )
     torch_threads: int | None = Field(None, ge=1, description="intra-op threads; unset = torch")
+    omp_wait_policy: Literal["short-spin", "passive", "libgomp"] = Field(
+        "short-spin",
+        description="how long torch's OpenMP workers spin between ops: short-spin "
+        "(GOMP_SPINCOUNT=10000), passive (sleep at once) or libgomp's own (spinning workers "
+        "take the cores an RL loop shares); OMP_WAIT_POLICY or GOMP_SPINCOUNT in the "
+        "environment win (docs/performance.md)",
+    )
     decode_threads: int = Field(
         2, ge=1, le=64, description="threads decoding PNG/JPEG frames (their own pool)"
     )

@@ -104,7 +104,9 @@ def test_repo_layering_fastapi_only_in_api_and_app_and_models_know_no_http():
                 name.lstrip(".").startswith(("api", "app", "serving", "server", "tools", "engine"))
                 for name in imported
             ), f"{relative} imports an upper layer"
-        if relative not in ("config.py",):
+        # settings come from config.py alone; server/omp.py only writes libgomp's variables,
+        # which the C library reads when torch loads it (a setting of config.py says which)
+        if relative not in ("config.py", "server/omp.py"):
             assert "os.environ" not in path.read_text(), f"{relative} reads the environment"
 
 
@@ -179,6 +181,7 @@ GENERATED_SECTIONS = (
     "openclip_backends.json",
     "int8_candidates.json",
     "rl_loop.json",
+    "omp_wait.json",
     "learning.json",
 )
 
