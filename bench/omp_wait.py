@@ -16,7 +16,6 @@ show here) and the median per-round ratio to ``libgomp``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import statistics
@@ -32,7 +31,7 @@ import numpy as np
 import torch
 
 from bench.machine import load_average, machine_facts
-from bench.run import RESULTS, interleaved
+from bench.run import RESULTS, interleaved, stopped_after, write_results
 from reward_client import RewardClient
 from reward_service.backends.openclip import TINY_ARCH
 from reward_service.testing import ServerProcess
@@ -104,10 +103,10 @@ def run_model(name: str, args: argparse.Namespace, cache: Path) -> dict[str, Any
         for policy in POLICIES
     }
     clients: dict[str, RewardClient] = {}
-    try:
+    with stopped_after(clients, servers):
         for server in servers.values():
             server.start(timeout_s=900)
-        clients = {p: RewardClient(s.url, encoding="msgpack") for p, s in servers.items()}
+        clients.update({p: RewardClient(s.url, encoding="msgpack") for p, s in servers.items()})
         pids = {p: s.process.pid for p, s in servers.items() if s.process is not None}
         frame = np.random.default_rng(0).integers(0, 256, (1, *size, 3), dtype=np.uint8)
         per_call_s = 0.3 if name == "mineclip" else 0.01
@@ -120,11 +119,6 @@ def run_model(name: str, args: argparse.Namespace, cache: Path) -> dict[str, Any
             out["quiet" if busy == 0 else "under_load"] = row
             print(f"{name} busy={busy}: {summary_line(row)}", flush=True)
         return out
-    finally:
-        for client in clients.values():
-            client.close()
-        for server in servers.values():
-            server.stop()
 
 
 def summary_line(row: dict[str, Any]) -> str:
@@ -159,11 +153,7 @@ def main() -> None:
         "load_before": load_average(),
         "models": {name: run_model(name, args, cache) for name in args.models},
     }
-    report["load_after"] = load_average()
-    args.output.mkdir(parents=True, exist_ok=True)
-    path = args.output / "omp_wait.json"
-    path.write_text(json.dumps(report, indent=2) + "\n")
-    print(f"wrote {path}")
+    write_results(report, args.output, "omp_wait.json")
 
 
 if __name__ == "__main__":

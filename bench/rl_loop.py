@@ -20,7 +20,6 @@ the VM's speed drifts.
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import statistics
 import sys
@@ -34,7 +33,7 @@ import gymnasium as gym
 import torch
 
 from bench.machine import load_average, machine_facts
-from bench.run import RESULTS, interleaved
+from bench.run import RESULTS, interleaved, stopped_after, write_results
 from reward_client import RewardClient
 from reward_client._wire import ModelSummary, RewardResult
 from reward_service.app import build_engine
@@ -215,13 +214,11 @@ def run_model(model: Model, args: argparse.Namespace, cache: Path) -> dict[str, 
     engine = build_engine(model.settings(cache))
     engine.warm_up()
     clients: dict[str, Any] = {}
-    try:
+    with stopped_after(clients, servers):
         for server in servers.values():
             server.start(timeout_s=900)
-        clients = {
-            "tcp": RewardClient(servers["tcp"].url, encoding="msgpack"),
-            "uds": RewardClient(servers["uds"].url, encoding="msgpack", uds=str(sock)),
-        }
+        clients["tcp"] = RewardClient(servers["tcp"].url, encoding="msgpack")
+        clients["uds"] = RewardClient(servers["uds"].url, encoding="msgpack", uds=str(sock))
         grid = clients["tcp"].server_info().grid
         clients["in_process"] = InProcessClient(engine)
         out: dict[str, Any] = {"grid": list(grid)}
@@ -242,11 +239,6 @@ def run_model(model: Model, args: argparse.Namespace, cache: Path) -> dict[str, 
             env.close()
             print(f"{model.name} {num_envs} envs: {summary_line(row)}", flush=True)
         return out
-    finally:
-        for client in clients.values():
-            client.close()
-        for server in servers.values():
-            server.stop()
 
 
 def summary_line(row: dict[str, Any]) -> str:
@@ -296,11 +288,7 @@ def main() -> None:
     for model in MODELS:
         if model.name in args.models:
             report["models"][model.name] = run_model(model, args, cache)
-    report["load_after"] = load_average()
-    args.output.mkdir(parents=True, exist_ok=True)
-    path = args.output / "rl_loop.json"
-    path.write_text(json.dumps(report, indent=2) + "\n")
-    print(f"wrote {path}")
+    write_results(report, args.output, "rl_loop.json")
 
 
 if __name__ == "__main__":

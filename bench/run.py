@@ -17,7 +17,8 @@ import statistics
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
 
@@ -26,7 +27,7 @@ import httpx
 import numpy as np
 import torch
 
-from bench.machine import machine_facts
+from bench.machine import load_average, machine_facts
 from bench.naive_copl import NaiveCOPL
 from reward_client import RewardClient
 from reward_service.backends.mineclip import place
@@ -40,6 +41,31 @@ from reward_service.testing import ServerProcess
 from reward_service.text.vocabulary import default_vocabulary
 
 RESULTS = Path(__file__).parent / "results"
+
+
+@contextmanager
+def stopped_after(clients: dict, servers: dict[str, ServerProcess]) -> Iterator[None]:
+    """Close ``clients`` (filled in the block) and stop ``servers`` when the block ends, however
+    it ends: a failed run must not leave servers holding the cores of the next one."""
+    try:
+        yield
+    finally:
+        for client in clients.values():
+            client.close()
+        for server in servers.values():
+            server.stop()
+
+
+def write_results(report: dict, output: Path, name: str) -> Path:
+    """Note the load after the run, write ``report`` as ``output/name`` and say where."""
+    report["load_after"] = load_average()
+    output.mkdir(parents=True, exist_ok=True)
+    path = output / name
+    path.write_text(json.dumps(report, indent=2) + "\n")
+    print(f"wrote {path}")
+    return path
+
+
 PEAK_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 FRAMES_DIR = Path(__file__).resolve().parents[1] / "tests" / "data" / "frames"  # read as data
 # The roofline's denominator: COPL's dense path per frame (bench/naive_copl.py), counted by hand at
