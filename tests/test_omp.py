@@ -1,17 +1,16 @@
 """``serve`` shortens the spin of torch's OpenMP workers (``reward_service/server/omp.py``).
 
-libgomp reads its wait settings once, when torch loads it: the policy is only real if nothing
-``serve`` runs before setting it has imported torch, which a fresh interpreter checks here."""
+libgomp reads its wait settings once, when torch loads it: the policy is only real if ``serve``
+sets it before anything it runs has imported torch, which a real server's log shows here."""
 
 from __future__ import annotations
 
-import subprocess
 import sys
 
 import pytest
 
 from reward_service.server.omp import POLICIES, omp_wait_policy
-from tests.paths import REPO
+from reward_service.testing import ServerProcess
 
 
 @pytest.mark.parametrize("policy", list(POLICIES))
@@ -30,25 +29,16 @@ def test_the_environments_wait_settings_win(monkeypatch, variable: str):
 
 def test_nothing_is_set_once_torch_is_loaded():
     assert "torch" in sys.modules  # the test session has it
-    assert omp_wait_policy("short-spin", environ := {}) == {}
+    assert omp_wait_policy("short-spin", environ := {}) == {}  # and it warns
     assert environ == {}  # it would not apply: libgomp has read its settings
 
 
-@pytest.mark.slow  # a fresh interpreter
-def test_serve_sets_the_policy_before_anything_imports_torch():
-    """The CLI parses its settings and reaches the policy without torch loaded (then it loads
-    the model): run up to that point in a fresh interpreter."""
-    script = (
-        "import sys\n"
-        "from reward_service.cli import build_parser, settings_from_args\n"
-        "from reward_service.server.listen_check import check_listen_address\n"
-        "from reward_service.server.omp import omp_wait_policy\n"
-        "args = build_parser().parse_args(['serve', '--checkpoint', 'synthetic:0'])\n"
-        "settings = settings_from_args(args)\n"
-        "print(omp_wait_policy(settings.omp_wait_policy, {}), 'torch' in sys.modules)\n"
-    )
-    result = subprocess.run(
-        [sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=120
-    )
-    assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == "{'GOMP_SPINCOUNT': '10000'} False"
+@pytest.mark.slow  # a real server
+def test_a_served_process_sets_the_policy_before_torch_loads(tmp_path):
+    """``serve`` itself applies the setting, before anything it runs has loaded torch (else
+    libgomp would have read its defaults and the line would say so): its startup log says
+    which variables apply."""
+    server = ServerProcess(tmp_path, args=("--log-level", "info"))  # after the default warning
+    with server:
+        log = server.log()
+    assert "torch's OpenMP workers between ops: GOMP_SPINCOUNT=10000" in log, log[-2000:]

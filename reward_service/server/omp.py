@@ -40,10 +40,14 @@ def omp_wait_policy(
     policy: str = "short-spin", environ: MutableMapping[str, str] = os.environ
 ) -> dict[str, str]:
     """Set ``policy``'s variables (:data:`POLICIES`) unless the environment sets either of
-    :data:`VARIABLES`; returns those that apply. Once torch is loaded nothing set here would
-    apply, so nothing is set."""
+    :data:`VARIABLES`; returns those that apply, and says so in the log (one line at startup).
+    Once torch is loaded nothing set here would apply, so nothing is set."""
     if "torch" in sys.modules:
-        log.debug("torch is loaded already: the OpenMP wait is left as it is")
-    elif not any(name in environ for name in VARIABLES):
+        log.warning("torch was loaded before the OpenMP wait was set: libgomp's is used")
+        return {}
+    if not any(name in environ for name in VARIABLES):
         environ.update(POLICIES[policy])
-    return {name: environ[name] for name in VARIABLES if name in environ}
+    applied = {name: environ[name] for name in VARIABLES if name in environ}
+    described = " ".join(f"{name}={value}" for name, value in applied.items())
+    log.info("torch's OpenMP workers between ops: %s", described or "libgomp's defaults")
+    return applied
