@@ -372,9 +372,9 @@ def cmd_serve(settings: Settings) -> int:
     from .server.listen_check import check_listen_address
 
     check_listen_address(settings.host, settings.port, settings.uds)  # before the model loads
-    from .server.omp import omp_wait_policy
+    from .server.omp import log_omp_wait, omp_wait_policy
 
-    omp_wait_policy(settings.omp_wait_policy)  # before torch loads libgomp, which reads it once
+    omp_wait = omp_wait_policy(settings.omp_wait_policy)  # before torch loads libgomp (read once)
     import torch
     import uvicorn
 
@@ -386,6 +386,7 @@ def cmd_serve(settings: Settings) -> int:
     # Fail now, in one line that names the fix, rather than as a lifespan traceback in uvicorn:
     # each backend checks its own checkpoint spec.
     backend_kind(settings.backend).check(settings)
+    log_omp_wait(omp_wait)
     DrainingServer = draining_server_class()
     if settings.torch_threads:
         torch.set_num_threads(settings.torch_threads)
