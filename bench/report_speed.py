@@ -83,6 +83,8 @@ RL_CONFIGS = (
     ("in_process", "in process"),
     ("tcp", "HTTP (TCP)"),
     ("uds", "HTTP (Unix socket)"),
+    ("tcp_httpx", "HTTP (TCP), httpx's transport"),
+    ("uds_httpx", "HTTP (Unix socket), httpx's transport"),
 )
 
 

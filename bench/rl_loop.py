@@ -12,9 +12,10 @@ For 1 env (:class:`~reward_client.gym.FocalRewardWrapper`) and 4 and 16 envs
 (``bench.run.interleaved``): the bare loop, the wrapper over TCP, over the Unix socket and, for
 1 env, the wrapper over the engine in this process (torch's default intra-op threads, as the
 server's model thread runs it), so that what HTTP adds to a step is the difference of two loops
-timed in the same rounds. The share of step time spent waiting for the reward is the time in the
-client's ``rewards`` call over the round's wall time. Only ratios within one run mean anything:
-the VM's speed drifts.
+timed in the same rounds, and the same client on httpx's transport (``transport=``) instead of
+its own kept-alive connections (``reward_client/_transport.py``), so that what those save shows.
+The share of step time spent waiting for the reward is the time in the client's ``rewards``
+call over the round's wall time. Only ratios within one run mean anything: the VM's speed drifts.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import httpx
 import torch
 
 from bench.machine import load_average, machine_facts
@@ -75,6 +77,9 @@ MODELS = (
     Model("openclip-vit-b-16", "attn", ("--backend", "openclip:ViT-B-16", "--input-size", SCREEN)),
 )
 TINY = ("mineclip-tiny", "openclip-tiny")
+ONE_ENV_ONLY = frozenset({"in_process", "tcp_httpx", "uds_httpx"})
+"""Configurations measured for 1 env only: the baselines of the per-request overhead (the
+engine in process; the client on httpx's transport instead of its own connections)."""
 
 
 class InProcessClient:
@@ -188,12 +193,11 @@ def measure(
             row["waiting_share"] = waited_s / sum(times)
         out[name] = row
     if "in_process" in durations:
-        for name in ("tcp", "uds"):
-            if name in durations:
-                out[name]["ms_over_in_process_median"] = statistics.median(
-                    (t - i) / steps * 1000
-                    for t, i in zip(durations[name], durations["in_process"], strict=True)
-                )
+        for name in durations.keys() - {"bare", "in_process"}:
+            out[name]["ms_over_in_process_median"] = statistics.median(
+                (t - i) / steps * 1000
+                for t, i in zip(durations[name], durations["in_process"], strict=True)
+            )
     return out
 
 
@@ -219,6 +223,12 @@ def run_model(model: Model, args: argparse.Namespace, cache: Path) -> dict[str, 
             server.start(timeout_s=900)
         clients["tcp"] = RewardClient(servers["tcp"].url, encoding="msgpack")
         clients["uds"] = RewardClient(servers["uds"].url, encoding="msgpack", uds=str(sock))
+        clients["tcp_httpx"] = RewardClient(
+            servers["tcp"].url, encoding="msgpack", transport=httpx.HTTPTransport()
+        )
+        clients["uds_httpx"] = RewardClient(
+            servers["uds"].url, encoding="msgpack", transport=httpx.HTTPTransport(uds=str(sock))
+        )
         grid = clients["tcp"].server_info().grid
         clients["in_process"] = InProcessClient(engine)
         out: dict[str, Any] = {"grid": list(grid)}
@@ -227,7 +237,7 @@ def run_model(model: Model, args: argparse.Namespace, cache: Path) -> dict[str, 
             env.reset(seed=0)
             loops = {"bare": Loop(env, num_envs, 0, None)}
             for name, client in clients.items():
-                if name == "in_process" and num_envs != 1:
+                if name in ONE_ENV_ONLY and num_envs != 1:
                     continue  # the overhead question is the single env's
                 timed = TimedClient(client)
                 wrapped = focal_env(env, timed, num_envs, grid)
@@ -243,7 +253,7 @@ def run_model(model: Model, args: argparse.Namespace, cache: Path) -> dict[str, 
 
 def summary_line(row: dict[str, Any]) -> str:
     parts = [f"bare {row['bare']['env_steps_per_s']:.0f}/s"]
-    for name in ("in_process", "tcp", "uds"):
+    for name in ("in_process", "tcp", "uds", "tcp_httpx", "uds_httpx"):
         if name in row:
             r = row[name]
             over = r.get("ms_over_in_process_median")

@@ -43,6 +43,7 @@ from ._errors import (
 from ._resize import aspect_changed
 from ._resize import downsize_frames as downsized
 from ._server import RequestLimits, ServerInfo
+from ._transport import Answer
 from ._wire import (
     EmbeddingsResult,
     ModelSummary,
@@ -153,7 +154,7 @@ class Attempts:
         )
 
 
-def _retry_after(response: httpx.Response) -> float | None:
+def _retry_after(response: Answer) -> float | None:
     value = response.headers.get("retry-after")
     try:
         return float(value) if value is not None else None
@@ -484,8 +485,8 @@ class BaseClient(ClientCore):
         return UnavailableError(f"cannot reach {url}: {exc}", code="unreachable")
 
     def _check(
-        self, response: httpx.Response
-    ) -> tuple[httpx.Response | None, RewardClientError | None, float | None]:
+        self, response: Answer
+    ) -> tuple[Answer | None, RewardClientError | None, float | None]:
         """(response to return, error to retry with, retry-after); raises on non-retryable."""
         if response.status_code < 400:
             return response, None, None
@@ -533,11 +534,11 @@ class BaseClient(ClientCore):
 
         return self._frames_call(frames, {}, encode)
 
-    def _rewards_result(self, response: httpx.Response) -> RewardResult:
+    def _rewards_result(self, response: Answer) -> RewardResult:
         content_type = response.headers.get("content-type", "")
         return self._noted(decode_rewards_response(response.content, content_type))
 
-    def _embeddings_result(self, response: httpx.Response) -> EmbeddingsResult:
+    def _embeddings_result(self, response: Answer) -> EmbeddingsResult:
         content_type = response.headers.get("content-type", "")
         return self._noted(decode_embeddings_response(response.content, content_type))
 
@@ -549,5 +550,5 @@ class BaseClient(ClientCore):
         return encode_mineclip_request(np.asarray(embeddings), prompt, negatives)
 
     @staticmethod
-    def _mineclip_result(response: httpx.Response) -> np.ndarray:
+    def _mineclip_result(response: Answer) -> np.ndarray:
         return decode_mineclip_response(response.content, response.headers.get("content-type", ""))

@@ -13,6 +13,7 @@ import numpy as np
 from ._base import INFO_PROBE, Attempts, BaseClient, RetryPolicy
 from ._batches import Chunk, PreparedFrames, R, Steps
 from ._server import ServerInfo
+from ._transport import Answer, KeepAliveConnections, handles
 from ._wire import EmbeddingsResult, RewardResult, joined_embeddings, joined_rewards
 
 
@@ -33,11 +34,17 @@ class RewardClient(BaseClient):
 
     def __init__(self, *args: Any, transport: httpx.BaseTransport | None = None, **kwargs: Any):
         super().__init__(*args, **kwargs)
+        # Plain HTTP goes on the client's own kept-alive connections (``._transport`` says
+        # why); a caller's transport, https and an environment proxy on httpx.
+        self._own = KeepAliveConnections(self.timeout, self.uds) if transport is None else None
+        self._own_urls = {url for url in self.base_urls if self._own is not None and handles(url)}
         if transport is None and self.uds:
             transport = httpx.HTTPTransport(uds=self.uds)
         self._http = httpx.Client(timeout=self.timeout, headers=self._headers, transport=transport)
 
     def close(self) -> None:
+        if self._own is not None:
+            self._own.close()
         self._http.close()
 
     def __enter__(self) -> RewardClient:
@@ -53,14 +60,14 @@ class RewardClient(BaseClient):
         content: bytes | None = None,
         headers: dict | None = None,
         retry: RetryPolicy | None = None,
-    ) -> httpx.Response:
+    ) -> Answer:
         attempts = Attempts(retry or self.retry, path)
         for attempt in attempts:
             url = self._url_for(attempt)
             retry_after = None
             try:
                 self.requests_sent += 1
-                response = self._http.request(method, url + path, content=content, headers=headers)
+                response = self._send(method, url, path, content, headers)
                 ok, error, retry_after = self._check(response)
                 if ok is not None:
                     return ok
@@ -69,6 +76,14 @@ class RewardClient(BaseClient):
             if (pause := attempts.failed(attempt, error, retry_after)) is not None:
                 time.sleep(pause)
         raise attempts.give_up()
+
+    def _send(
+        self, method: str, url: str, path: str, content: bytes | None, headers: dict | None
+    ) -> Answer:
+        if self._own is not None and url in self._own_urls:
+            every = {**self._headers, **(headers or {})}
+            return self._own.request(method, url + path, content, every)
+        return self._http.request(method, url + path, content=content, headers=headers)
 
     def rewards(
         self,
@@ -105,10 +120,10 @@ class RewardClient(BaseClient):
         self,
         prepared: PreparedFrames,
         path: str,
-        parse: Callable[[httpx.Response], R],
+        parse: Callable[[Answer], R],
         retry: RetryPolicy | None,
     ) -> list[R]:
-        def send(chunk: Chunk, retry: RetryPolicy | None) -> httpx.Response:
+        def send(chunk: Chunk, retry: RetryPolicy | None) -> Answer:
             return self._request("POST", path, chunk.body, chunk.headers, retry)
 
         return self._send_chunks(prepared, send, parse, retry)
@@ -174,7 +189,7 @@ class AsyncRewardClient(BaseClient):
         content: bytes | None = None,
         headers: dict | None = None,
         retry: RetryPolicy | None = None,
-    ) -> httpx.Response:
+    ) -> Answer:
         attempts = Attempts(retry or self.retry, path)
         for attempt in attempts:
             url = self._url_for(attempt)
@@ -219,7 +234,7 @@ class AsyncRewardClient(BaseClient):
         self,
         prepared: PreparedFrames,
         path: str,
-        parse: Callable[[httpx.Response], R],
+        parse: Callable[[Answer], R],
         retry: RetryPolicy | None,
     ) -> list[R]:
         """:meth:`~._base.ClientCore._send_chunks` awaited: the same exchange's steps."""
