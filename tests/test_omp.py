@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from reward_service.server.omp import POLICIES, omp_wait_policy
+from reward_service.server.omp import POLICIES, log_omp_wait, omp_wait_policy
 from reward_service.testing import ServerProcess
 
 
@@ -29,8 +29,20 @@ def test_the_environments_wait_settings_win(monkeypatch, variable: str):
 
 def test_nothing_is_set_once_torch_is_loaded():
     assert "torch" in sys.modules  # the test session has it
-    assert omp_wait_policy("short-spin", environ := {}) == {}  # and it warns
+    assert omp_wait_policy("short-spin", environ := {}) is None  # log_omp_wait then warns
     assert environ == {}  # it would not apply: libgomp has read its settings
+
+
+def test_the_startup_line_says_which_wait_applies_or_warns(caplog):
+    with caplog.at_level("INFO", logger="reward_service"):
+        log_omp_wait({"GOMP_SPINCOUNT": "10000"})
+        log_omp_wait({})
+        log_omp_wait(None)
+    assert [(r.levelname, r.getMessage()) for r in caplog.records] == [
+        ("INFO", "torch's OpenMP workers between ops: GOMP_SPINCOUNT=10000"),
+        ("INFO", "torch's OpenMP workers between ops: libgomp's defaults"),
+        ("WARNING", "torch was loaded before the OpenMP wait was set: libgomp's is used"),
+    ]
 
 
 @pytest.mark.slow  # a real server

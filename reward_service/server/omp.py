@@ -38,20 +38,23 @@ POLICIES: dict[str, dict[str, str]] = {
 
 def omp_wait_policy(
     policy: str = "short-spin", environ: MutableMapping[str, str] = os.environ
-) -> dict[str, str]:
+) -> dict[str, str] | None:
     """Set ``policy``'s variables (:data:`POLICIES`) unless the environment sets either of
     :data:`VARIABLES`; returns those that apply (:func:`log_omp_wait` says which). Once torch is
-    loaded nothing set here would apply, so nothing is set."""
+    loaded nothing set here would apply, so nothing is set: ``None``."""
     if "torch" in sys.modules:
-        log.warning("torch was loaded before the OpenMP wait was set: libgomp's is used")
-        return {}
+        return None
     if not any(name in environ for name in VARIABLES):
         environ.update(POLICIES[policy])
     return {name: environ[name] for name in VARIABLES if name in environ}
 
 
-def log_omp_wait(applied: dict[str, str]) -> None:
-    """One startup line naming the wait that applies. ``serve`` logs it only once the checkpoint
-    check has passed, so that a refused start stays the one line that names the fix."""
+def log_omp_wait(applied: dict[str, str] | None) -> None:
+    """One startup line naming the wait that applies (a warning if none could be set). ``serve``
+    logs it only once the checkpoint check has passed, so that a refused start stays the one
+    line that names the fix."""
+    if applied is None:
+        log.warning("torch was loaded before the OpenMP wait was set: libgomp's is used")
+        return
     described = " ".join(f"{name}={value}" for name, value in applied.items())
     log.info("torch's OpenMP workers between ops: %s", described or "libgomp's defaults")
