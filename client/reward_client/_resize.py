@@ -6,14 +6,15 @@ mode="bilinear", antialias=True, align_corners=False)`` on the 0–255 values, r
 uint8. A 1080×1920 frame costs 50× the bytes of the 160×256 one the model sees, for nothing, so
 the client applies the same filter first, in numpy (no torch on the client): a separable
 triangle filter whose support widens with the scale (torch's and PIL's "antialias" scheme), its
-weights computed in float32 as torch computes them. Each pass is a banded matrix product (a
-block of output rows only touches the input rows under its filters), so a large frame costs a
-few small matrix products. Summation order differs from torch's kernel, so an occasional uint8
-value differs by 1; ``tests/client/test_resize.py`` bounds it and the e2e test bounds the effect
-on maps and rewards.
+weights computed in float32 as torch computes them. Each pass sums each output pixel's taps in
+order (:func:`_filter_along`). Summation order can still differ from torch's kernel, so an
+occasional uint8 value differs by 1; ``tests/client/test_resize.py`` bounds it and the e2e test
+bounds the effect on maps and rewards.
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
@@ -30,12 +31,6 @@ def aspect_changed(size: tuple[int, int], input_size: tuple[int, int]) -> bool:
     :data:`ASPECT_TOLERANCE` (the client warns once when its own downsizing does)."""
     ratio = (size[1] / size[0]) / (input_size[1] / input_size[0])
     return abs(ratio - 1.0) > ASPECT_TOLERANCE
-
-
-# Output rows per matrix product. Small: a band of 4 rows multiplies few zeros, and a product
-# this small runs on the calling thread — larger ones start BLAS's thread pool, which next to an
-# RL trainer's busy cores made the same resize several times slower.
-BLOCK_ROWS = 4
 
 
 def filter_matrix(in_size: int, out_size: int) -> np.ndarray:
@@ -60,29 +55,57 @@ def filter_matrix(in_size: int, out_size: int) -> np.ndarray:
     return (weights / np.where(totals == 0, F32(1.0), totals)).astype(F32)
 
 
-def _apply(matrix: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """``matrix @ values`` ([out, in] @ [in, M] → float32 [out, M]), one band at a time."""
-    out = np.empty((matrix.shape[0], values.shape[1]), F32)
+@functools.lru_cache(maxsize=64)
+def filter_taps(in_size: int, out_size: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`filter_matrix` as each output pixel's taps: (int [out_size], the first input
+    pixel of its window; float32 [out_size, K], the weights of the K pixels from there).
+
+    K is the widest filter's support; narrower ones hold zeros past their last tap (a window
+    that would run past the input's end starts earlier, over zero weights). Kept per size pair:
+    an RL loop resizes every frame to the same input.
+    """
+    matrix = filter_matrix(in_size, out_size)
     nonzero = matrix != 0
     first = nonzero.argmax(axis=1)
-    last = matrix.shape[1] - nonzero[:, ::-1].argmax(axis=1)
-    for start in range(0, matrix.shape[0], BLOCK_ROWS):
-        stop = start + BLOCK_ROWS
-        low, high = int(first[start:stop].min()), int(last[start:stop].max())
-        out[start:stop] = matrix[start:stop, low:high] @ values[low:high].astype(F32)
+    last = in_size - nonzero[:, ::-1].argmax(axis=1)
+    taps = max(1, int((last - first).max()))
+    first = np.minimum(first, in_size - taps)
+    weights = np.take_along_axis(matrix, first[:, None] + np.arange(taps), axis=1)
+    first.setflags(write=False)
+    weights.setflags(write=False)
+    return first, np.ascontiguousarray(weights, dtype=F32)
+
+
+def _filter_along(taps: tuple[np.ndarray, np.ndarray], values: np.ndarray, axis: int) -> np.ndarray:
+    """The filter along one axis of float32 ``values`` (that axis: in → out pixels): each
+    output pixel the sum of its taps' input pixels times their weights, tap by tap in order.
+
+    Why not a matrix product: the filter matrix is mostly zeros, and the banded products this
+    replaced cost several ms per 240×320 frame in numpy's per-call overhead; a few whole-array
+    gathers and multiply-adds cost a fraction of that, on the calling thread (no BLAS thread
+    pool to wake beside an RL trainer's busy cores), and need no transposes.
+    """
+    first, weights = taps
+    shape = [1] * values.ndim
+    shape[axis] = -1
+    out = np.take(values, first, axis=axis)
+    out *= weights[:, 0].reshape(shape)
+    for k in range(1, weights.shape[1]):
+        tap = np.take(values, first + k, axis=axis)
+        tap *= weights[:, k].reshape(shape)
+        out += tap
     return out
 
 
 def resize_frame(frame_uint8: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """One uint8 RGB frame [H, W, C] → uint8 [size[0], size[1], C] (one of ``size`` as is)."""
     height, width = int(size[0]), int(size[1])
-    in_height, in_width, channels = frame_uint8.shape
+    in_height, in_width = frame_uint8.shape[:2]
     if (in_height, in_width) == (height, width):
         return frame_uint8
-    rows = _apply(filter_matrix(in_height, height), frame_uint8.reshape(in_height, -1))
-    by_column = rows.reshape(height, in_width, channels).transpose(1, 0, 2)  # [W, h, C]
-    columns = _apply(filter_matrix(in_width, width), by_column.reshape(in_width, -1))
-    resized = columns.reshape(width, height, channels).transpose(1, 0, 2)  # [h, w, C]
+    values = frame_uint8.astype(F32)
+    rows = _filter_along(filter_taps(in_height, height), values, axis=0)  # [h, W, C]
+    resized = _filter_along(filter_taps(in_width, width), rows, axis=1)  # [h, w, C]
     return np.clip(np.rint(resized), 0, 255).astype(np.uint8)
 
 
