@@ -4,10 +4,11 @@ connections, for plain HTTP on TCP or a Unix socket.
 Why: a single-env RL loop makes one small call per env step, so what the client spends per
 request adds to every step, and ``httpx.Client`` (request and response models, cookies,
 redirects, httpcore's pool, h11's state machine) costs several times the CPU that
-``http.client`` does for the same exchange (``bench/client_transport.py`` measures both in
-alternating rounds). The client keeps httpx for what this does not do: ``https``, a proxy
-named in the environment, a ``transport=`` given by the caller, and the async twin. Errors
-are raised as httpx's, so the client's retries treat both paths alike.
+``http.client`` does for the same exchange. ``python -m bench.rl_loop`` runs the client on
+both paths in the same alternating rounds (docs/performance.md, "The RL loop"). The client
+keeps httpx for what this does not do: ``https``, a proxy named in the environment, a
+``transport=`` given by the caller, and the async twin. Errors are raised as httpx's, so the
+client's retries treat both paths alike.
 
 Connections are reused, one request at a time each, several for several threads. One the
 server closed while idle (its keep-alive timeout, a restart) is noticed before reuse and
