@@ -37,7 +37,7 @@ class RewardClient(BaseClient):
         # Plain HTTP goes on the client's own kept-alive connections (``._transport`` says
         # why); a caller's transport, https and an environment proxy on httpx.
         self._own = KeepAliveConnections(self.timeout, self.uds) if transport is None else None
-        self._own_urls = {url for url in self.base_urls if self._own is not None and handles(url)}
+        self._own_urls = {url for url in self.base_urls if handles(url)} if self._own else set()
         if transport is None and self.uds:
             transport = httpx.HTTPTransport(uds=self.uds)
         self._http = httpx.Client(timeout=self.timeout, headers=self._headers, transport=transport)
@@ -80,9 +80,10 @@ class RewardClient(BaseClient):
     def _send(
         self, method: str, url: str, path: str, content: bytes | None, headers: dict | None
     ) -> Answer:
-        if self._own is not None and url in self._own_urls:
+        if url in self._own_urls:
+            assert self._own is not None  # only then are there URLs it carries
             every = {**self._headers, **(headers or {})}
-            return self._own.request(method, url + path, content, every)
+            return self._own.request(method, url, path, content, every)
         return self._http.request(method, url + path, content=content, headers=headers)
 
     def rewards(

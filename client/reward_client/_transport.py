@@ -17,6 +17,7 @@ replaced, so a long pause between steps does not cost the next call an error.
 
 from __future__ import annotations
 
+import functools
 import http.client
 import json
 import select
@@ -61,6 +62,14 @@ def handles(base_url: str) -> bool:
     return bool(urllib.request.proxy_bypass(parts.hostname or ""))
 
 
+@functools.lru_cache(maxsize=64)
+def _address(base_url: str) -> tuple[tuple[str, int], str]:
+    """A base URL's (host, port) — its connections' key — and ``Host`` header, parsed once: the
+    client has a few base URLs and sends every step's call to one of them."""
+    parts = urlsplit(base_url)
+    return (parts.hostname or "localhost", parts.port or 80), parts.netloc
+
+
 class _UnixConnection(http.client.HTTPConnection):
     """An ``HTTPConnection`` over a Unix socket (the ``Host`` header is the URL's)."""
 
@@ -89,16 +98,14 @@ class KeepAliveConnections:
         self._lock = threading.Lock()
 
     def request(
-        self, method: str, url: str, content: bytes | None, headers: dict[str, str]
+        self, method: str, base_url: str, path: str, content: bytes | None, headers: dict[str, str]
     ) -> Reply:
-        """One exchange → the whole response; httpx's ``TransportError`` s on failure."""
-        parts = urlsplit(url)
-        key = (parts.hostname or "localhost", parts.port or 80)
-        target = parts.path + (f"?{parts.query}" if parts.query else "")
-        host = parts.netloc
+        """One exchange with ``base_url`` (``path`` on it) → the whole response; httpx's
+        ``TransportError`` s on failure."""
+        key, host = _address(base_url)
         connection = self._checkout(key)
         try:
-            response = self._exchange(connection, method, target, host, content, headers)
+            response = self._exchange(connection, method, path, host, content, headers)
             reply = Reply(response.status, response.headers, response.read())
         except (OSError, http.client.HTTPException) as exc:
             connection.close()
@@ -168,11 +175,19 @@ class KeepAliveConnections:
 
 def _still_open(connection: http.client.HTTPConnection) -> bool:
     """An idle connection is readable only once the server has closed it (or broken the
-    protocol by talking unasked): either way it cannot carry another request."""
+    protocol by talking unasked): either way it cannot carry another request.
+
+    ``poll``, not ``select``: a process with many open files (an RL loop's envs, Ray) has
+    sockets numbered past ``select``'s 1024, which would read as closed and cost every call a
+    new connection. ``select`` only where there is no ``poll`` (Windows)."""
     sock = connection.sock
     if sock is None:
         return False
     try:
+        if hasattr(select, "poll"):
+            poller = select.poll()
+            poller.register(sock, select.POLLIN)
+            return not poller.poll(0)
         readable, _, _ = select.select([sock], [], [], 0)
     except (OSError, ValueError):
         return False

@@ -6,6 +6,7 @@ names one (the path then is httpx's, which honours it)."""
 from __future__ import annotations
 
 import json
+import os
 import select
 import socket
 import threading
@@ -61,12 +62,16 @@ class Recorder(BaseHTTPRequestHandler):
     do_POST = do_GET
 
 
+def serving(httpd: QuietHTTPServer) -> QuietHTTPServer:
+    """``httpd`` with :class:`Recorder`'s records, serving on a thread."""
+    httpd.lock, httpd.connections, httpd.lines, httpd.stall_s = threading.Lock(), 0, [], 0.0  # type: ignore[attr-defined]
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    return httpd
+
+
 @pytest.fixture
 def server() -> Iterator[QuietHTTPServer]:
-    httpd = QuietHTTPServer(("127.0.0.1", 0), Recorder)
-    httpd.lock, httpd.connections, httpd.lines, httpd.stall_s = threading.Lock(), 0, [], 0.0  # type: ignore[attr-defined]
-    thread = threading.Thread(target=httpd.serve_forever, daemon=True)
-    thread.start()
+    httpd = serving(QuietHTTPServer(("127.0.0.1", 0), Recorder))
     yield httpd
     httpd.shutdown()
     httpd.server_close()
@@ -109,6 +114,25 @@ def test_a_connection_the_server_closed_while_idle_is_replaced_without_an_error(
         assert select.select([idle.sock], [], [], 5)[0], "the server did not hang up"
         assert get(client, "/v1/model") == MODEL
     assert server.connections == 2
+
+
+def test_connections_past_descriptor_1024_are_still_reused(server):
+    """A process with many open files (an RL loop's envs, Ray) gets socket numbers past
+    ``select``'s limit of 1024: the idle check must still tell an open connection from a
+    closed one, or every call would silently open a new connection."""
+    spare = []
+    try:
+        while not spare or spare[-1] < 1100:
+            spare.append(os.dup(0))
+        with RewardClient(url(server)) as client:
+            for _ in range(3):
+                assert get(client, "/v1/model") == MODEL
+            (idle,) = client._own._idle[("127.0.0.1", server.server_address[1])]
+            assert idle.sock.fileno() > 1024
+    finally:
+        for descriptor in spare:
+            os.close(descriptor)
+    assert server.connections == 1
 
 
 def test_connection_close_is_honoured(server):
@@ -168,9 +192,7 @@ def test_unix_socket(tmp_path: Path):
             request, _ = self.socket.accept()
             return request, ("local", 0)
 
-    httpd = UnixServer(str(path), Recorder)
-    httpd.lock, httpd.connections, httpd.lines, httpd.stall_s = threading.Lock(), 0, [], 0.0  # type: ignore[attr-defined]
-    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    httpd = serving(UnixServer(str(path), Recorder))
     try:
         with RewardClient("http://localhost", uds=str(path)) as client:
             assert [get(client, "/v1/model") for _ in range(3)] == [MODEL] * 3
