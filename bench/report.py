@@ -6,7 +6,7 @@ python -m bench.report --write   # replace the text between each section's marke
 python -m bench.report --add bench/results/bench.json --write   # commit a fresh run, render
 
 Each section renders one bench's runs (:data:`SECTIONS`): ``python -m bench.run`` (MineCLIP),
-``bench.openclip_backends``, ``bench.int8_candidates``, ``bench.rl_loop``, ``bench.omp_wait`` and
+``bench.openclip_backends``, ``bench.int8_candidates``, ``bench.rl_loop``, ``bench.http_floor``, ``bench.omp_wait`` and
 ``bench.learning``.
 Speed depends on the CPU kind more than on anything else (bf16 is native with AMX, emulated on
 AVX2), so the speed sections keep one run per kind side by side: ``--add`` files a fresh run as
@@ -26,12 +26,15 @@ from typing import NamedTuple
 
 from bench.machine import describe
 from bench.report_speed import (
+    FLOOR_END,
+    FLOOR_START,
     INT8_END,
     INT8_START,
     OMP_END,
     OMP_START,
     RL_END,
     RL_START,
+    render_http_floor,
     render_int8,
     render_omp_wait,
     render_rl_loop,
@@ -373,6 +376,15 @@ SECTIONS = (
     ),
     Section(
         "rl_loop.json", RL_START, RL_END, render_rl_loop, "python -m bench.rl_loop", "RL loop", True
+    ),
+    Section(
+        "http_floor.json",
+        FLOOR_START,
+        FLOOR_END,
+        render_http_floor,
+        "python -m bench.http_floor",
+        "Request floor",
+        True,
     ),
     Section(
         "omp_wait.json",

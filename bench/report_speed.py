@@ -1,5 +1,5 @@
-"""The generated sections of the CPU-speed benches (issue 28): int8 candidates, the RL loop and
-the OpenMP wait policy.
+"""The generated sections of the CPU-speed benches (issue 28): int8 candidates, the RL loop, the
+single request's floor and the OpenMP wait policy.
 
 Rendered through :mod:`bench.report` (its ``SECTIONS``), one run per CPU kind.
 """
@@ -12,6 +12,7 @@ from bench.machine import describe
 INT8_START, INT8_END = "<!-- perf-int8:start -->", "<!-- perf-int8:end -->"
 RL_START, RL_END = "<!-- perf-rl-loop:start -->", "<!-- perf-rl-loop:end -->"
 OMP_START, OMP_END = "<!-- perf-omp:start -->", "<!-- perf-omp:end -->"
+FLOOR_START, FLOOR_END = "<!-- perf-http-floor:start -->", "<!-- perf-http-floor:end -->"
 
 # bf16's tested bound against the goldens (docs/fidelity.md, tests/golden/test_golden_bf16.py):
 # the bound a precision must keep for ``--dtype auto`` to pick it.
@@ -147,5 +148,70 @@ of call rates to `libgomp`'s; server CPU counts all the server's threads.
 | model | machine | ms / call: libgomp | short-spin | passive | speed: short-spin | passive | server CPU ms / call: libgomp | short-spin | passive |
 | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
 {chr(10).join(rows)}
+{notes(report)}
+"""
+
+
+FLOOR_ROWS = (
+    ("asyncio", "a bare `asyncio.Protocol`: reads the request, writes the canned answer"),
+    (
+        "uvicorn",
+        "`serve`'s uvicorn (its bounded h11 protocol, asyncio's loop), an ASGI app that reads the body",
+    ),
+    ("uvicorn-uvloop", "the same on uvloop"),
+    ("service", "`serve`, tiny OpenCLIP: `POST /v1/rewards`"),
+    ("service-client", "the same through `RewardClient.rewards` (array in, arrays out)"),
+    ("in_process", "`RewardEngine.rewards` in the bench's process, no HTTP"),
+)
+
+
+FLOOR_SPLIT = (
+    (
+        "event_loop_kernel_client",
+        "Python's event loop, the kernel's loopback and the client's connection (`asyncio`)",
+    ),
+    ("uvicorn_h11", "uvicorn and h11 (`uvicorn` − `asyncio`)"),
+    (
+        "service_layers",
+        "the service's own layers: middleware, routing, parsing, the batcher's thread hop, the "
+        "reply (`service` − `uvicorn` − the model's time its replies report)",
+    ),
+    ("model_in_server", "the model in the server (its replies' `timings_ms.model`)"),
+    (
+        "client_arrays",
+        "the client's request from an array and reply into arrays (`service-client` − `service`)",
+    ),
+)
+
+
+def render_http_floor(report: dict, source: str, name: str = "http_floor") -> str:
+    """A single-frame call's time, split by servers that do less and less of the work."""
+    rows = [
+        f"| `{key}` | {what} | {report['rows'][key]['ms_per_call_median']:.2f} "
+        f"| {report['rows'][key]['client_minor_faults_per_call_median']:.1f} |"
+        for key, what in FLOOR_ROWS
+        if key in report["rows"]
+    ]
+    split = report["split_ms"]
+    items = "\n".join(f"- {what}: {split[key]:.2f} ms" for key, what in FLOOR_SPLIT)
+    return f"""One run of `python -m bench.http_floor` (rendered by `python -m bench.report --write`;
+raw numbers: [`{source}/{name}.json`]({source}/{name}.json)) on {describe(report["machine"])}.{load_note(report)}
+The same request, one 240×320 frame as msgpack ({report["body_bytes"] / 1000:.0f} kB; the answer
+{report["reply_bytes"] / 1000:.1f} kB), on the client's own kept-alive connection over loopback TCP, to
+servers that do less and less of the work, in alternating rounds ({report["rounds"]} rounds of
+{report["calls_per_round"]} calls); the servers but `service` send the service's own answer,
+canned. Medians per call, and the page faults of the bench's (the client's) process:
+
+| configuration | what answers | ms / call | client page faults / call |
+| --- | --- | --- | --- |
+{chr(10).join(rows)}
+
+Where the time of a `RewardClient.rewards` call goes (medians of the differences within rounds):
+
+{items}
+
+Against the engine in process that is {split["over_in_process"]:+.2f} ms per call, of which the
+model running slower in the server than in the bench's process is
+{split["model_in_server_over_in_process"]:+.2f} ms.
 {notes(report)}
 """
