@@ -181,6 +181,7 @@ GENERATED_SECTIONS = (
     "openclip_backends.json",
     "int8_candidates.json",
     "rl_loop.json",
+    "http_floor.json",
     "omp_wait.json",
     "learning.json",
 )
