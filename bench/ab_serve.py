@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             raise RuntimeError(f"the {side} side would import reward_service from {found}")
     cache = Path(tempfile.mkdtemp(prefix="ab-serve-"))
     extra = {"base": tuple(shlex.split(args.base_args)), "this": tuple(shlex.split(args.args))}
-    servers = {
+    servers: dict[str, ServerProcess] = {
         side: TreeServer(tree, cache, preset=preset, args=(*flags, *extra[side]))
         for side, tree in trees.items()
     }

@@ -78,6 +78,7 @@ class CannedAnswer(asyncio.Protocol):
         self.body_bytes = 0
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        assert isinstance(transport, asyncio.Transport)
         self.transport = transport
 
     def data_received(self, data: bytes) -> None:
@@ -94,7 +95,7 @@ class CannedAnswer(asyncio.Protocol):
                 return
             del self.buffer[: self.body_left]
             self.body_left = None
-            self.transport.write(canned_head(self.reply, self.body_bytes) + self.reply)  # type: ignore[attr-defined]
+            self.transport.write(canned_head(self.reply, self.body_bytes) + self.reply)
 
 
 def canned_app(reply: bytes) -> Any:
