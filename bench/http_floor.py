@@ -1,6 +1,6 @@
-"""Where a single-frame ``/v1/rewards`` call's time goes: the same request (one 240×320 frame,
-msgpack, on the client's own kept-alive connection over loopback TCP) to servers that do less
-and less of the work, in alternating rounds.
+"""Where a single-frame ``/v1/rewards`` call's time goes: the same request (one 240×320 ViZDoom-size
+frame, msgpack, on the client's own kept-alive connection over loopback TCP) to servers that do
+less and less of the work, in alternating rounds, for each tiny model of the RL-loop bench.
 
     python -m bench.http_floor            # writes bench/results/http_floor.json
     python -m bench.http_floor --quick    # short rounds
@@ -13,11 +13,13 @@ Each configuration but the last runs in its own process:
   ASGI app that reads the body and sends the canned answer: what the HTTP server adds;
 * ``uvicorn-uvloop``: the same on uvloop, what swapping the loop would buy (``serve`` stays on
   asyncio's loop; ``reward_service/cli.py`` says why);
-* ``service``: ``serve`` with the tiny OpenCLIP model (synthetic weights, float32), the same
-  request; the replies' ``timings_ms`` say how long its model took, which splits its time into
+* ``service``: ``serve`` with the model (synthetic weights, float32), the request the client
+  sends (the frame downsized to the model's input first, as the client does: tiny MineCLIP's is
+  160×256); the replies' ``timings_ms`` say how long its model took, which splits its time into
   the model and the rest;
-* ``service-client``: the same server through ``RewardClient.rewards`` (what a focal wrapper
-  calls: the request built from an array, the reply parsed into arrays);
+* ``service-client``: the same server through ``RewardClient.rewards`` on the 240×320 frame
+  (what a focal wrapper calls: the downsize, the request built from the array, the reply parsed
+  into arrays);
 * ``in_process``: ``RewardEngine.rewards`` on the frame in this process (no HTTP at all).
 
 The canned answer is the service's own reply to the frame, so every server sends as many bytes;
@@ -47,6 +49,7 @@ import torch
 from bench.machine import load_average, machine_facts
 from bench.run import RESULTS, interleaved, stopped_after, write_results
 from reward_client import RewardClient
+from reward_client._resize import downsize_frames
 from reward_client._transport import KeepAliveConnections
 from reward_client._wire import encode_rewards_request
 from reward_service.backends.openclip import TINY_ARCH
@@ -54,8 +57,13 @@ from reward_service.testing import ServerProcess, free_port
 
 FLOORS = ("asyncio", "uvicorn", "uvicorn-uvloop")
 """The servers that answer with the canned reply, cheapest first."""
-SERVICE_ARGS = ("--backend", f"openclip:{TINY_ARCH}", "--input-size", "240x320")
-FRAME_SHAPE = (1, 240, 320, 3)
+MODELS: dict[str, tuple[str, tuple[str, ...], dict[str, str]]] = {
+    # name: (MineCLIP preset, serve's flags, the same as Settings for the in-process engine)
+    "openclip-tiny": ("attn", ("--backend", f"openclip:{TINY_ARCH}", "--input-size", "240x320"),
+                      {"backend": f"openclip:{TINY_ARCH}", "input_size": "240x320"}),
+    "mineclip-tiny": ("tiny", (), {"model_preset": "tiny"}),
+}  # fmt: skip
+FRAME_SHAPE = (1, 240, 320, 3)  # ViZDoom's screen, as bench.rl_loop's env renders it
 TARGET = "monster"
 CONTENT_LENGTH = re.compile(rb"\r\ncontent-length:[ \t]*(\d+)", re.IGNORECASE)
 
@@ -184,25 +192,28 @@ def post(connections: KeepAliveConnections, url: str, body: bytes, headers: dict
     return reply
 
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
+def run_model(name: str, args: argparse.Namespace) -> dict[str, Any]:
+    preset, flags, settings = MODELS[name]
     cache = Path(tempfile.mkdtemp(prefix="http-floor-"))
     frame = np.random.default_rng(0).integers(0, 256, FRAME_SHAPE, dtype=np.uint8)
-    body, headers = encode_rewards_request(frame, {"targets": [TARGET]}, {}, "msgpack")
-    service = ServerProcess(cache, preset="attn", args=SERVICE_ARGS)
+    service = ServerProcess(cache, preset=preset, args=flags)
     clients: dict[str, RewardClient] = {}
     floors: dict[str, subprocess.Popen] = {}
     connections = KeepAliveConnections(httpx.Timeout(60.0))
     with stopped_after(clients, {"service": service}):
         try:
             service.start(timeout_s=900)
+            clients["service-client"] = RewardClient(service.url, encoding="msgpack")
+            input_size = clients["service-client"].server_info().input_size
+            sent = downsize_frames(frame, input_size)  # what the client sends
+            body, headers = encode_rewards_request(sent, {"targets": [TARGET]}, {}, "msgpack")
             reply = post(connections, service.url, body, headers).content
             reply_path = cache / "reply.msgpack"
             reply_path.write_bytes(reply)
             urls = {"service": service.url}
             for kind in FLOORS:
                 floors[kind], urls[kind] = start_floor(kind, reply_path)
-            clients["service-client"] = RewardClient(service.url, encoding="msgpack")
-            engine = in_process_engine(cache)
+            engine = in_process_engine(settings, cache)
             model_ms: list[float] = []  # per round: the service's model time per call
             faults: dict[str, list[float]] = {}  # per round: this process's page faults per call
 
@@ -241,14 +252,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return {
         "calls_per_round": args.calls,
         "rounds": len(per_call["service"]),
+        "sent_frame": list(sent.shape[1:3]),
         "body_bytes": len(body),
         "reply_bytes": len(reply),
         "rows": {
-            name: {
+            row: {
                 "ms_per_call_median": statistics.median(ms),
-                "client_minor_faults_per_call_median": statistics.median(faults[name][1:]),
+                "client_minor_faults_per_call_median": statistics.median(faults[row][1:]),
             }
-            for name, ms in per_call.items()
+            for row, ms in per_call.items()
         },
         "service_model_ms_median": statistics.median(model),
         "split_ms": split(per_call, model),
@@ -287,18 +299,14 @@ def minor_faults() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 
 
-def in_process_engine(cache: Path) -> Any:
+def in_process_engine(settings: dict[str, str], cache: Path) -> Any:
     """The served model, built in this process as ``serve`` builds it."""
     from reward_service.app import build_engine
     from reward_service.config import Settings
 
-    settings = Settings(
-        checkpoint="synthetic:0",
-        backend=f"openclip:{TINY_ARCH}",
-        input_size="240x320",
-        cache_dir=cache / "in-process",
+    engine = build_engine(
+        Settings(checkpoint="synthetic:0", cache_dir=cache / "in-process", **settings)
     )
-    engine = build_engine(settings)
     engine.warm_up()
     return engine
 
@@ -310,11 +318,11 @@ def service_model_ms(content: bytes) -> float:
     return float(msgpack.unpackb(content, raw=False)["timings_ms"]["model"])
 
 
-def summary_line(result: dict[str, Any]) -> str:
+def summary_line(name: str, result: dict[str, Any]) -> str:
     rows = result["rows"]
     cells = [f"{name} {row['ms_per_call_median']:.2f} ms" for name, row in rows.items()]
     parts = [f"{name} {value:+.2f}" for name, value in result["split_ms"].items()]
-    return "; ".join(cells) + "\nsplit (ms): " + ", ".join(parts)
+    return f"{name}: " + "; ".join(cells) + "\n  split (ms): " + ", ".join(parts)
 
 
 def main() -> None:
@@ -322,7 +330,8 @@ def main() -> None:
     parser.add_argument(
         "--serve", nargs=3, metavar=("KIND", "PORT", "REPLY"), help=argparse.SUPPRESS
     )
-    parser.add_argument("--seconds", type=float, default=None, help="in all (default 60)")
+    parser.add_argument("--models", nargs="*", choices=list(MODELS), default=list(MODELS))
+    parser.add_argument("--seconds", type=float, default=None, help="per model (default 60)")
     parser.add_argument("--calls", type=int, default=None, help="per configuration round")
     parser.add_argument("--min-rounds", type=int, default=None)
     parser.add_argument("--quick", action="store_true")
@@ -339,12 +348,14 @@ def main() -> None:
     report: dict[str, Any] = {
         "what": "one 240x320 frame per POST /v1/rewards (msgpack, loopback TCP, the client's "
         "own kept-alive connection) to servers doing less and less of the work, alternating "
-        "rounds; tiny OpenCLIP, synthetic weights, float32",
+        "rounds; synthetic weights, float32",
         "machine": machine_facts("cpu", torch.get_num_threads()),
         "load_before": load_average(),
+        "models": {},
     }
-    report.update(run(args))
-    print(summary_line(report), flush=True)
+    for name in args.models:
+        report["models"][name] = run_model(name, args)
+        print(summary_line(name, report["models"][name]), flush=True)
     write_results(report, args.output, "http_floor.json")
 
 

@@ -159,9 +159,12 @@ FLOOR_ROWS = (
         "`serve`'s uvicorn (its bounded h11 protocol, asyncio's loop), an ASGI app that reads the body",
     ),
     ("uvicorn-uvloop", "the same on uvloop"),
-    ("service", "`serve`, tiny OpenCLIP: `POST /v1/rewards`"),
-    ("service-client", "the same through `RewardClient.rewards` (array in, arrays out)"),
-    ("in_process", "`RewardEngine.rewards` in the bench's process, no HTTP"),
+    ("service", "`serve`: `POST /v1/rewards` with the frame the client sends"),
+    (
+        "service-client",
+        "the same through `RewardClient.rewards` on the 240×320 frame (downsized to the input, arrays out)",
+    ),
+    ("in_process", "`RewardEngine.rewards` on the 240×320 frame in the bench's process, no HTTP"),
 )
 
 
@@ -179,39 +182,47 @@ FLOOR_SPLIT = (
     ("model_in_server", "the model in the server (its replies' `timings_ms.model`)"),
     (
         "client_arrays",
-        "the client's request from an array and reply into arrays (`service-client` − `service`)",
+        "the client's side: the downsize to the model input where the frame is larger, the "
+        "request from the array, the reply into arrays (`service-client` − `service`)",
     ),
 )
 
 
 def render_http_floor(report: dict, source: str, name: str = "http_floor") -> str:
     """A single-frame call's time, split by servers that do less and less of the work."""
-    rows = [
-        f"| `{key}` | {what} | {report['rows'][key]['ms_per_call_median']:.2f} "
-        f"| {report['rows'][key]['client_minor_faults_per_call_median']:.1f} |"
-        for key, what in FLOOR_ROWS
-        if key in report["rows"]
-    ]
-    split = report["split_ms"]
-    items = "\n".join(f"- {what}: {split[key]:.2f} ms" for key, what in FLOOR_SPLIT)
+    rows, splits = [], []
+    for model, result in report["models"].items():
+        sent = "×".join(str(side) for side in result["sent_frame"])
+        for key, what in FLOOR_ROWS:
+            row = result["rows"][key]
+            rows.append(
+                f"| {model} | `{key}` | {what} | {row['ms_per_call_median']:.2f} "
+                f"| {row['client_minor_faults_per_call_median']:.1f} |"
+            )
+        split = result["split_ms"]
+        items = "\n".join(f"  - {what}: {split[key]:.2f} ms" for key, what in FLOOR_SPLIT)
+        splits.append(
+            f"- **{model}** (sends {sent}: {result['body_bytes'] / 1000:.0f} kB up, "
+            f"{result['reply_bytes'] / 1000:.1f} kB back; {result['rounds']} rounds of "
+            f"{result['calls_per_round']} calls), {split['over_in_process']:+.2f} ms per call over "
+            f"the engine in process, the model in the server "
+            f"{split['model_in_server_over_in_process']:+.2f} ms of it:\n{items}"
+        )
     return f"""One run of `python -m bench.http_floor` (rendered by `python -m bench.report --write`;
 raw numbers: [`{source}/{name}.json`]({source}/{name}.json)) on {describe(report["machine"])}.{load_note(report)}
-The same request, one 240×320 frame as msgpack ({report["body_bytes"] / 1000:.0f} kB; the answer
-{report["reply_bytes"] / 1000:.1f} kB), on the client's own kept-alive connection over loopback TCP, to
-servers that do less and less of the work, in alternating rounds ({report["rounds"]} rounds of
-{report["calls_per_round"]} calls); the servers but `service` send the service's own answer,
-canned. Medians per call, and the page faults of the bench's (the client's) process:
+The same request, one 240×320 frame (ViZDoom's) as msgpack, on the client's own kept-alive
+connection over loopback TCP, to servers that do less and less of the work, in alternating
+rounds; the servers but `service` send the service's own answer, canned. Medians per call, and
+the page faults of the bench's (the client's) process:
 
-| configuration | what answers | ms / call | client page faults / call |
-| --- | --- | --- | --- |
+| model | configuration | what answers | ms / call | client page faults / call |
+| --- | --- | --- | --- | --- |
 {chr(10).join(rows)}
 
-Where the time of a `RewardClient.rewards` call goes (medians of the differences within rounds):
+Where the time of a `RewardClient.rewards` call goes (medians of the differences within rounds).
+Where the model's input is smaller than the frame (tiny MineCLIP: 160×256), the client downsizes
+it, so the served model's time leaves out the resize that the in-process engine's includes:
 
-{items}
-
-Against the engine in process that is {split["over_in_process"]:+.2f} ms per call, of which the
-model running slower in the server than in the bench's process is
-{split["model_in_server_over_in_process"]:+.2f} ms.
+{chr(10).join(splits)}
 {notes(report)}
 """
