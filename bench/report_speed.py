@@ -27,6 +27,13 @@ def load_note(report: dict) -> str:
     return f" Load average (1, 5, 15 min) before the run: {before}; after: {after or '?'}."
 
 
+def one_run(command: str, report: dict, source: str, name: str) -> str:
+    """The lines a speed section opens with: the bench's command, its raw numbers, the machine
+    and the load around the run."""
+    return f"""One run of `python -m {command}` (rendered by `python -m bench.report --write`;
+raw numbers: [`{source}/{name}.json`]({source}/{name}.json)) on {describe(report["machine"])}.{load_note(report)}"""
+
+
 def notes(report: dict) -> str:
     """The run's notes (how it was run, what disturbed it), as a list after its table."""
     return "".join(f"\n- {note}" for note in report.get("notes", []))
@@ -108,8 +115,7 @@ def render_rl_loop(report: dict, source: str, name: str = "rl_loop") -> str:
                     f"| {r['waiting_share']:.0%} | {r['request_ms_per_step']:.1f} "
                     f"| {'–' if over is None else f'{over:+.2f}'} |"
                 )
-    return f"""One run of `python -m bench.rl_loop` (rendered by `python -m bench.report --write`;
-raw numbers: [`{source}/{name}.json`]({source}/{name}.json)) on {describe(report["machine"])}.{load_note(report)}
+    return f"""{one_run("bench.rl_loop", report, source, name)}
 `{report.get("env_id", "VizdoomBasic-v1")}` with random actions, 1 env through `FocalRewardWrapper`, 4 and 16 through
 `VectorFocalRewardWrapper` over a `SyncVectorEnv`; the server on the same machine (float32,
 synthetic weights, torch's default threads; the OpenCLIP models at ViZDoom's 240×320). Every
@@ -138,8 +144,7 @@ def render_omp_wait(report: dict, source: str, name: str = "omp_wait") -> str:
             cells += [f"{row[p]['speed_vs_libgomp']:.2f}×" for p in policies[1:]]
             cells += [f"{row[p]['server_cpu_ms_per_call_median']:.1f}" for p in policies]
             rows.append("| " + " | ".join(cells) + " |")
-    return f"""One run of `python -m bench.omp_wait` (rendered by `python -m bench.report --write`;
-raw numbers: [`{source}/{name}.json`]({source}/{name}.json)) on {describe(report["machine"])}.{load_note(report)}
+    return f"""{one_run("bench.omp_wait", report, source, name)}
 One frame per `/v1/rewards` call (msgpack, loopback TCP) to three servers started alike but for
 `--omp-wait-policy`, called in alternating rounds; "busy processes" spin on the cores for the
 whole measurement, as an RL loop's envs and trainer would. Speed is the median per-round ratio
@@ -208,8 +213,7 @@ def render_http_floor(report: dict, source: str, name: str = "http_floor") -> st
             f"the engine in process, the model in the server "
             f"{split['model_in_server_over_in_process']:+.2f} ms of it:\n{items}"
         )
-    return f"""One run of `python -m bench.http_floor` (rendered by `python -m bench.report --write`;
-raw numbers: [`{source}/{name}.json`]({source}/{name}.json)) on {describe(report["machine"])}.{load_note(report)}
+    return f"""{one_run("bench.http_floor", report, source, name)}
 The same request, one 240×320 frame (ViZDoom's) as msgpack, on the client's own kept-alive
 connection over loopback TCP, to servers that do less and less of the work, in alternating
 rounds; the servers but `service` send the service's own answer, canned. Medians per call, and
