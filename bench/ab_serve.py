@@ -23,30 +23,22 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
 import httpx
-import msgpack
 import numpy as np
 import torch
 
+from bench.http_floor import post, service_model_ms
 from bench.machine import load_average, machine_facts
-from bench.run import RESULTS, stopped_after, write_results
+from bench.omp_wait import MODELS, TARGET
+from bench.run import RESULTS, interleaved, stopped_after, write_results
 from reward_client._transport import KeepAliveConnections
 from reward_client._wire import encode_rewards_request
-from reward_service.backends.openclip import TINY_ARCH
 from reward_service.testing import ServerProcess
 
 REPO = Path(__file__).resolve().parents[1]
-MODELS: dict[str, tuple[str, tuple[str, ...], tuple[int, int]]] = {
-    # name: (MineCLIP preset, flags, frame size)
-    "openclip-tiny": ("attn", ("--backend", f"openclip:{TINY_ARCH}", "--input-size", "240x320"),
-                      (240, 320)),
-    "mineclip-tiny": ("tiny", (), (160, 256)),
-}  # fmt: skip
-TARGET = "monster"
 
 
 def tree_python(tree: Path) -> list[str]:
@@ -107,32 +99,33 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     frame = np.random.default_rng(0).integers(0, 256, (1, *size, 3), dtype=np.uint8)
     body, headers = encode_rewards_request(frame, {"targets": [TARGET]}, {}, "msgpack")
     connections = KeepAliveConnections(httpx.Timeout(60.0))
-    rounds: dict[str, list[tuple[float, float]]] = {side: [] for side in servers}
+    model_ms: dict[str, list[float]] = {side: [] for side in servers}  # per round, per call
+
+    def round_of(side: str) -> Any:
+        def run_round() -> None:
+            total = 0.0
+            for _ in range(args.calls):
+                answer = post(connections, servers[side].url, body, headers)
+                total += service_model_ms(answer.content)
+            model_ms[side].append(total / args.calls)
+
+        return run_round
+
     with stopped_after({}, servers):
         try:
             for server in servers.values():
                 server.start(timeout_s=900)
-
-            def one_round(side: str) -> tuple[float, float]:
-                """(ms per call, the model's ms per call) over ``args.calls`` calls."""
-                model_ms, started = 0.0, time.perf_counter()
-                for _ in range(args.calls):
-                    reply = connections.request(
-                        "POST", servers[side].url, "/v1/rewards", body, headers
-                    )
-                    if reply.status_code != 200:
-                        raise RuntimeError(f"{side}: {reply.status_code} {reply.content[:200]!r}")
-                    model_ms += msgpack.unpackb(reply.content)["timings_ms"]["model"]
-                wall_ms = (time.perf_counter() - started) * 1000
-                return wall_ms / args.calls, model_ms / args.calls
-
-            for side in servers:
-                one_round(side)  # warm-up
-            for index in range(args.rounds):
-                for side in ("base", "this") if index % 2 == 0 else ("this", "base"):
-                    rounds[side].append(one_round(side))
+            runs = {side: round_of(side) for side in servers}
+            durations = interleaved(runs, 0.0, min_rounds=args.rounds)  # exactly that many
         finally:
             connections.close()
+    rounds = {  # (ms per call, the model's ms per call), per round; interleaved's warm-up dropped
+        side: [
+            (t / args.calls * 1000, m)
+            for t, m in zip(durations[side], model_ms[side][1:], strict=True)
+        ]
+        for side in servers
+    }
     return {
         "model": args.model,
         "calls_per_round": args.calls,

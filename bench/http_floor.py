@@ -47,24 +47,19 @@ import numpy as np
 import torch
 
 from bench.machine import load_average, machine_facts
+from bench.omp_wait import MODELS, TARGET
 from bench.run import RESULTS, interleaved, stopped_after, write_results
 from reward_client import RewardClient
 from reward_client._resize import downsize_frames
 from reward_client._transport import KeepAliveConnections
 from reward_client._wire import encode_rewards_request
-from reward_service.backends.openclip import TINY_ARCH
 from reward_service.testing import ServerProcess, free_port
 
 FLOORS = ("asyncio", "uvicorn", "uvicorn-uvloop")
 """The servers that answer with the canned reply, cheapest first."""
-MODELS: dict[str, tuple[str, tuple[str, ...], dict[str, str]]] = {
-    # name: (MineCLIP preset, serve's flags, the same as Settings for the in-process engine)
-    "openclip-tiny": ("attn", ("--backend", f"openclip:{TINY_ARCH}", "--input-size", "240x320"),
-                      {"backend": f"openclip:{TINY_ARCH}", "input_size": "240x320"}),
-    "mineclip-tiny": ("tiny", (), {"model_preset": "tiny"}),
-}  # fmt: skip
+TINY_MODELS = ("openclip-tiny", "mineclip-tiny")
+"""The models measured (``bench.omp_wait.MODELS`` names them, with their ``serve`` flags)."""
 FRAME_SHAPE = (1, 240, 320, 3)  # ViZDoom's screen, as bench.rl_loop's env renders it
-TARGET = "monster"
 CONTENT_LENGTH = re.compile(rb"\r\ncontent-length:[ \t]*(\d+)", re.IGNORECASE)
 
 
@@ -193,7 +188,7 @@ def post(connections: KeepAliveConnections, url: str, body: bytes, headers: dict
 
 
 def run_model(name: str, args: argparse.Namespace) -> dict[str, Any]:
-    preset, flags, settings = MODELS[name]
+    preset, flags, _ = MODELS[name]
     cache = Path(tempfile.mkdtemp(prefix="http-floor-"))
     frame = np.random.default_rng(0).integers(0, 256, FRAME_SHAPE, dtype=np.uint8)
     service = ServerProcess(cache, preset=preset, args=flags)
@@ -213,7 +208,7 @@ def run_model(name: str, args: argparse.Namespace) -> dict[str, Any]:
             urls = {"service": service.url}
             for kind in FLOORS:
                 floors[kind], urls[kind] = start_floor(kind, reply_path)
-            engine = in_process_engine(settings, cache)
+            engine = in_process_engine(service, cache / "in-process")
             model_ms: list[float] = []  # per round: the service's model time per call
             faults: dict[str, list[float]] = {}  # per round: this process's page faults per call
 
@@ -274,7 +269,7 @@ def split(per_call: dict[str, list[float]], model: list[float]) -> dict[str, flo
     def median_of(values: Any) -> float:
         return statistics.median(list(values))
 
-    ms = per_call
+    ms = per_call  # short: the zips below read as the rows they subtract
     return {
         "event_loop_kernel_client": median_of(ms["asyncio"]),
         "uvicorn_h11": median_of(u - a for u, a in zip(ms["uvicorn"], ms["asyncio"], strict=True)),
@@ -299,14 +294,16 @@ def minor_faults() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 
 
-def in_process_engine(settings: dict[str, str], cache: Path) -> Any:
-    """The served model, built in this process as ``serve`` builds it."""
+def in_process_engine(service: ServerProcess, cache: Path) -> Any:
+    """The served model, built in this process from the very flags ``service`` was started with
+    (its dtype included: ``auto`` could pick another one here), with its own cache."""
     from reward_service.app import build_engine
-    from reward_service.config import Settings
+    from reward_service.cli import build_parser, settings_from_args
 
-    engine = build_engine(
-        Settings(checkpoint="synthetic:0", cache_dir=cache / "in-process", **settings)
-    )
+    command = service.command()
+    flags = command[command.index("reward_service.cli") + 1 :]
+    settings = settings_from_args(build_parser().parse_args(flags))
+    engine = build_engine(settings.model_copy(update={"cache_dir": cache}))
     engine.warm_up()
     return engine
 
@@ -320,8 +317,8 @@ def service_model_ms(content: bytes) -> float:
 
 def summary_line(name: str, result: dict[str, Any]) -> str:
     rows = result["rows"]
-    cells = [f"{name} {row['ms_per_call_median']:.2f} ms" for name, row in rows.items()]
-    parts = [f"{name} {value:+.2f}" for name, value in result["split_ms"].items()]
+    cells = [f"{row} {value['ms_per_call_median']:.2f} ms" for row, value in rows.items()]
+    parts = [f"{layer} {ms:+.2f}" for layer, ms in result["split_ms"].items()]
     return f"{name}: " + "; ".join(cells) + "\n  split (ms): " + ", ".join(parts)
 
 
@@ -330,7 +327,7 @@ def main() -> None:
     parser.add_argument(
         "--serve", nargs=3, metavar=("KIND", "PORT", "REPLY"), help=argparse.SUPPRESS
     )
-    parser.add_argument("--models", nargs="*", choices=list(MODELS), default=list(MODELS))
+    parser.add_argument("--models", nargs="*", choices=TINY_MODELS, default=list(TINY_MODELS))
     parser.add_argument("--seconds", type=float, default=None, help="per model (default 60)")
     parser.add_argument("--calls", type=int, default=None, help="per configuration round")
     parser.add_argument("--min-rounds", type=int, default=None)
